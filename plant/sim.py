@@ -1,0 +1,337 @@
+"""The plant core: one airframe stepped at a fixed physics rate, producing sensor frames.
+
+``Plant.advance(dt)`` integrates dt seconds in physics substeps (1 kHz default), with the motor
+commands set by :meth:`Plant.set_commands` held.  The ``hil_*`` methods return the pymavlink
+message objects that travel to the flight controller (HIL_SENSOR, HIL_GPS, BATTERY_STATUS, and
+HIL_STATE_QUATERNION as ground truth); the same objects are passed in process and over UDP.
+
+Motor commands: 0..1 per motor (order 1..4 of airframe.md).  A NaN or non-finite command is
+taken as 0, an out-of-range one is clamped to 0..1; both are counted in ``bad_commands``.
+Ground: flat at z = 0 (NED).  Resting (z = 0 and the thrust's vertical part below the weight),
+the vehicle is held level with zero velocity and rates; a touchdown faster than
+``ground.crash_speed_mps`` or tilted beyond ``ground.crash_tilt_deg`` sets ``crashed``.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+import numpy as np  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from plant.aero import Wind, isa_density, isa_pressure_pa  # noqa: E402
+from plant.airframe import Airframe  # noqa: E402
+from plant.battery import Battery  # noqa: E402
+from plant.motor import MotorModel  # noqa: E402
+from plant.rigid_body import RigidBody, quat_to_euler, rotate_world_to_body  # noqa: E402
+from plant.sensors import NoiseSource, SensorBiases  # noqa: E402
+
+EARTH_RADIUS_M = 6378137.0
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m AMSL
+# HIL_SENSOR.fields_updated bits
+_F_IMU = 0x3F
+_F_MAG = 0x1C0
+_F_BARO = 0x200 | 0x800 | 0x1000
+
+
+class Plant:
+    """True vehicle state and its sensors.  Not thread-safe; one caller steps it."""
+
+    def __init__(self, airframe: Airframe | None = None, seed: int = 0, noise: bool = True,
+                 ideal_voltage: float | None = None, wind: Wind | None = None,
+                 home: tuple[float, float, float] = DEFAULT_HOME, physics_hz: float = 1000.0,
+                 gravity: bool = True, drag: bool = True) -> None:
+        af = airframe or Airframe()
+        self.af = af
+        self.motor = MotorModel(af.motor)
+        self.battery = Battery(af.battery, ideal_voltage)
+        self.wind = wind
+        self.home = home
+        self.physics_dt = 1.0 / physics_hz
+        b = af.body
+        self.body = RigidBody(b.mass_kg, b.g_mps2, b.ixx, b.iyy, b.izz, af.aero.rho,
+                              af.aero.area_m2, af.aero.cd if drag else 0.0, gravity)
+        self._drag = drag
+        self.arm_a = b.arm_a_m
+        self.state = [0.0] * 13
+        self.state[6] = 1.0
+        self.rpm = [0.0] * 4
+        self.cmd = [0.0] * 4
+        self.efficiency = [1.0] * 4
+        self.thrust_n = [0.0] * 4
+        self.torque_nm = [0.0] * 4
+        self.current_a = 0.0
+        self.bad_commands = 0
+        self.time_us = 0
+        self.on_ground = True
+        self.crashed = False
+        self.crash_count = 0
+        self.touchdown_speed = 0.0
+        self.max_touchdown_speed = 0.0
+        self.accel_world = (0.0, 0.0, 0.0)
+        # sensors
+        self.noise = NoiseSource(np.random.default_rng(seed), noise)
+        self.bias = SensorBiases(af.sensors, self.noise)
+        self.faults = SensorFaults()
+        sp = af.sensors
+        self._baro_period_us = int(round(1e6 / sp.baro_rate_hz))
+        self._mag_period_us = int(round(1e6 / sp.mag_rate_hz))
+        self._gps_period_us = int(round(1e6 / sp.gps_rate_hz))
+        self._batt_period_us = int(round(1e6 / sp.battery_rate_hz))
+        self._next_baro = self._next_mag = self._next_gps = self._next_batt = 0
+        self.gyro = (0.0, 0.0, 0.0)
+        self.accel = (0.0, 0.0, -b.g_mps2)
+        self.mag = (0.0, 0.0, 0.0)
+        self.baro_hpa = 0.0
+        self.baro_temp_c = 15.0
+        self.baro_alt_m = 0.0
+        self.fields_updated = 0
+        self.gps_due = False
+        self.batt_due = False
+        self._sample_sensors(1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+    # ------------------------------------------------------------------ inputs
+    def set_commands(self, cmds) -> None:
+        """Set the four motor commands (0..1); NaN → 0 and out-of-range → clamped, counted."""
+        c = self.cmd
+        for i in range(4):
+            try:
+                u = float(cmds[i])
+            except (TypeError, ValueError, IndexError):
+                u = float("nan")
+            if not (0.0 <= u <= 1.0):
+                self.bad_commands += 1
+                u = 0.0 if not math.isfinite(u) or u < 0.0 else 1.0
+            c[i] = u
+
+    def place(self, z: float = 0.0, q=(1.0, 0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0),
+              w=(0.0, 0.0, 0.0), rpm: float | tuple = 0.0, x: float = 0.0, y: float = 0.0) -> None:
+        """Set the true state directly (tests, scenarios): position NED, attitude, velocity,
+        body rates and rotor speeds (RPM, one value or four)."""
+        s = self.state
+        s[0:3] = [x, y, z]
+        s[3:6] = list(v)
+        s[6:10] = list(q)
+        s[10:13] = list(w)
+        self.rpm[:] = list(rpm) if isinstance(rpm, (tuple, list)) else [float(rpm)] * 4
+        self.on_ground = z >= 0.0 and not any(v)
+        self._next_baro = self._next_mag = self.time_us
+        self._sample_sensors(self.physics_dt, (0.0, 0.0, 0.0), tuple(w))
+
+    # ------------------------------------------------------------------ stepping
+    def advance(self, dt: float) -> None:
+        """Integrate dt seconds (in substeps of at most physics_dt) with the commands held."""
+        n = max(1, int(round(dt / self.physics_dt)))
+        h = dt / n
+        s = self.state
+        v0 = (s[3], s[4], s[5])
+        gx = gy = gz = 0.0
+        for _ in range(n):
+            self._substep(h)
+            gx += s[10]
+            gy += s[11]
+            gz += s[12]
+        self.time_us += int(round(dt * 1e6))
+        # IMU: mean rate and delta-velocity over the frame, as a real IMU integrates them
+        g = self.af.body.g_mps2
+        aw = ((s[3] - v0[0]) / dt, (s[4] - v0[1]) / dt, (s[5] - v0[2]) / dt - g)
+        self.accel_world = (aw[0], aw[1], aw[2] + g)
+        self._sample_sensors(dt, aw, (gx / n, gy / n, gz / n))
+
+    def _substep(self, h: float) -> None:
+        mm = self.motor
+        bat = self.battery
+        k_up, k_down = mm.lag_coefficients(h)
+        vb = bat.voltage
+        s = self.state
+        if self.af.aero.isa_density and self._drag:
+            rho = isa_density(self.home[2] - s[2])
+            self.body.set_density(rho, self.af.aero.area_m2, self.af.aero.cd)
+        else:
+            rho = self.af.aero.rho
+        rpm, F, Q, eff, cmd = self.rpm, self.thrust_n, self.torque_nm, self.efficiency, self.cmd
+        current = 0.0
+        for i in range(4):
+            target = mm.rpm_ss(cmd[i] * vb)
+            w = rpm[i]
+            w += (target - w) * (k_up if target > w else k_down)
+            rpm[i] = w
+            e = eff[i]
+            F[i] = e * mm.thrust(w, rho)
+            q = mm.torque(w)
+            Q[i] = e * q
+            current += q / mm.kt
+        self.current_a = current
+        bat.step(current, h)
+        a = self.arm_a
+        thrust = F[0] + F[1] + F[2] + F[3]
+        mx = a * ((F[2] + F[3]) - (F[0] + F[1]))
+        my = a * ((F[1] + F[2]) - (F[0] + F[3]))
+        mz = Q[1] + Q[3] - Q[0] - Q[2]
+        if self.wind is not None:
+            t = self.time_us * 1e-6
+            wn, we, wd = self.wind.velocity(t, h)
+        else:
+            wn = we = wd = 0.0
+        self.body.rk4(s, h, thrust, mx, my, mz, wn, we, wd)
+        self._ground(h, thrust)
+
+    def _ground(self, h: float, thrust: float) -> None:
+        s = self.state
+        if s[2] < 0.0:
+            self.on_ground = False
+            return
+        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)  # cos(tilt)
+        if not self.on_ground:
+            self.touchdown_speed = s[5]
+            self.max_touchdown_speed = max(self.max_touchdown_speed, s[5])
+            gp = self.af.ground
+            if s[5] > gp.crash_speed_mps or r22 < math.cos(math.radians(gp.crash_tilt_deg)):
+                if not self.crashed:
+                    self.crash_count += 1
+                self.crashed = True
+        s[2] = 0.0
+        if s[5] > 0.0:
+            s[5] = 0.0
+        weight = self.af.body.mass_kg * self.af.body.g_mps2
+        if thrust * r22 < weight:
+            # resting: level on its legs, yaw kept, no motion
+            self.on_ground = True
+            yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            s[6], s[7], s[8], s[9] = math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)
+            k = max(0.0, 1.0 - self.af.ground.friction_per_s * h)
+            s[3] *= k
+            s[4] *= k
+            if abs(s[3]) < 1e-3 and abs(s[4]) < 1e-3:
+                s[3] = s[4] = 0.0
+            s[10] = s[11] = s[12] = 0.0
+
+    # ------------------------------------------------------------------ sensors
+    def _sample_sensors(self, dt: float, accel_world_minus_g, rates) -> None:
+        sp = self.af.sensors
+        nz = self.noise.normal
+        s = self.state
+        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+        f = self.faults
+        fb = rotate_world_to_body(qw, qx, qy, qz, *accel_world_minus_g)
+        ba, bg = self.bias.accel, self.bias.gyro
+        self.accel = (fb[0] + ba[0] + nz(sp.accel_noise), fb[1] + ba[1] + nz(sp.accel_noise),
+                      fb[2] + ba[2] + nz(sp.accel_noise))
+        if not f.gyro_stuck:
+            self.gyro = (rates[0] + bg[0] + nz(sp.gyro_noise), rates[1] + bg[1] + nz(sp.gyro_noise),
+                         rates[2] + bg[2] + nz(sp.gyro_noise))
+        upd = _F_IMU
+        t = self.time_us
+        if t >= self._next_mag:
+            self._next_mag = t + self._mag_period_us
+            m = rotate_world_to_body(qw, qx, qy, qz, *sp.mag_field_ned)
+            self.mag = (m[0] + nz(sp.mag_noise), m[1] + nz(sp.mag_noise), m[2] + nz(sp.mag_noise))
+            upd |= _F_MAG
+        if t >= self._next_baro:
+            self._next_baro = t + self._baro_period_us
+            if not f.baro_frozen:
+                alt = self.home[2] - s[2]
+                self.baro_hpa = isa_pressure_pa(alt) / 100.0 + self.bias.baro_hpa + nz(sp.baro_noise_hpa)
+                self.baro_temp_c = 15.0 - 0.0065 * alt + 10.0
+                self.baro_alt_m = 44330.0 * (1.0 - (self.baro_hpa / 1013.25) ** 0.190284)
+            upd |= _F_BARO
+        self.fields_updated = upd
+        self.gps_due = t >= self._next_gps and not f.gps_lost
+        if t >= self._next_gps:
+            self._next_gps = t + self._gps_period_us
+        self.batt_due = t >= self._next_batt
+        if self.batt_due:
+            self._next_batt = t + self._batt_period_us
+
+    # ------------------------------------------------------------------ messages
+    def hil_sensor(self) -> mavlink.MAVLink_hil_sensor_message:
+        a, g, m = self.accel, self.gyro, self.mag
+        return mavlink.MAVLink_hil_sensor_message(
+            self.time_us, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1], m[2],
+            self.baro_hpa, 0.0, self.baro_alt_m, self.baro_temp_c, self.fields_updated, 0)
+
+    def hil_gps(self) -> mavlink.MAVLink_hil_gps_message:
+        sp = self.af.sensors
+        nz = self.noise.normal
+        s = self.state
+        lat0, lon0, alt0 = self.home
+        x = s[0] + nz(sp.gps_pos_noise_m)
+        y = s[1] + nz(sp.gps_pos_noise_m)
+        lat = lat0 + math.degrees(x / EARTH_RADIUS_M)
+        lon = lon0 + math.degrees(y / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        alt = alt0 - s[2] + nz(1.5 * sp.gps_pos_noise_m)
+        vn = s[3] + nz(sp.gps_vel_noise_mps)
+        ve = s[4] + nz(sp.gps_vel_noise_mps)
+        vd = s[5] + nz(sp.gps_vel_noise_mps)
+        vel = math.hypot(vn, ve)
+        cog = (math.degrees(math.atan2(ve, vn)) % 360.0) if vel > 0.2 else 0.0
+        return mavlink.MAVLink_hil_gps_message(
+            self.time_us, 3, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+            80, 120, int(round(vel * 100)), int(round(vn * 100)), int(round(ve * 100)),
+            int(round(vd * 100)), int(round(cog * 100)) % 36000, 12, 0, 0)
+
+    def battery_status(self) -> mavlink.MAVLink_battery_status_message:
+        """The battery's voltage and current sensor (the FC estimates the charge itself)."""
+        sp = self.af.sensors
+        nz = self.noise.normal
+        b = self.battery
+        v = max(0.0, b.voltage + nz(sp.volt_noise_v))
+        i = max(0.0, b.current + nz(sp.curr_noise_a))
+        n = self.af.battery.n_cells
+        cell_mv = min(65534, int(round(v * 1000.0 / n)))
+        volts = [cell_mv] * n + [65535] * (10 - n)
+        return mavlink.MAVLink_battery_status_message(
+            0, 1, 3, 32767, volts, min(32767, int(round(i * 100))), -1, -1, -1, 0,
+            0, [0, 0, 0, 0], 0, 1 if b.overcurrent else 0)
+
+    def hil_state_quaternion(self) -> mavlink.MAVLink_hil_state_quaternion_message:
+        """Ground truth: attitude, body rates, position (as lat/lon/alt), velocity, acceleration."""
+        s = self.state
+        lat0, lon0, alt0 = self.home
+        lat = lat0 + math.degrees(s[0] / EARTH_RADIUS_M)
+        lon = lon0 + math.degrees(s[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        g = self.af.body.g_mps2
+        fb = rotate_world_to_body(s[6], s[7], s[8], s[9], self.accel_world[0], self.accel_world[1],
+                                  self.accel_world[2] - g)
+
+        def i16(v: float) -> int:
+            return max(-32767, min(32767, int(round(v))))
+
+        return mavlink.MAVLink_hil_state_quaternion_message(
+            self.time_us, [s[6], s[7], s[8], s[9]], s[10], s[11], s[12],
+            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 - s[2]) * 1000)),
+            i16(s[3] * 100), i16(s[4] * 100), i16(s[5] * 100), 0, 0,
+            i16(fb[0] / g * 1000), i16(fb[1] / g * 1000), i16(fb[2] / g * 1000))
+
+    def sensor_messages(self) -> list:
+        """The messages of one frame: HIL_SENSOR always, HIL_GPS and BATTERY_STATUS when due."""
+        out = [self.hil_sensor()]
+        if self.gps_due:
+            out.append(self.hil_gps())
+        if self.batt_due:
+            out.append(self.battery_status())
+        return out
+
+    # ------------------------------------------------------------------ views
+    @property
+    def euler(self) -> tuple[float, float, float]:
+        s = self.state
+        return quat_to_euler(s[6], s[7], s[8], s[9])
+
+    @property
+    def altitude_m(self) -> float:
+        """Height above the ground (m, up positive)."""
+        return -self.state[2]
+
+
+class SensorFaults:
+    """Injected sensor failures: gyro stuck at its last value, baro frozen, GPS lost."""
+
+    __slots__ = ("gyro_stuck", "baro_frozen", "gps_lost")
+
+    def __init__(self) -> None:
+        self.gyro_stuck = False
+        self.baro_frozen = False
+        self.gps_lost = False
