@@ -1,0 +1,240 @@
+"""Altitude controller: altitude / climb-rate setpoints → normalised collective thrust.
+
+Frames and signs.  Inputs are NED, down positive: ``z`` (m), ``vz`` (m/s), ``z_sp`` (m), ``vz_sp``
+(m/s).  Inside, everything is up positive: altitude h = −z, climb rate = −vz.  The output is the
+collective thrust T in the mixer's thrust space (fraction of full thrust per motor, 0..1, linear
+in force; full collective = 4 × 8.53 N = 34.1 N, i.e. 45.9 m/s² on 0.743 kg).
+
+ALT_MODE = 0, cascade (default):
+    climb_sp = clamp(ALT_P·(h_sp − h) + climb_ff, −ALT_VEL_DN, +ALT_VEL_UP)
+    T = clamp((ALT_THR_HOVER + PID_vz(climb_sp − climb)) · k_tilt, ALT_THR_MIN, ALT_THR_MAX)
+ALT_MODE = 1, the reference report's single PID (altitude error → thrust in newtons, total):
+    T = clamp((ALT_THR_HOVER + PID_1(h_sp − h) / ALT1_FULL_N) · k_tilt, ALT_THR_MIN, ALT_THR_MAX)
+    with the report's gains ALT1_P/I/D/N = 3 N/m, 1 N/(m·s), 0.001 N·s/m, 100 rad/s (derivative
+    on error, as Simulink's PID block) and ALT1_FULL_N = 34.12 N (the total thrust of T = 1).
+    The report's PID had no hover feed-forward; here it has, so its integral does not have to
+    build up the weight.
+``update_vz`` takes a climb-rate (NED vz) setpoint directly (SET_POSITION_TARGET vz, take-off and
+landing descents), bypassing the altitude P; it always uses the climb-rate PID (also in
+ALT_MODE = 1), limited by the same speed limits.
+
+Tilt compensation: k_tilt = 1 / max(cos(tilt), cos(ALT_TILT_MAX)), with cos(tilt) = R33 of the
+attitude (``quat.tilt_cos(q)``), so the vertical thrust component is kept up to ALT_TILT_MAX
+(default 60° → at most ×2).  Anti-windup: the vertical PID's output limits are set each tick so
+that the limited output stays inside [ALT_THR_MIN, ALT_THR_MAX] after feed-forward and tilt
+scaling (conditional integration), and the mixer's ``thrust_pos`` / ``thrust_neg`` flags from the
+last tick block integration upwards / downwards.
+
+Non-finite z/vz/dt (or dt <= 0): the last thrust is held (hover thrust before the first good
+tick), nothing in the state changes, counted in ``status.nonfinite``.  A non-finite altitude or
+climb setpoint keeps the last valid one (or the current altitude / zero climb), also counted.
+
+Default gains.  Vertical plant: climb/T = 45.9/(s·(τs + 1)), τ ≈ 0.035 s.  ALT_VZ_P = 0.15
+(= 6.9 m/s² per m/s) puts the climb-rate loop crossover at ≈ 6.9 rad/s (≈ 60° phase margin at
+50 Hz with the motor lag); ALT_VZ_I = 0.03 (zero at 0.2 rad/s) removes a hover-thrust error
+without much overshoot of the climb-rate limits (a larger I overshoots a limited climb-rate step,
+e.g. 8 % at I = 0.05); ALT_P = 1.2 /s then gives an overdamped altitude loop (ζ ≈ 1.2 on the
+simplified model; a 1 m step reaches 90 % in ≈ 1.6 s without overshoot, 10 m climbs at the
+ALT_VEL_UP limit with < 3 % excess).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from fc_firmware.control.mixer import MixerStatus
+from fc_firmware.control.pid import Pid, PidParams, PidStatus, pid_param_defs
+from fc_firmware.params import ParamDef, ParamRegistry
+
+PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("ALT_MODE", 0, 0, 1, "", "Altitude structure: 0 cascade, 1 report's single PID", kind="int"),
+    ParamDef("ALT_P", 1.2, 0.0, 10.0, "1/s", "Altitude error to climb-rate setpoint gain"),
+    ParamDef("ALT_VEL_UP", 3.0, 0.1, 20.0, "m/s", "Max climb rate (NED vz >= -ALT_VEL_UP)"),
+    ParamDef("ALT_VEL_DN", 1.5, 0.1, 20.0, "m/s", "Max descent rate (NED vz <= ALT_VEL_DN)"),
+    *pid_param_defs("ALT_VZ", "Climb rate", "m/s", "norm", p=0.15, i=0.03, d=0.0, n=20.0, i_max=0.2,
+                    p_max=2.0, i_gain_max=2.0, d_max=1.0),
+    ParamDef("ALT_THR_HOVER", 0.214, 0.05, 0.9, "norm", "Hover collective (thrust space, 1.822/8.53)"),
+    ParamDef("ALT_THR_MIN", 0.05, 0.0, 0.5, "norm", "Minimum collective in altitude control"),
+    ParamDef("ALT_THR_MAX", 0.9, 0.3, 1.0, "norm", "Maximum collective in altitude control"),
+    ParamDef("ALT_TILT_MAX", 60.0, 0.0, 80.0, "deg", "Tilt beyond which tilt compensation stops growing"),
+    *pid_param_defs("ALT1", "Single altitude PID", "m", "N", p=3.0, i=1.0, d=0.001, n=100.0, i_max=20.0,
+                    p_max=100.0, i_gain_max=100.0, d_max=100.0),
+    ParamDef("ALT1_FULL_N", 34.12, 1.0, 200.0, "N", "Total thrust at collective 1 (ALT1 output scale)"),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class AltitudeParams:
+    """See module docstring; speeds m/s, thrusts normalised, tilt_max in rad."""
+
+    mode: int = 0
+    alt_p: float = 1.2
+    vel_up: float = 3.0
+    vel_dn: float = 1.5
+    vz: PidParams = PidParams(p=0.15, i=0.03, d=0.0, n=20.0, i_max=0.2)
+    thr_hover: float = 0.214
+    thr_min: float = 0.05
+    thr_max: float = 0.9
+    tilt_max: float = math.radians(60.0)
+    single: PidParams = PidParams(p=3.0, i=1.0, d=0.001, n=100.0, i_max=20.0, out_min=-1e6, out_max=1e6,
+                                  d_on_meas=False)
+    single_full_n: float = 34.12
+
+    @classmethod
+    def from_registry(cls, reg: ParamRegistry) -> "AltitudeParams":
+        return cls(
+            mode=int(reg["ALT_MODE"]), alt_p=reg["ALT_P"], vel_up=reg["ALT_VEL_UP"], vel_dn=reg["ALT_VEL_DN"],
+            vz=PidParams.from_registry(reg, "ALT_VZ", out_min=-1.0, out_max=1.0),
+            thr_hover=reg["ALT_THR_HOVER"], thr_min=reg["ALT_THR_MIN"], thr_max=reg["ALT_THR_MAX"],
+            tilt_max=math.radians(reg["ALT_TILT_MAX"]),
+            single=PidParams.from_registry(reg, "ALT1", out_min=-1e6, out_max=1e6, d_on_meas=False),
+            single_full_n=reg["ALT1_FULL_N"],
+        )
+
+
+@dataclass(slots=True)
+class AltitudeStatus:
+    """Last tick, up-positive: alt (m), climb (m/s), setpoints, feed-forward, tilt factor, thrust."""
+
+    vz_pid: PidStatus = field(default_factory=PidStatus)
+    single_pid: PidStatus = field(default_factory=PidStatus)
+    mode: int = 0  # structure used this tick: 0 cascade, 1 single PID, 2 direct climb rate
+    alt_sp: float = 0.0
+    alt: float = 0.0
+    climb_sp: float = 0.0
+    climb: float = 0.0
+    climb_limited: bool = False
+    hover_ff: float = 0.214
+    tilt_factor: float = 1.0
+    tilt_clamped: bool = False
+    thrust: float = 0.214
+    sat_pos: bool = False  # thrust at ALT_THR_MAX
+    sat_neg: bool = False  # thrust at ALT_THR_MIN
+    have_sp: bool = False
+    nonfinite: int = 0
+
+
+class AltitudeController:
+    """``update(z_sp, z, vz, dt, tilt_cos=1.0, sat=None, vz_ff=0.0) -> T`` and
+    ``update_vz(vz_sp, vz, dt, tilt_cos=1.0, sat=None) -> T`` (NED inputs, T normalised 0..1)."""
+
+    __slots__ = ("params", "pid_vz", "pid_single", "status", "_cos_min")
+
+    def __init__(self, params: AltitudeParams | None = None) -> None:
+        params = params if params is not None else AltitudeParams()
+        self.pid_vz = Pid(params.vz)
+        self.pid_single = Pid(params.single)
+        self.status = AltitudeStatus(vz_pid=self.pid_vz.status, single_pid=self.pid_single.status)
+        self.set_params(params)
+        self.status.thrust = params.thr_hover
+
+    def set_params(self, params: AltitudeParams) -> None:
+        self.params = params
+        self.pid_vz.set_params(params.vz)
+        self.pid_single.set_params(params.single)
+        self._cos_min = max(math.cos(params.tilt_max), 1e-3)
+        self.status.hover_ff = params.thr_hover
+
+    def reset(self, thrust: float | None = None) -> None:
+        """Zero both PIDs and forget the setpoint; the held thrust becomes ``thrust`` (default hover)."""
+        self.pid_vz.reset()
+        self.pid_single.reset()
+        st = self.status
+        st.have_sp = False
+        st.thrust = self.params.thr_hover if thrust is None or not math.isfinite(thrust) else thrust
+
+    def _tilt(self, tilt_cos: float) -> float:
+        st = self.status
+        if not math.isfinite(tilt_cos):
+            st.nonfinite += 1
+            tilt_cos = 1.0
+        c = tilt_cos if tilt_cos < 1.0 else 1.0
+        st.tilt_clamped = c < self._cos_min
+        if st.tilt_clamped:
+            c = self._cos_min
+        k = 1.0 / c
+        st.tilt_factor = k
+        return k
+
+    def _finish(self, u: float, k: float, pid: Pid) -> float:
+        pr = self.params
+        st = self.status
+        t = (pr.thr_hover + u) * k
+        # at the limit: the PID was limited there (its flags), or rounding put t just beyond
+        st.sat_pos = pid.status.sat_pos or t >= pr.thr_max
+        st.sat_neg = pid.status.sat_neg or t <= pr.thr_min
+        if t > pr.thr_max:
+            t = pr.thr_max
+        elif t < pr.thr_min:
+            t = pr.thr_min
+        st.thrust = t
+        return t
+
+    def _vz_loop(self, climb_sp: float, climb: float, dt: float, k: float, sat: MixerStatus | None) -> float:
+        pr = self.params
+        st = self.status
+        lim = climb_sp
+        if lim > pr.vel_up:
+            lim = pr.vel_up
+        elif lim < -pr.vel_dn:
+            lim = -pr.vel_dn
+        st.climb_limited = lim != climb_sp
+        st.climb_sp = lim
+        st.climb = climb
+        # PID output range such that (hover + u)·k stays inside [thr_min, thr_max]
+        self.pid_vz.set_output_limits(pr.thr_min / k - pr.thr_hover, pr.thr_max / k - pr.thr_hover)
+        if sat is not None:
+            u = self.pid_vz.update(lim, climb, dt, sat.thrust_pos, sat.thrust_neg)
+        else:
+            u = self.pid_vz.update(lim, climb, dt)
+        return self._finish(u, k, self.pid_vz)
+
+    def update(self, z_sp: float, z: float, vz: float, dt: float, tilt_cos: float = 1.0,
+               sat: MixerStatus | None = None, vz_ff: float = 0.0) -> float:
+        """Hold altitude: NED z_sp, z (m), vz (m/s); ``vz_ff`` an NED climb-rate feed-forward (cascade)."""
+        st = self.status
+        if not (math.isfinite(z) and math.isfinite(vz) and math.isfinite(dt) and dt > 0.0):
+            st.nonfinite += 1
+            return st.thrust
+        pr = self.params
+        h = -z
+        if math.isfinite(z_sp):
+            st.alt_sp = -z_sp
+            st.have_sp = True
+        else:
+            st.nonfinite += 1
+            if not st.have_sp:
+                st.alt_sp = h
+                st.have_sp = True
+        if not math.isfinite(vz_ff):
+            st.nonfinite += 1
+            vz_ff = 0.0
+        st.alt = h
+        k = self._tilt(tilt_cos)
+        if pr.mode == 1:
+            st.mode = 1
+            st.climb = -vz
+            st.climb_sp = 0.0
+            st.climb_limited = False
+            fn = pr.single_full_n
+            self.pid_single.set_output_limits((pr.thr_min / k - pr.thr_hover) * fn, (pr.thr_max / k - pr.thr_hover) * fn)
+            u_n = self.pid_single.update(st.alt_sp, h, dt,
+                                         sat.thrust_pos if sat is not None else False,
+                                         sat.thrust_neg if sat is not None else False)
+            return self._finish(u_n / pr.single_full_n, k, self.pid_single)
+        st.mode = 0
+        return self._vz_loop(pr.alt_p * (st.alt_sp - h) - vz_ff, -vz, dt, k, sat)
+
+    def update_vz(self, vz_sp: float, vz: float, dt: float, tilt_cos: float = 1.0,
+                  sat: MixerStatus | None = None) -> float:
+        """Follow an NED climb-rate setpoint vz_sp (m/s, down positive) directly."""
+        st = self.status
+        if not (math.isfinite(vz) and math.isfinite(dt) and dt > 0.0):
+            st.nonfinite += 1
+            return st.thrust
+        if not math.isfinite(vz_sp):
+            st.nonfinite += 1
+            vz_sp = 0.0
+        st.mode = 2
+        k = self._tilt(tilt_cos)
+        return self._vz_loop(-vz_sp, -vz, dt, k, sat)

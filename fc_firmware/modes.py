@@ -1,0 +1,75 @@
+"""Flight modes and their PX4 custom_mode encoding.
+
+custom_mode = main_mode << 16 | sub_mode << 24 (PX4's px4_custom_mode union), so QGroundControl
+and MAVSDK decode the heartbeat as they do for PX4.
+
+| mode         | sticks / setpoint source                       | thrust                   |
+|--------------|-------------------------------------------------|--------------------------|
+| MANUAL, ACRO | MANUAL_CONTROL x/y/r → body rates               | MANUAL_CONTROL z direct  |
+| STABILIZED   | MANUAL_CONTROL x/y → roll/pitch angles, r → yaw rate | z direct            |
+| ALTCTL       | as STABILIZED; z stick → climb rate, centred holds altitude | altitude controller |
+| OFFBOARD     | SET_ATTITUDE_TARGET (rates and/or attitude) or SET_POSITION_TARGET_LOCAL_NED | from the message, or the altitude controller when the thrust field is ignored |
+| AUTO_TAKEOFF | climb to the takeoff altitude, level, then AUTO_LOITER | altitude controller |
+| AUTO_LOITER  | hold altitude and position                      | altitude controller      |
+| AUTO_LAND    | descend at LND_SPEED, level, disarm when landed | altitude controller      |
+"""
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class Mode(IntEnum):
+    MANUAL = 0
+    ACRO = 1
+    STABILIZED = 2
+    ALTCTL = 3
+    OFFBOARD = 4
+    AUTO_TAKEOFF = 5
+    AUTO_LOITER = 6
+    AUTO_LAND = 7
+
+
+# PX4 main modes / AUTO sub modes
+PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
+PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
+
+_ENCODE = {
+    Mode.MANUAL: (1, 0), Mode.ALTCTL: (2, 0), Mode.ACRO: (5, 0), Mode.OFFBOARD: (6, 0),
+    Mode.STABILIZED: (7, 0), Mode.AUTO_TAKEOFF: (4, 2), Mode.AUTO_LOITER: (4, 3), Mode.AUTO_LAND: (4, 6),
+}
+_DECODE = {v: k for k, v in _ENCODE.items()}
+
+# display names as PX4 / QGC show them
+MODE_NAMES = {
+    Mode.MANUAL: "MANUAL", Mode.ACRO: "ACRO", Mode.STABILIZED: "STABILIZED", Mode.ALTCTL: "ALTCTL",
+    Mode.OFFBOARD: "OFFBOARD", Mode.AUTO_TAKEOFF: "AUTO.TAKEOFF", Mode.AUTO_LOITER: "AUTO.LOITER",
+    Mode.AUTO_LAND: "AUTO.LAND",
+}
+
+
+def px4_custom_mode(mode: Mode) -> int:
+    main, sub = _ENCODE[mode]
+    return (main << 16) | (sub << 24)
+
+
+def mode_from_px4(custom_mode: int) -> Mode | None:
+    """Decode a PX4 custom_mode; None if this firmware does not provide that mode."""
+    main = (int(custom_mode) >> 16) & 0xFF
+    sub = (int(custom_mode) >> 24) & 0xFF
+    if main != 4:
+        sub = 0
+    return _DECODE.get((main, sub))
+
+
+def mode_from_name(name: str) -> Mode | None:
+    """'ALTCTL', 'auto.land', 'AUTO_LAND', 'land', 'hold', 'takeoff', ... → Mode (None if unknown)."""
+    n = name.strip().upper().replace(".", "_").replace("-", "_")
+    aliases = {"LAND": Mode.AUTO_LAND, "TAKEOFF": Mode.AUTO_TAKEOFF, "LOITER": Mode.AUTO_LOITER,
+               "HOLD": Mode.AUTO_LOITER, "AUTO_HOLD": Mode.AUTO_LOITER, "STAB": Mode.STABILIZED,
+               "ALTITUDE": Mode.ALTCTL, "ALT_HOLD": Mode.ALTCTL}
+    if n in aliases:
+        return aliases[n]
+    try:
+        return Mode[n]
+    except KeyError:
+        return None

@@ -1,0 +1,21 @@
+"""PX4 custom_mode encoding round trip and name lookup."""
+import pytest
+
+from fc_firmware.modes import Mode, mode_from_name, mode_from_px4, px4_custom_mode
+
+
+@pytest.mark.parametrize("mode", list(Mode))
+def test_custom_mode_round_trip(mode):
+    assert mode_from_px4(px4_custom_mode(mode)) == mode
+
+
+def test_px4_values():
+    assert px4_custom_mode(Mode.OFFBOARD) == 6 << 16
+    assert px4_custom_mode(Mode.AUTO_LAND) == (4 << 16) | (6 << 24)
+    assert mode_from_px4(3 << 16) is None  # POSCTL is not provided
+
+
+def test_names():
+    assert mode_from_name("auto.land") == Mode.AUTO_LAND
+    assert mode_from_name("hold") == Mode.AUTO_LOITER
+    assert mode_from_name("nonsense") is None
