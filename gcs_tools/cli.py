@@ -60,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--voltage", type=float, default=11.4, help="battery terminal voltage (V), default 11.4")
     t.add_argument("--airframe", help="airframe TOML file")
     t.set_defaults(func=_cmd_trim)
+    from gcs_tools import bench
+    bench.add_subcommand(sub)
     return p
 
 

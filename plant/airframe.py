@@ -146,7 +146,9 @@ class SensorParams:
     baro_rate_hz: float = 50.0
     mag_rate_hz: float = 100.0
     gps_rate_hz: float = 10.0
-    gps_pos_noise_m: float = 0.3
+    gps_pos_noise_m: float = 0.3       # m, 1σ of the slowly wandering error
+    gps_noise_tau_s: float = 5.0       # s, its correlation time
+    gps_pos_white_m: float = 0.05      # m, white part
     gps_vel_noise_mps: float = 0.05
     battery_rate_hz: float = 10.0
     volt_noise_v: float = 0.01

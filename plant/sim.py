@@ -80,6 +80,8 @@ class Plant:
         self._gps_period_us = int(round(1e6 / sp.gps_rate_hz))
         self._batt_period_us = int(round(1e6 / sp.battery_rate_hz))
         self._next_baro = self._next_mag = self._next_gps = self._next_batt = 0
+        self._gps_a = math.exp(-1.0 / (sp.gps_rate_hz * sp.gps_noise_tau_s))
+        self._gps_err = [0.0, 0.0, 0.0]
         self.gyro = (0.0, 0.0, 0.0)
         self.accel = (0.0, 0.0, -b.g_mps2)
         self.mag = (0.0, 0.0, 0.0)
@@ -257,11 +259,18 @@ class Plant:
         nz = self.noise.normal
         s = self.state
         lat0, lon0, alt0 = self.home
-        x = s[0] + nz(sp.gps_pos_noise_m)
-        y = s[1] + nz(sp.gps_pos_noise_m)
+        # position error: slowly wandering (first-order Gauss–Markov, as GPS errors are) + white
+        a = self._gps_a
+        b = math.sqrt(1.0 - a * a)
+        e = self._gps_err
+        e[0] = a * e[0] + b * nz(sp.gps_pos_noise_m)
+        e[1] = a * e[1] + b * nz(sp.gps_pos_noise_m)
+        e[2] = a * e[2] + b * nz(1.5 * sp.gps_pos_noise_m)
+        x = s[0] + e[0] + nz(sp.gps_pos_white_m)
+        y = s[1] + e[1] + nz(sp.gps_pos_white_m)
         lat = lat0 + math.degrees(x / EARTH_RADIUS_M)
         lon = lon0 + math.degrees(y / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-        alt = alt0 - s[2] + nz(1.5 * sp.gps_pos_noise_m)
+        alt = alt0 - s[2] + e[2] + nz(1.5 * sp.gps_pos_white_m)
         vn = s[3] + nz(sp.gps_vel_noise_mps)
         ve = s[4] + nz(sp.gps_vel_noise_mps)
         vd = s[5] + nz(sp.gps_vel_noise_mps)

@@ -48,7 +48,10 @@ def test_tilt_compensation_and_its_clamp():
     assert not ac.status.tilt_clamped
     assert ac.update(-1.0, -1.0, 0.0, DT, tilt_cos=math.cos(math.radians(80))) == pytest.approx(0.214 * 2.0)
     assert ac.status.tilt_clamped and ac.status.tilt_factor == pytest.approx(2.0)
-    assert ac.update(-1.0, -1.0, 0.0, DT, tilt_cos=-1.0) == pytest.approx(0.428)  # inverted: still clamped
+    # inverted: thrust only pushes down, so minimum collective and the integral held
+    i_before = ac.pid_vz.state.integral
+    assert ac.update(-5.0, -1.0, 0.0, DT, tilt_cos=-1.0) == pytest.approx(0.05)
+    assert ac.status.inverted and ac.pid_vz.state.integral == i_before
 
 
 def test_output_limits_and_integrator_does_not_wind_up_at_the_limit():

@@ -107,6 +107,7 @@ class AltitudeStatus:
     hover_ff: float = 0.214
     tilt_factor: float = 1.0
     tilt_clamped: bool = False
+    inverted: bool = False  # tilt >= 90°: minimum collective, integrators held
     thrust: float = 0.214
     sat_pos: bool = False  # thrust at ALT_THR_MAX
     sat_neg: bool = False  # thrust at ALT_THR_MIN
@@ -149,6 +150,7 @@ class AltitudeController:
             st.nonfinite += 1
             tilt_cos = 1.0
         c = tilt_cos if tilt_cos < 1.0 else 1.0
+        st.inverted = c <= 0.0
         st.tilt_clamped = c < self._cos_min
         if st.tilt_clamped:
             c = self._cos_min
@@ -181,13 +183,26 @@ class AltitudeController:
         st.climb_limited = lim != climb_sp
         st.climb_sp = lim
         st.climb = climb
+        if st.inverted:
+            return self._inverted()
         # PID output range such that (hover + u)·k stays inside [thr_min, thr_max]
         self.pid_vz.set_output_limits(pr.thr_min / k - pr.thr_hover, pr.thr_max / k - pr.thr_hover)
+        # beyond the tilt limit the collective has too little vertical authority: hold the integral
+        hold = st.tilt_clamped
         if sat is not None:
-            u = self.pid_vz.update(lim, climb, dt, sat.thrust_pos, sat.thrust_neg)
+            u = self.pid_vz.update(lim, climb, dt, sat.thrust_pos or hold, sat.thrust_neg or hold)
         else:
-            u = self.pid_vz.update(lim, climb, dt)
+            u = self.pid_vz.update(lim, climb, dt, hold, hold)
         return self._finish(u, k, self.pid_vz)
+
+    def _inverted(self) -> float:
+        """Upside down (tilt ≥ 90°) thrust only pushes towards the ground: minimum collective,
+        integrators held, until the vehicle is upright again."""
+        st = self.status
+        st.thrust = self.params.thr_min
+        st.sat_pos = False
+        st.sat_neg = True
+        return st.thrust
 
     def update(self, z_sp: float, z: float, vz: float, dt: float, tilt_cos: float = 1.0,
                sat: MixerStatus | None = None, vz_ff: float = 0.0) -> float:
@@ -216,6 +231,8 @@ class AltitudeController:
             st.climb = -vz
             st.climb_sp = 0.0
             st.climb_limited = False
+            if st.inverted:
+                return self._inverted()
             fn = pr.single_full_n
             self.pid_single.set_output_limits((pr.thr_min / k - pr.thr_hover) * fn, (pr.thr_max / k - pr.thr_hover) * fn)
             u_n = self.pid_single.update(st.alt_sp, h, dt,

@@ -1,0 +1,226 @@
+"""Closed loop: plant core + firmware core in one process, sensor noise on (issue 3 list)."""
+import math
+
+import pytest
+
+from fc_firmware.battery_monitor import BatteryLevel
+from fc_firmware.modes import Mode
+from gcs_tools.inproc import InProcessSim
+from plant.airframe import Airframe, BatteryParams
+
+RATE_IGNORE_ATT_THRUST = 128 | 64
+
+
+def hover_at(alt, loop_hz=500, seed=1, **kw):
+    s = InProcessSim(seed=seed, loop_hz=loop_hz, **kw)
+    s.takeoff(alt)
+    assert s.run_until(lambda s: s.fw.mode == Mode.AUTO_LOITER, 30.0)
+    return s
+
+
+def offboard_rates(s, roll_dps, pitch_dps, yaw_dps):
+    ok = s.fw.set_attitude_target(RATE_IGNORE_ATT_THRUST, (1, 0, 0, 0),
+                                  tuple(math.radians(v) for v in (roll_dps, pitch_dps, yaw_dps)), 0.0)
+    assert ok
+    assert s.fw.set_mode(Mode.OFFBOARD)[0]
+
+
+@pytest.mark.parametrize("loop_hz", [250, 500, 1000])
+def test_takeoff_to_20m_and_hold(loop_hz):
+    s = InProcessSim(seed=2, loop_hz=loop_hz)
+    assert s.wait_ready(10.0)
+    s.takeoff(20.0)
+    rec = []
+    s.run_for(40.0, lambda s: rec.append((s.t, s.altitude_m)))
+    t_climb = next(t for t, a in rec if a > 0.05)
+    peak = max(a for _, a in rec)
+    assert peak <= 20.0 * 1.05, f"overshoot {peak:.2f} m"
+    after = [a for t, a in rec if t >= t_climb + 10.0]
+    assert all(abs(a - 20.0) <= 0.4 for a in after), f"not within ±2 % 10 s after climb start: {min(after):.2f}..{max(after):.2f}"
+    last = [a for t, a in rec if t >= rec[-1][0] - 10.0]
+    assert sum(abs(a - 20.0) for a in last) / len(last) <= 0.1
+
+
+@pytest.mark.parametrize("loop_hz", [250, 500, 1000])
+def test_zero_rate_hold_at_20m(loop_hz):
+    """The report's 6.1: zero body-rate commands and an altitude input of 20 m, from the ground."""
+    s = InProcessSim(seed=1, loop_hz=loop_hz)
+    assert s.wait_ready(10.0)
+    # rate mode has no attitude reference: what it holds is set by the gyro-bias estimate, so
+    # the vehicle sits on the ground 10 s after power-on (as a real one does) before arming
+    s.run_for(10.0 - s.t)
+    assert s.fw.arm()[0]
+    assert s.fw.set_position_target(0b111111111011, 0, 0, -20.0, 0, 0, 0)
+    offboard_rates(s, 0, 0, 0)
+    assert s.run_until(lambda s: abs(s.altitude_m - 20.0) < 0.2, 30.0)
+    s.run_for(5.0)
+    rates, angles = [], []
+    s.run_for(30.0, lambda s: (rates.append(s.plant.state[10:13]), angles.append(s.plant.euler)))
+    for k in range(3):
+        rms = math.degrees(math.sqrt(sum(r[k] ** 2 for r in rates) / len(rates)))
+        assert rms <= 2.0, f"axis {k}: {rms:.2f} deg/s RMS"
+    assert max(abs(a[0]) for a in angles) <= math.radians(1.0)
+    assert max(abs(a[1]) for a in angles) <= math.radians(1.0)
+    assert abs(s.altitude_m - 20.0) < 0.3
+
+
+@pytest.mark.parametrize("loop_hz", [250, 500, 1000])
+def test_acro_roll_rate_step_90dps(loop_hz):
+    s = hover_at(20.0, loop_hz)
+    fw = s.fw
+    assert fw.manual_control(0, 0, 500, 0)
+    assert fw.set_mode(Mode.ACRO)[0]
+    s.run_for(0.5)
+    target = 90.0
+    fw.manual_control(0, target / fw.params["MAN_RATE_MAX"] * 1000.0, 500, 0)
+    t0 = s.t
+    rec = []
+    s.run_for(0.6, lambda s: rec.append((s.t - t0, *(math.degrees(v) for v in s.plant.state[10:13]))))
+    t10 = next(t for t, p, q, r in rec if p >= 0.1 * target)
+    t90 = next(t for t, p, q, r in rec if p >= 0.9 * target)
+    assert t90 - t10 <= 0.1
+    assert max(p for _, p, _, _ in rec) <= target * 1.15
+    assert max(max(abs(q), abs(r)) for _, _, q, r in rec) <= 10.0
+
+
+@pytest.mark.parametrize("case", [
+    ("6.2 case 1", (10, 10, 0), 20.0),
+    ("6.2 case 2 (the Simulink crash)", (2, 10, 0), 20.0),
+    ("6.3", (70, 30, 0), 10.0),
+])
+def test_report_rate_cases(case):
+    """OFFBOARD body rates with altitude hold, 20 s.  A vehicle rolling continuously spends part
+    of each turn inverted, where thrust only pushes it down (the altitude controller then gives
+    minimum collective), so it loses its altitude and hits the ground: the test asserts the
+    physics — finite state, commands in 0..1, tracking while airborne, honest saturation flags."""
+    _, rates, alt = case
+    s = hover_at(alt)
+    s.run_for(2.0)
+    offboard_rates(s, *rates)
+    fw = s.fw
+    t0 = s.t
+    err, n_air = [], 0
+    spin = fw.mixer.params.spin_min
+
+    def rec(s):
+        nonlocal n_air
+        assert all(0.0 <= u <= 1.0 for u in fw.motor)
+        assert s.finite()
+        at_limit = any(u >= 1.0 - 1e-9 for u in fw.motor) or any(u <= spin + 1e-9 for u in fw.motor) and fw.collective > fw.mixer.t_idle + 0.05
+        ms = fw.mixer.status
+        if s.plant.on_ground or s.plant.crashed:
+            return
+        n_air += 1
+        if at_limit and fw.collective < 0.9:
+            assert ms.saturated, "motor at its limit without a saturation flag"
+        if not ms.saturated and s.t - t0 > 0.5:
+            err.append([math.degrees(s.plant.state[10 + k]) - rates[k] for k in range(3)])
+
+    s.run_for(20.0, rec)
+    assert n_air > 500 and len(err) > 500
+    for k in range(3):
+        rms = math.sqrt(sum(e[k] ** 2 for e in err) / len(err))
+        assert rms <= 5.0, f"axis {k}: {rms:.2f} deg/s RMS"
+    assert all(math.isfinite(v) for v in (fw.est.status.qw, fw.collective, *fw.torque))
+
+
+def test_saturation_flag_raised_when_demand_exceeds_range():
+    s = hover_at(20.0)
+    fw = s.fw
+    fw.params.update({"RATE_MAX_RP": 1500.0})
+    offboard_rates(s, 700, -700, 0)
+    flagged = 0
+    for _ in range(200):
+        s.step()
+        ms = fw.mixer.status
+        flagged += ms.saturated
+        unalloc = max(abs(ms.unalloc_roll), abs(ms.unalloc_pitch), abs(ms.unalloc_yaw))
+        assert ms.saturated == (unalloc > 1e-9 or ms.thrust_pos or ms.thrust_neg)
+        assert all(0.0 <= u <= 1.0 for u in fw.motor) and s.finite()
+    assert flagged >= 20
+
+
+def test_roll_flip_in_acro_then_stabilized_returns_level():
+    s = hover_at(30.0, params={"MAN_RATE_MAX": 360.0, "RATE_MAX_RP": 400.0})
+    fw = s.fw
+    fw.manual_control(0, 0, 500, 0)
+    assert fw.set_mode(Mode.ACRO)[0]
+    s.run_for(0.3)
+    fw.manual_control(0, 1000, 500, 0)
+    inverted = []
+    s.run_for(0.9, lambda s: inverted.append(abs(s.plant.euler[0]) > math.radians(150)))
+    assert any(inverted), "never passed inverted"
+    fw.manual_control(0, 0, 500, 0)
+    assert fw.set_mode(Mode.STABILIZED)[0]
+    s.run_for(1.0)
+    r, p, _ = s.plant.euler
+    assert abs(r) < math.radians(5) and abs(p) < math.radians(5)
+    assert s.finite() and not s.plant.crashed and s.altitude_m > 5.0
+
+
+def test_battery_low_fires_at_expected_charge_then_critical_lands_and_disarms():
+    cap_ah = 1.5
+    af = Airframe(battery=BatteryParams(capacity_ah=cap_ah))
+    s = hover_at(5.0, airframe=af, params={"BAT_CAPACITY": cap_ah * 1000.0})
+    fw = s.fw
+    used_at = {}
+
+    def watch(s):
+        lvl = fw.batt.status.level
+        if lvl not in used_at:
+            used_at[lvl] = s.plant.battery.charge_used_ah * 1000.0
+    assert s.run_until(lambda s: (watch(s), not fw.armed)[1], 600.0)
+    expected_low = 0.85 * cap_ah * 1000.0
+    assert used_at[BatteryLevel.LOW] == pytest.approx(expected_low, rel=0.03)
+    assert BatteryLevel.CRITICAL in used_at
+    texts = s.texts()
+    assert any("Low battery" in t for t in texts)
+    assert any("Critical battery" in t for t in texts)
+    assert any("AUTO.LAND" in t for t in texts)
+    assert any("Disarmed" in t for t in texts)
+    assert s.plant.on_ground and not s.plant.crashed and s.plant.battery.soc > 0.0
+
+
+def test_sensor_data_stops_mid_air_blind_descent_then_disarm():
+    s = hover_at(20.0)
+    fw = s.fw
+    s.sensor_enabled = False
+    s.run_for(0.5)
+    assert fw.sensor_stale and fw.blind_descent
+    assert any("Sensor data stale" in t for t in s.texts())
+    m = fw.motor
+    assert m[0] == m[1] == m[2] == m[3] > 0.0
+    z0 = s.altitude_m
+    s.run_for(2.0)
+    assert s.altitude_m < z0
+    s.run_for(fw.params["FS_SENS_DISARM"])
+    assert not fw.armed and any("Disarmed" in t for t in s.texts())
+    assert s.finite()
+
+
+def test_sensor_data_returns_in_air_lands():
+    s = hover_at(20.0)
+    s.sensor_enabled = False
+    s.run_for(0.5)
+    s.sensor_enabled = True
+    s.run_for(0.1)
+    assert s.fw.mode == Mode.AUTO_LAND and s.fw.armed
+    assert s.run_until(lambda s: not s.fw.armed, 60.0)
+    assert s.plant.on_ground and not s.plant.crashed
+
+
+def test_land_detector_disarms_after_auto_land():
+    s = hover_at(10.0)
+    assert s.fw.land_now()[0]
+    assert s.run_until(lambda s: not s.fw.armed, 40.0)
+    assert s.plant.on_ground and not s.plant.crashed
+    assert s.plant.max_touchdown_speed < 1.0
+
+
+def test_prearm_refuses_with_reason_and_force_arms():
+    s = InProcessSim(seed=1, params={"BAT_ARM_V": 4.3})
+    assert s.wait_ready(10.0)
+    ok, why = s.fw.arm()
+    assert not ok and "battery" in why
+    ok, _ = s.fw.arm(force=True)
+    assert ok and s.fw.armed
