@@ -60,8 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--voltage", type=float, default=11.4, help="battery terminal voltage (V), default 11.4")
     t.add_argument("--airframe", help="airframe TOML file")
     t.set_defaults(func=_cmd_trim)
-    from gcs_tools import bench
+    from gcs_tools.launcher import add_subcommands  # plant, fc, up
+    add_subcommands(sub)
+    from gcs_tools import bench, demo
     bench.add_subcommand(sub)
+    demo.add_subcommand(sub)
     return p
 
 

@@ -70,15 +70,11 @@ class RigidBody:
         f = self.derivative
         k1 = f(s, thrust, mx, my, mz, wn, we, wd)
         h = 0.5 * dt
-        s2 = [a + h * b for a, b in zip(s, k1)]
-        k2 = f(s2, thrust, mx, my, mz, wn, we, wd)
-        s3 = [a + h * b for a, b in zip(s, k2)]
-        k3 = f(s3, thrust, mx, my, mz, wn, we, wd)
-        s4 = [a + dt * b for a, b in zip(s, k3)]
-        k4 = f(s4, thrust, mx, my, mz, wn, we, wd)
+        k2 = f([a + h * b for a, b in zip(s, k1)], thrust, mx, my, mz, wn, we, wd)
+        k3 = f([a + h * b for a, b in zip(s, k2)], thrust, mx, my, mz, wn, we, wd)
+        k4 = f([a + dt * b for a, b in zip(s, k3)], thrust, mx, my, mz, wn, we, wd)
         c = dt / 6.0
-        for i in range(13):
-            s[i] += c * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+        s[:] = [a + c * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
         n = math.sqrt(s[6] * s[6] + s[7] * s[7] + s[8] * s[8] + s[9] * s[9])
         s[6] /= n
         s[7] /= n

@@ -153,17 +153,27 @@ class Plant:
         else:
             rho = self.af.aero.rho
         rpm, F, Q, eff, cmd = self.rpm, self.thrust_n, self.torque_nm, self.efficiency, self.cmd
+        # MotorModel's curves, inlined (this loop runs 4 times per physics step)
+        mp = mm.p
+        v3, v1, vmax = mp.rpm_v3, mp.rpm_v1, mp.v_max
+        c3, c2, c1, c0 = mp.ct3, mp.ct2, mp.ct1, mp.ct0
+        q3, q2, q1 = mp.q3, mp.q2, mp.q1
+        kf = rho * mm.d4 / 3600.0
         current = 0.0
         for i in range(4):
-            target = mm.rpm_ss(cmd[i] * vb)
+            v = cmd[i] * vb
+            if v > vmax:
+                v = vmax
+            target = (v3 * v * v + v1) * v if v > 0.0 else 0.0
             w = rpm[i]
             w += (target - w) * (k_up if target > w else k_down)
             rpm[i] = w
             e = eff[i]
-            F[i] = e * mm.thrust(w, rho)
-            q = mm.torque(w)
+            F[i] = e * (((c3 * w + c2) * w + c1) * w + c0) * kf * w * w
+            q = ((q3 * w + q2) * w + q1) * w
             Q[i] = e * q
-            current += q / mm.kt
+            current += q
+        current /= mm.kt
         self.current_a = current
         bat.step(current, h)
         a = self.arm_a

@@ -1,0 +1,49 @@
+"""Rerun recording and the demo flight: read the .rrd back and check entities and counts."""
+import subprocess
+import sys
+
+import pytest
+import rerun.chunk as rc
+
+from gcs_tools.recording import FlightLog
+
+
+def _rows(path):
+    rows = {}
+    for ch in rc.RrdReader(str(path)).stream():
+        rows[str(ch.entity_path)] = rows.get(str(ch.entity_path), 0) + ch.num_rows
+    return rows
+
+
+def test_flightlog_round_trip(tmp_path):
+    log = FlightLog()
+    for i in range(500):
+        log.scalar("/altitude/true", i * 0.01, float(i))
+        log.pose("/world/vehicle", i * 0.01, (0, 0, -i * 0.01), (1, 0, 0, 0))
+    log.scalar("/altitude/true", 5.0, float("nan"))
+    log.event(1.0, "Armed")
+    f = tmp_path / "x.rrd"
+    log.write(str(f))
+    rows = _rows(f)
+    assert rows["/altitude/true"] == 500 and log.dropped == 1
+    assert rows["/world/vehicle"] == 500 and rows["/events"] == 1 and rows["/world/trail"] > 0
+
+
+def test_demo_writes_recording_and_png(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "demo", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "rerun" in r.stdout and "disarmed" in r.stdout
+    assert (tmp_path / "demo.png").stat().st_size > 10000
+    rows = _rows(tmp_path / "demo.rrd")
+    for ent in ["/world/vehicle", "/world/estimate", "/world/trail", "/events", "/mixer/saturated",
+                "/battery/voltage", "/battery/current", "/battery/soc", "/altitude/setpoint",
+                "/altitude/estimate", "/altitude/true", "/pid/roll/p", "/pid/climb/i"]:
+        assert ent in rows, ent
+    for axis in ("roll", "pitch", "yaw"):
+        for k in ("setpoint", "measured"):
+            assert rows[f"/rates/{axis}/{k}"] > 3000  # 100 Hz over ~40 s
+        for k in ("setpoint", "estimate", "true"):
+            assert f"/attitude/{axis}/{k}" in rows
+    for m in range(1, 5):
+        assert rows[f"/motors/{m}/command"] == rows[f"/motors/{m}/rpm"] > 3000
