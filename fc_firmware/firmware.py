@@ -584,7 +584,7 @@ class Firmware:
             if mode != Mode.OFFBOARD or self.ob_z is None:
                 self.z_sp = min(e.z, 0.0) if mode != Mode.AUTO_LAND else e.z
             if prev != Mode.AUTO_TAKEOFF or mode != Mode.AUTO_LOITER:
-                self.x_sp, self.y_sp = e.x, e.y
+                self.x_sp, self.y_sp = self._stop_point(e)
             self.yaw_sp = e.yaw
         if mode == Mode.AUTO_LOITER and prev == Mode.AUTO_TAKEOFF:
             self.z_sp = -self.takeoff_alt
@@ -593,6 +593,16 @@ class Firmware:
         if mode == Mode.OFFBOARD:
             self.offboard_hold_t = -1.0
         self.say(SEV_INFO, f"Mode {MODE_NAMES[mode]} ({why})")
+
+    @staticmethod
+    def _stop_point(e, a_brake: float = 2.5, d_max: float = 10.0) -> tuple[float, float]:
+        """Where the vehicle stops braking at a_brake (m/s²) from its velocity: the hold point, so
+        entering a position-hold mode while moving does not snap back to where the switch came."""
+        v = math.hypot(e.vx, e.vy)
+        d = min(v * v / (2.0 * a_brake), d_max)
+        if v < 1e-3:
+            return e.x, e.y
+        return e.x + e.vx / v * d, e.y + e.vy / v * d
 
     def takeoff(self, alt_m: float | None) -> tuple[bool, str]:
         """NAV_TAKEOFF to alt_m above home (None/NaN: MIS_TAKEOFF_ALT)."""
