@@ -40,7 +40,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-from fc_firmware.params import ParamDef, ParamRegistry
+from fc_firmware.params import ParamDef, ParamRegistry, reset_to_defaults
 
 R_MIN = 0.0005          # Ohm, pack: bounds on the resistance estimate
 R_MAX = 0.5
@@ -264,14 +264,12 @@ class BatteryMonitor:
     def reset(self) -> None:
         """Forget the pack (a new battery): charge counter, SoC, filters, R back to the param."""
         s = self.state
-        for name in BatteryState.__slots__:
-            setattr(s, name, BatteryState.__dataclass_fields__[name].default)
+        reset_to_defaults(s)
         s.r_est = self.params.r_internal
         s.r_sxx = _R_PRIOR_DI2
         s.r_sxy = s.r_est * _R_PRIOR_DI2
         st = self.status
-        for name in BatteryStatus.__slots__:
-            setattr(st, name, BatteryStatus.__dataclass_fields__[name].default)
+        reset_to_defaults(st)
         st.r_est = s.r_est
         self.levels.reset()
 

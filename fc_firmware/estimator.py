@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fc_firmware.params import ParamDef, ParamRegistry
+from fc_firmware.params import ParamDef, ParamRegistry, reset_to_defaults
 
 G = 9.81                     # m/s^2, as the plant (airframe.md)
 EARTH_RADIUS_M = 6378137.0   # WGS-84 equatorial radius, flat-earth projection
@@ -317,12 +317,8 @@ class Estimator:
 
     def reset(self) -> None:
         """Forget everything (attitude, bias, home, GPS origin, counters); realign on next sample."""
-        s = self.state
-        for name in EstimatorState.__slots__:
-            setattr(s, name, EstimatorState.__dataclass_fields__[name].default)
-        st = self.status
-        for name in EstimatorStatus.__slots__:
-            setattr(st, name, EstimatorStatus.__dataclass_fields__[name].default)
+        reset_to_defaults(self.state)
+        reset_to_defaults(self.status)
 
     # --- inputs ------------------------------------------------------------------------------
     def set_truth(self, q, p: float, q_: float, r: float, x: float, y: float, z: float,

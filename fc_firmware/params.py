@@ -9,7 +9,7 @@ then, never inside the tick.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Callable, Iterable
 
 PARAM_NAME_MAX = 16
@@ -182,3 +182,10 @@ class ParamRegistry:
         for keys, cb in self._subs:
             if keys is None or not keys.isdisjoint(changed):
                 cb(self)
+
+
+def reset_to_defaults(obj) -> None:
+    """Set every field of a dataclass instance (state or status struct) back to its default,
+    in place, so the objects allocated once keep their identity."""
+    for f in fields(obj):
+        setattr(obj, f.name, f.default)
