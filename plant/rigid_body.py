@@ -66,20 +66,54 @@ class RigidBody:
                 dp, dq, dr)
 
     def rk4(self, s: list, dt: float, thrust, mx, my, mz, wn=0.0, we=0.0, wd=0.0) -> None:
-        """Advance s in place by dt (s) with inputs held; renormalises the quaternion."""
-        f = self.derivative
-        k1 = f(s, thrust, mx, my, mz, wn, we, wd)
+        """Advance s in place by dt (s) with inputs held; renormalises the quaternion.
+
+        The forces do not depend on position, so the stages carry (v, q, ω) only and the
+        position takes the RK4 average of the stage velocities.  Same scheme as calling
+        :meth:`derivative` four times, written out for speed (the plant's hot path)."""
+        m = self.m
+        g = self.g if self.gravity else 0.0
+        kd = self.kdrag / m
+        tm = thrust / m
+        ixx, iyy, izz = self.ixx, self.iyy, self.izz
+        cx, cy, cz = (iyy - izz) / ixx, (izz - ixx) / iyy, (ixx - iyy) / izz
+        ax0, ay0, az0 = mx / ixx, my / iyy, mz / izz
+        sqrt = math.sqrt
+
+        def f(vx, vy, vz, qw, qx, qy, qz, p, q, r):
+            ax = -tm * 2.0 * (qx * qz + qw * qy)
+            ay = -tm * 2.0 * (qy * qz - qw * qx)
+            az = g - tm * (1.0 - 2.0 * (qx * qx + qy * qy))
+            ux, uy, uz = vx - wn, vy - we, vz - wd
+            k = kd * sqrt(ux * ux + uy * uy + uz * uz)
+            return (ax - k * ux, ay - k * uy, az - k * uz,
+                    -0.5 * (qx * p + qy * q + qz * r), 0.5 * (qw * p + qy * r - qz * q),
+                    0.5 * (qw * q + qz * p - qx * r), 0.5 * (qw * r + qx * q - qy * p),
+                    ax0 + cx * q * r, ay0 + cy * p * r, az0 + cz * p * q)
+
+        x, y, z, v1x, v1y, v1z, qw, qx, qy, qz, p, q, r = s
         h = 0.5 * dt
-        k2 = f([a + h * b for a, b in zip(s, k1)], thrust, mx, my, mz, wn, we, wd)
-        k3 = f([a + h * b for a, b in zip(s, k2)], thrust, mx, my, mz, wn, we, wd)
-        k4 = f([a + dt * b for a, b in zip(s, k3)], thrust, mx, my, mz, wn, we, wd)
+        a1 = f(v1x, v1y, v1z, qw, qx, qy, qz, p, q, r)
+        v2x, v2y, v2z = v1x + h * a1[0], v1y + h * a1[1], v1z + h * a1[2]
+        a2 = f(v2x, v2y, v2z, qw + h * a1[3], qx + h * a1[4], qy + h * a1[5], qz + h * a1[6],
+               p + h * a1[7], q + h * a1[8], r + h * a1[9])
+        v3x, v3y, v3z = v1x + h * a2[0], v1y + h * a2[1], v1z + h * a2[2]
+        a3 = f(v3x, v3y, v3z, qw + h * a2[3], qx + h * a2[4], qy + h * a2[5], qz + h * a2[6],
+               p + h * a2[7], q + h * a2[8], r + h * a2[9])
+        v4x, v4y, v4z = v1x + dt * a3[0], v1y + dt * a3[1], v1z + dt * a3[2]
+        a4 = f(v4x, v4y, v4z, qw + dt * a3[3], qx + dt * a3[4], qy + dt * a3[5], qz + dt * a3[6],
+               p + dt * a3[7], q + dt * a3[8], r + dt * a3[9])
         c = dt / 6.0
-        s[:] = [a + c * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
-        n = math.sqrt(s[6] * s[6] + s[7] * s[7] + s[8] * s[8] + s[9] * s[9])
-        s[6] /= n
-        s[7] /= n
-        s[8] /= n
-        s[9] /= n
+        s[0] = x + c * (v1x + 2.0 * (v2x + v3x) + v4x)
+        s[1] = y + c * (v1y + 2.0 * (v2y + v3y) + v4y)
+        s[2] = z + c * (v1z + 2.0 * (v2z + v3z) + v4z)
+        st = [v1x, v1y, v1z, qw, qx, qy, qz, p, q, r]
+        for i in range(10):
+            st[i] += c * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i])
+        n = sqrt(st[3] * st[3] + st[4] * st[4] + st[5] * st[5] + st[6] * st[6])
+        s[3], s[4], s[5] = st[0], st[1], st[2]
+        s[6], s[7], s[8], s[9] = st[3] / n, st[4] / n, st[5] / n, st[6] / n
+        s[10], s[11], s[12] = st[7], st[8], st[9]
 
 
 def quat_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:

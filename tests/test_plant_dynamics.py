@@ -155,3 +155,23 @@ def test_wind_pushes_hovering_vehicle_downwind():
     for _ in range(1000):
         pl.advance(0.001)
     assert pl.state[4] > 0.05 and abs(pl.state[3]) < 1e-9
+
+
+def test_fast_rk4_equals_textbook_rk4_on_the_derivative():
+    """RigidBody.rk4 (written out for speed) against classic RK4 on RigidBody.derivative."""
+    from plant.rigid_body import RigidBody
+    from plant.rigid_body import euler_to_quat
+    b = RigidBody(0.743, 9.81, 0.0035, 0.0036, 0.0069, 1.225, 0.0197, 1.0)
+    s = [1.0, -2.0, -30.0, 3.0, -1.0, 2.0, *euler_to_quat(0.3, -0.5, 1.0), 2.0, -1.0, 0.5]
+    args = (8.0, 0.01, -0.02, 0.003, 1.0, -2.0, 0.5)
+    dt = 0.001
+    ref = list(s)
+    k1 = b.derivative(ref, *args)
+    k2 = b.derivative([a + 0.5 * dt * k for a, k in zip(ref, k1)], *args)
+    k3 = b.derivative([a + 0.5 * dt * k for a, k in zip(ref, k2)], *args)
+    k4 = b.derivative([a + dt * k for a, k in zip(ref, k3)], *args)
+    ref = [a + dt / 6 * (p + 2 * q + 2 * r + w) for a, p, q, r, w in zip(ref, k1, k2, k3, k4)]
+    n = math.sqrt(sum(v * v for v in ref[6:10]))
+    ref[6:10] = [v / n for v in ref[6:10]]
+    b.rk4(s, dt, *args)
+    assert s == pytest.approx(ref, rel=1e-12, abs=1e-12)
