@@ -182,7 +182,7 @@ class Firmware:
     # ------------------------------------------------------------------ messages out
     def say(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT (the shell sends it) and an event (recorders log it)."""
-        self.messages.append((severity, text[:50]))
+        self.messages.append((severity, text))
         self.events.append((self.time_us, text))
 
     # ------------------------------------------------------------------ inputs from the plant

@@ -1,0 +1,210 @@
+"""``quad-sitl plant``, ``quad-sitl fc`` and ``quad-sitl up``.
+
+``up`` starts the plant and the flight controller as two OS processes (``python -m
+gcs_tools.cli plant …`` and ``… fc …``), passes each the options that belong to it, and stops
+both on Ctrl-C, SIGTERM, or when either exits: it says which side exited with what code and
+exits non-zero — except when the plant ends by itself because ``--duration`` was reached, which
+is a normal end (exit 0).  Children get SIGTERM if ``up`` itself dies (Linux PDEATHSIG).
+
+Ports for instance I: simulator link 4560+I (plant binds), GCS link bound at 18570+I sending to
+--gcs (default 127.0.0.1:14550), API link bound at 14580+I sending to --api (default
+127.0.0.1:14540+I); system id 1+I.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+
+# ---------------------------------------------------------------------- options
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--instance", type=int, default=0, metavar="I",
+                   help="vehicle instance: sim port 4560+I, system id 1+I, API 14540+I (default 0)")
+    p.add_argument("--sim-port", type=int, default=None, metavar="P", help="simulator-link UDP port (default 4560+I)")
+    p.add_argument("--realtime", action="store_true", help="both sides on the wall clock instead of lockstep")
+    p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                   help="home position (deg, deg, m AMSL); default 47.397742,8.545594,488")
+    p.add_argument("--bind", default="127.0.0.1", metavar="ADDR", help="address to bind (default 127.0.0.1)")
+
+
+def _plant_opts(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--speed", default="1", metavar="N|max", help="lockstep pace: N x real time, or max (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--airframe", default=None, metavar="FILE", help="plant airframe TOML")
+    p.add_argument("--hold", action="store_true", help="start with the simulated clock held (SIM_CLOCK)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
+    p.add_argument("--link-loss", type=float, default=0.0, metavar="P",
+                   help="test-only fault: drop this fraction of the plant's sensor-frame datagrams (seeded)")
+    p.add_argument("--loop-hz", type=float, default=None, help=argparse.SUPPRESS)
+
+
+def _fc_opts(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gcs", action="append", default=None, metavar="HOST:PORT",
+                   help="send GCS telemetry here (repeatable; default 127.0.0.1:14550)")
+    p.add_argument("--api", action="append", default=None, metavar="HOST:PORT",
+                   help="send API telemetry here (repeatable; default 127.0.0.1:14540+I)")
+    p.add_argument("--gcs-port", type=int, default=None, metavar="P", help="local GCS-link port (default 18570+I)")
+    p.add_argument("--api-port", type=int, default=None, metavar="P", help="local API-link port (default 14580+I)")
+    p.add_argument("--sim-host", default="127.0.0.1", metavar="HOST", help="where the plant is (default 127.0.0.1)")
+    p.add_argument("--params", default=None, metavar="FILE",
+                   help="parameter overrides: TOML or 'NAME VALUE' lines, applied after the stored ones")
+    p.add_argument("--wipe", action="store_true", help="forget the stored parameters of this instance")
+    p.add_argument("--state-dir", default=None, metavar="DIR",
+                   help="where parameters persist (default $XDG_STATE_HOME/quad-sitl or ~/.local/state/quad-sitl)")
+    p.add_argument("--com-of-loss-t", type=float, default=1.0, metavar="S",
+                   help="OFFBOARD setpoint time-out, wall seconds of running clock (default 1.0)")
+
+
+PLANT_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "speed", "seed", "airframe", "hold",
+              "duration", "link_loss", "loop_hz")
+FC_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "gcs", "api", "gcs_port", "api_port", "sim_host",
+           "params", "wipe", "state_dir", "com_of_loss_t")
+
+
+def _argv(args: argparse.Namespace, keys) -> list[str]:
+    out: list[str] = []
+    for k in keys:
+        v = getattr(args, k, None)
+        flag = "--" + k.replace("_", "-")
+        if v is None or v is False:
+            continue
+        if v is True:
+            out.append(flag)
+        elif isinstance(v, list):
+            for x in v:
+                out += [flag, str(x)]
+        else:
+            out += [flag, str(v)]
+    return out
+
+
+# ---------------------------------------------------------------------- commands
+def _cmd_plant(args: argparse.Namespace) -> int:
+    from plant.shell import main
+    return main(args)
+
+
+def _cmd_fc(args: argparse.Namespace) -> int:
+    from fc_firmware.shell import main
+    return main(args)
+
+
+def _pdeathsig() -> None:  # runs in the child before exec
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except Exception:
+        pass
+
+
+def _validate(args: argparse.Namespace) -> str | None:
+    """Check the options both children would reject, so that ``up`` fails fast and clearly."""
+    from plant.shell import parse_home, parse_speed
+    try:
+        parse_speed(args.speed)
+        parse_home(args.home)
+    except ValueError as e:
+        return str(e)
+    if not 0.0 <= args.link_loss < 1.0:
+        return "--link-loss must be in [0, 1)"
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        return "--duration must be a positive number of seconds"
+    if args.airframe:
+        from plant.airframe import AirframeError, load_airframe
+        try:
+            load_airframe(args.airframe)
+        except AirframeError as e:
+            return str(e)
+    if args.params:
+        from fc_firmware.shell import ParamFileError, load_param_file
+        try:
+            vals = load_param_file(args.params)
+        except ParamFileError as e:
+            return str(e)
+        if "SYS_LOOP_HZ" in vals and args.loop_hz is None:
+            args.loop_hz = vals["SYS_LOOP_HZ"]
+    return None
+
+
+def _cmd_up(args: argparse.Namespace) -> int:
+    problem = _validate(args)
+    if problem:
+        print(f"quad-sitl up: {problem}", file=sys.stderr)
+        return 2
+    base = [sys.executable, "-m", "gcs_tools.cli"]
+    env = dict(os.environ)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    stopping = {"why": None}
+
+    def _on_signal(signum, frame):
+        stopping["why"] = signal.Signals(signum).name
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    kw = dict(env=env, preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None,
+              start_new_session=True)
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        procs["plant"] = subprocess.Popen(base + ["plant"] + _argv(args, PLANT_KEYS), **kw)
+        procs["fc"] = subprocess.Popen(base + ["fc"] + _argv(args, FC_KEYS), **kw)
+        print(f"quad-sitl up: plant pid {procs['plant'].pid}, fc pid {procs['fc'].pid}", file=sys.stderr, flush=True)
+        while True:
+            if stopping["why"]:
+                print(f"quad-sitl up: {stopping['why']}: stopping the plant and the flight controller",
+                      file=sys.stderr, flush=True)
+                return 0
+            for name, p in procs.items():
+                code = p.poll()
+                if code is None:
+                    continue
+                if name == "plant" and code == 0 and args.duration is not None:
+                    print(f"quad-sitl up: --duration {args.duration:g} s reached; stopping", file=sys.stderr,
+                          flush=True)
+                    return 0
+                other = "fc" if name == "plant" else "plant"
+                how = f"signal {signal.Signals(-code).name}" if code < 0 else f"code {code}"
+                print(f"quad-sitl up: the {'plant' if name == 'plant' else 'flight controller (fc)'} process "
+                      f"(pid {p.pid}) exited with {how}; stopping the {other}", file=sys.stderr, flush=True)
+                return code if code > 0 else 1
+            time.sleep(0.05)
+    finally:
+        _stop_all(procs)
+
+
+def _stop_all(procs: dict) -> None:
+    for p in procs.values():
+        if p.poll() is None:
+            try:
+                p.send_signal(signal.SIGTERM)
+            except OSError:
+                pass
+    deadline = time.monotonic() + 3.0
+    for p in procs.values():
+        try:
+            p.wait(max(0.05, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def add_subcommands(sub) -> None:
+    """Register ``plant``, ``fc`` and ``up`` on the ``quad-sitl`` sub-parser."""
+    p = sub.add_parser("plant", help="run the plant process (simulator side of the HIL link)")
+    _common(p)
+    _plant_opts(p)
+    p.set_defaults(func=_cmd_plant)
+    f = sub.add_parser("fc", help="run the flight-controller process (MAVLink GCS/API links)")
+    _common(f)
+    _fc_opts(f)
+    f.set_defaults(func=_cmd_fc)
+    u = sub.add_parser("up", help="start the plant and the flight controller as two processes")
+    _common(u)
+    _plant_opts(u)
+    _fc_opts(u)
+    u.set_defaults(func=_cmd_up)

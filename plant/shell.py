@@ -1,0 +1,461 @@
+"""The plant process: the plant core behind the simulator link (UDP, MAVLink 2 HIL messages).
+
+The plant binds 127.0.0.1:4560+I and learns the flight controller's address from the first
+datagram it receives (the FC says hello — HEARTBEAT + PARAM_VALUE SYS_LOOP_HZ, which sets the
+frame rate — until frames flow; the plant answers each HEARTBEAT with one whose system_status
+is STANDBY while its clock is held, ACTIVE otherwise).
+
+Lockstep (default): one frame per FC tick.  A frame is ONE datagram holding HIL_SENSOR, then
+HIL_GPS and BATTERY_STATUS when due, then HIL_STATE_QUATERNION (truth).  The plant waits for
+HIL_ACTUATOR_CONTROLS with the frame's time_usec, applies the commands, integrates the frame
+period (``Plant.advance``) and only then sends the next frame.  A frame that is not answered
+within the re-send time-out (wall: 20 x the running mean round trip, clamped to 5..50 ms)
+is re-sent byte for byte (the FC answers a repeated time_usec with
+its previous output, without ticking), so a lost datagram costs time, never determinism.
+``--speed N`` sleeps to keep simulated time at N x wall time; ``max`` never sleeps.
+
+The clock (SIM_CLOCK, COMMAND_LONG command 31010, forwarded by the FC):
+  param1 = 0 hold now, 1 run until simulated time param2 (s) then hold, 2 run free.
+Holding means: after the exchange in flight completes, no new frame is sent.  On entering the
+hold the plant sends COMMAND_ACK(31010, ACCEPTED, progress=100, result_param2 = time in ms of
+the last frame the FC ticked on); "run free" gets no ack from the plant (the FC's IN_PROGRESS is
+the answer: a late ACCEPTED could be mistaken for the next hold's).  Hold times are FC tick times: run-until T holds after the FC has ticked on the first frame
+stamped >= T.
+
+Real time (``--realtime``): the plant steps on the wall clock at the frame rate, holding the
+latest actuator command, and never waits for the FC.
+
+``--link-loss P`` drops that fraction of the outgoing sensor frames (seeded, test-only); clock
+acknowledgements are never dropped.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import random
+import select
+import signal
+import socket
+import struct
+import sys
+import time
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from plant.sim import DEFAULT_HOME, Plant  # noqa: E402
+
+SIM_CLOCK = 31010
+CLOCK_HOLD, CLOCK_RUN_UNTIL, CLOCK_RUN = 0, 1, 2
+PLANT_SYSID = 1
+PLANT_COMPID = 220  # MAV_COMP_ID_SIMULATOR-like; the FC does not check it
+STALL_S = 2.0
+RESEND_MIN_S, RESEND_MAX_S = 0.005, 0.05
+# lockstep: busy-poll this long for the answer before blocking (env QUAD_SITL_SPIN_US)
+SPIN_S = float(os.environ.get("QUAD_SITL_SPIN_US", "0")) * 1e-6
+
+
+def split_datagram(mav: mavlink.MAVLink, data: bytes) -> list | None:
+    """Decode every MAVLink frame of one datagram; None if any part is malformed."""
+    out = []
+    i, n = 0, len(data)
+    try:
+        while i < n:
+            magic = data[i]
+            if magic == 0xFD:
+                if i + 10 > n:
+                    return None
+                ln = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            elif magic == 0xFE:
+                if i + 6 > n:
+                    return None
+                ln = 8 + data[i + 1]
+            else:
+                return None
+            if i + ln > n:
+                return None
+            m = mav.decode(bytearray(data[i:i + ln]))
+            if isinstance(m, mavlink.MAVLink_unknown) or m.get_type() == "BAD_DATA":
+                return None
+            out.append(m)
+            i += ln
+    except Exception:  # pymavlink raises MAVError, struct.error, ValueError … on bad input
+        return None
+    return out
+
+
+class LinkStats:
+    __slots__ = ("rx", "rx_bad", "tx", "tx_dropped", "resends")
+
+    def __init__(self) -> None:
+        self.rx = self.rx_bad = self.tx = self.tx_dropped = self.resends = 0
+
+    def __str__(self) -> str:
+        return (f"rx {self.rx} datagrams ({self.rx_bad} malformed), tx {self.tx} "
+                f"({self.tx_dropped} dropped by --link-loss), {self.resends} frames re-sent")
+
+
+class PlantShell:
+    """The plant process loop (see the module docstring)."""
+
+    def __init__(self, plant: Plant, port: int, bind: str = "127.0.0.1", speed: float = 1.0,
+                 realtime: bool = False, frame_hz: float = 500.0, hold: bool = False,
+                 duration: float | None = None, link_loss: float = 0.0, seed: int = 0,
+                 resend_s: float | None = None, log=None) -> None:
+        self.plant = plant
+        self.frame_us = int(round(1e6 / frame_hz))
+        self.frame_dt = self.frame_us * 1e-6
+        self.speed = speed  # math.inf = max
+        self.realtime = realtime
+        self.duration_us = None if duration is None else int(round(duration * 1e6))
+        self.link_loss = link_loss
+        self.loss_rng = random.Random(seed * 7919 + 17)
+        self.resend_fixed = resend_s  # None: adaptive
+        self.resend_s = resend_s if resend_s is not None else RESEND_MAX_S
+        self.rtt_s = 0.0
+        self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((bind, port))
+        self.sock.setblocking(False)
+        self.spin_s = SPIN_S if not realtime else 0.0
+        self.port = self.sock.getsockname()[1]
+        self.mav = mavlink.MAVLink(None, PLANT_SYSID, PLANT_COMPID)
+        self.rx_mav = mavlink.MAVLink(None, 0, 0)
+        self.fc_addr: tuple | None = None
+        self.stats = LinkStats()
+        self.held = hold
+        self.run_until_us: int | None = None
+        self.hold_requested = False
+        self.last_done_us = -1  # time_usec of the last frame the FC answered
+        self.stop = False
+        self.exit_code = 0
+        self._frame: bytes | None = None
+        self._frame_t = -1
+        self._pace_wall = 0.0
+        self._pace_sim = 0
+
+    # ------------------------------------------------------------------ sending
+    def _pack(self, msg) -> bytes:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        return buf
+
+    def _send(self, data: bytes, lossy: bool) -> None:
+        if self.fc_addr is None:
+            return
+        if lossy and self.link_loss > 0.0 and self.loss_rng.random() < self.link_loss:
+            self.stats.tx_dropped += 1
+            return
+        try:
+            self.sock.sendto(data, self.fc_addr)
+            self.stats.tx += 1
+        except OSError:
+            pass
+
+    def _build_frame(self) -> bytes:
+        pl = self.plant
+        parts = [self._pack(m) for m in pl.sensor_messages()]
+        parts.append(self._pack(pl.hil_state_quaternion()))
+        return b"".join(parts)
+
+    def _ack_clock(self, progress: int) -> None:
+        t_ms = max(self.last_done_us, 0) // 1000
+        ack = mavlink.MAVLink_command_ack_message(SIM_CLOCK, mavlink.MAV_RESULT_ACCEPTED, progress, t_ms, 0, 0)
+        self._send(self._pack(ack), lossy=False)
+
+    def _deny_clock(self) -> None:
+        ack = mavlink.MAVLink_command_ack_message(SIM_CLOCK, mavlink.MAV_RESULT_DENIED, 0, 0, 0, 0)
+        self._send(self._pack(ack), lossy=False)
+
+    # ------------------------------------------------------------------ receiving
+    def _recv(self, timeout: float):
+        """Wait up to timeout for one datagram; returns the HIL_ACTUATOR_CONTROLS in it (or None)."""
+        sock = self.sock
+        data = None
+        if self.spin_s > 0.0:  # busy-poll briefly: a blocking wake-up costs ~35 µs each way
+            end = time.perf_counter() + min(self.spin_s, timeout)
+            while True:
+                try:
+                    data, addr = sock.recvfrom(4096)
+                    break
+                except (BlockingIOError, InterruptedError):
+                    if time.perf_counter() >= end:
+                        break
+                except OSError:
+                    return None
+        if data is None:
+            try:
+                r, _, _ = select.select((sock,), (), (), max(0.0, timeout))
+            except InterruptedError:
+                return None
+            if not r:
+                return None
+            try:
+                data, addr = sock.recvfrom(4096)
+            except (BlockingIOError, InterruptedError):
+                return None
+            except OSError:
+                return None
+        self.stats.rx += 1
+        msgs = split_datagram(self.rx_mav, data)
+        if msgs is None:
+            self.stats.rx_bad += 1
+            return None
+        if addr != self.fc_addr:
+            if self.fc_addr is not None:
+                self.log(f"plant: flight controller now at {addr[0]}:{addr[1]}")
+            self.fc_addr = addr
+        act = None
+        for m in msgs:
+            t = m.get_type()
+            if t == "HIL_ACTUATOR_CONTROLS":
+                act = m
+            elif t == "COMMAND_LONG" and m.command == SIM_CLOCK:
+                self._clock_request(m)
+            elif t == "PARAM_VALUE" and m.param_id == "SYS_LOOP_HZ":
+                self._set_frame_rate(m)
+            elif t == "HEARTBEAT":  # the FC's hello: answer with our clock state
+                st = mavlink.MAV_STATE_STANDBY if self.held else mavlink.MAV_STATE_ACTIVE
+                hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID,
+                                                       0, 0, st, 3)
+                self._send(self._pack(hb), lossy=False)
+        return act
+
+    def _set_frame_rate(self, m) -> None:
+        """The FC says its loop rate (hello, and on change): frames follow it from the next one."""
+        v = m.param_value
+        if m.param_type == mavlink.MAV_PARAM_TYPE_INT32:
+            v = struct.unpack("<i", struct.pack("<f", v))[0]
+        if not (math.isfinite(v) and 50 <= v <= 2000):
+            return
+        us = int(round(1e6 / v))
+        if us != self.frame_us:
+            self.frame_us = us
+            self.frame_dt = us * 1e-6
+            self.log(f"plant: frame rate {v:g} Hz (from the flight controller)")
+
+    def _clock_request(self, m) -> None:
+        mode = m.param1
+        if self.realtime:
+            self._deny_clock()
+            return
+        if mode == CLOCK_HOLD:
+            if self.held:
+                self._ack_clock(100)
+            else:
+                self.hold_requested = True
+                self.run_until_us = None
+        elif mode == CLOCK_RUN_UNTIL and math.isfinite(m.param2):
+            until = int(round(m.param2 * 1e6))
+            if until <= self.last_done_us:
+                self.held = True
+                self.run_until_us = None
+                self._ack_clock(100)
+            else:
+                self.run_until_us = until
+                self.hold_requested = False
+                self._resume()
+        elif mode == CLOCK_RUN:
+            self.run_until_us = None
+            self.hold_requested = False
+            self._resume()  # no ACCEPTED ack: the FC's IN_PROGRESS is the only answer
+        else:
+            self._deny_clock()
+
+    def _resume(self) -> None:
+        if self.held:
+            self.held = False
+            self._pace_wall = time.perf_counter()
+            self._pace_sim = self.plant.time_us
+
+    # ------------------------------------------------------------------ loops
+    def run(self) -> int:
+        self.log(f"plant: simulator link on UDP {self.sock.getsockname()[0]}:{self.port}, "
+                 f"{'real time' if self.realtime else 'lockstep'}"
+                 f"{'' if self.realtime else ', speed ' + ('max' if math.isinf(self.speed) else f'{self.speed:g}')}"
+                 f"{', clock held' if self.held else ''}; waiting for the flight controller")
+        try:
+            if self.realtime:
+                self._run_realtime()
+            else:
+                self._run_lockstep()
+        finally:
+            self.log(f"plant: stopped at t = {self.plant.time_us * 1e-6:.3f} s; link: {self.stats}; "
+                     f"state {self.state_digest()}")
+            self.sock.close()
+        return self.exit_code
+
+    def state_digest(self) -> str:
+        """A short hash of the true state (determinism checks compare it between runs)."""
+        pl = self.plant
+        data = struct.pack("<q13d4d", pl.time_us, *pl.state, *pl.rpm)
+        return hashlib.sha1(data).hexdigest()[:16]
+
+    def _wait_fc(self) -> bool:
+        """Until the FC has said hello; False when stopping."""
+        t0 = time.perf_counter()
+        told = False
+        while self.fc_addr is None and not self.stop:
+            self._recv(0.2)
+            if not told and time.perf_counter() - t0 > STALL_S:
+                told = True
+                self.log(f"plant: no flight controller has said hello on UDP port {self.port} after {STALL_S:.0f} s "
+                         "(is `quad-sitl fc` running with the same --sim-port?); still waiting")
+        return not self.stop
+
+    def _run_lockstep(self) -> None:
+        if not self._wait_fc():
+            return
+        self.log(f"plant: flight controller at {self.fc_addr[0]}:{self.fc_addr[1]}")
+        pl = self.plant
+        self._pace_wall = time.perf_counter()
+        self._pace_sim = pl.time_us
+        stall_reported = False
+        while not self.stop:
+            if self.held:
+                self._recv(0.2)
+                continue
+            if self._frame is None:
+                self._frame = self._build_frame()
+                self._frame_t = pl.time_us
+                self._send(self._frame, lossy=True)
+                t_sent = t_wait0 = time.perf_counter()
+            act = self._recv(max(0.0, self.resend_s - (time.perf_counter() - t_sent)))
+            now = time.perf_counter()
+            if act is None or int(act.time_usec) != self._frame_t:
+                if self.held or self.stop:
+                    continue
+                if now - t_sent >= self.resend_s:
+                    self._send(self._frame, lossy=True)
+                    self.stats.resends += 1
+                    t_sent = now
+                if now - t_wait0 > STALL_S and not stall_reported:
+                    stall_reported = True
+                    self.log(f"plant: no HIL_ACTUATOR_CONTROLS for frame t = {self._frame_t * 1e-6:.3f} s "
+                             f"for {now - t_wait0:.1f} s: the flight controller stalled or is not running "
+                             f"(re-sending every {self.resend_s * 1e3:.0f} ms)")
+                continue
+            if stall_reported:
+                self.log(f"plant: flight controller answering again after {now - t_wait0:.1f} s")
+                stall_reported = False
+            # the exchange for this frame is complete
+            if t_sent == t_wait0 and self.resend_fixed is None:  # not re-sent: a clean round trip
+                rtt = now - t_sent
+                self.rtt_s = rtt if self.rtt_s == 0.0 else 0.99 * self.rtt_s + 0.01 * min(rtt, 0.05)
+                self.resend_s = min(RESEND_MAX_S, max(RESEND_MIN_S, 20.0 * self.rtt_s))
+            pl.set_commands(act.controls)
+            pl.advance(self.frame_dt)
+            self.last_done_us = self._frame_t
+            self._frame = None
+            if self.duration_us is not None and self.last_done_us >= self.duration_us:
+                self.log(f"plant: --duration reached (t = {self.last_done_us * 1e-6:.3f} s)")
+                return
+            if self.run_until_us is not None and self.last_done_us >= self.run_until_us:
+                self.run_until_us = None
+                self.held = True
+                self._ack_clock(100)
+                continue
+            if self.hold_requested:
+                self.hold_requested = False
+                self.held = True
+                self._ack_clock(100)
+                continue
+            if not math.isinf(self.speed):
+                target = self._pace_wall + (pl.time_us - self._pace_sim) * 1e-6 / self.speed
+                ahead = target - time.perf_counter()
+                if ahead > 0.0005:
+                    time.sleep(ahead)
+                elif ahead < -0.25:  # far behind (stall, slow machine): do not race to catch up
+                    self._pace_wall = time.perf_counter()
+                    self._pace_sim = pl.time_us
+
+    def _run_realtime(self) -> None:
+        if not self._wait_fc():
+            return
+        self.log(f"plant: flight controller at {self.fc_addr[0]}:{self.fc_addr[1]}")
+        pl = self.plant
+        next_t = time.perf_counter()
+        last_act = time.perf_counter()
+        stall_reported = False
+        while not self.stop:
+            self._send(self._build_frame(), lossy=True)
+            next_t += self.frame_dt
+            while True:
+                now = time.perf_counter()
+                if now >= next_t or self.stop:
+                    break
+                act = self._recv(next_t - now)
+                if act is not None:
+                    pl.set_commands(act.controls)
+                    last_act = time.perf_counter()
+                    if stall_reported:
+                        stall_reported = False
+                        self.log("plant: flight controller answering again")
+            if now - last_act > STALL_S and not stall_reported:
+                stall_reported = True
+                self.log(f"plant: no HIL_ACTUATOR_CONTROLS for {now - last_act:.1f} s: the flight controller "
+                         "stalled or is not running (holding the last command)")
+            self.last_done_us = pl.time_us
+            pl.advance(self.frame_dt)
+            if self.duration_us is not None and pl.time_us >= self.duration_us:
+                self.log(f"plant: --duration reached (t = {pl.time_us * 1e-6:.3f} s)")
+                return
+            if now - next_t > 0.25:
+                next_t = time.perf_counter()  # far behind: re-anchor
+
+
+# ---------------------------------------------------------------------- entry point
+def parse_speed(s: str) -> float:
+    if str(s).strip().lower() == "max":
+        return math.inf
+    v = float(s)
+    if not (v > 0.0 and math.isfinite(v)):
+        raise ValueError(f"--speed must be a positive number or 'max', not {s!r}")
+    return v
+
+
+def parse_home(s: str | None) -> tuple[float, float, float]:
+    if not s:
+        return DEFAULT_HOME
+    parts = [p.strip() for p in s.split(",")]
+    if len(parts) != 3:
+        raise ValueError(f"--home must be LAT,LON,ALT, not {s!r}")
+    lat, lon, alt = (float(p) for p in parts)
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+        raise ValueError(f"--home {s!r}: latitude/longitude out of range")
+    return lat, lon, alt
+
+
+def main(args) -> int:
+    """``quad-sitl plant`` (args from gcs_tools.launcher)."""
+    from plant.airframe import AirframeError, load_airframe
+
+    try:
+        af = load_airframe(args.airframe) if args.airframe else None
+        speed = parse_speed(args.speed)
+        home = parse_home(args.home)
+    except (AirframeError, ValueError) as e:
+        print(f"quad-sitl plant: {e}", file=sys.stderr)
+        return 2
+    if not 0.0 <= args.link_loss < 1.0:
+        print("quad-sitl plant: --link-loss must be in [0, 1)", file=sys.stderr)
+        return 2
+    port = args.sim_port if args.sim_port is not None else 4560 + args.instance
+    frame_hz = float(getattr(args, "loop_hz", None) or 500)
+    plant = Plant(af, seed=args.seed, home=home, physics_hz=1000.0)
+    try:
+        shell = PlantShell(plant, port, bind=args.bind, speed=speed, realtime=args.realtime,
+                           frame_hz=frame_hz, hold=args.hold, duration=args.duration,
+                           link_loss=args.link_loss, seed=args.seed)
+    except OSError as e:
+        print(f"quad-sitl plant: cannot bind UDP {args.bind}:{port}: {e.strerror}", file=sys.stderr)
+        return 1
+
+    def _stop(signum, frame):
+        shell.stop = True
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    return shell.run()

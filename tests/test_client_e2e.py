@@ -1,0 +1,237 @@
+"""End to end: `quad-sitl up` (plant + FC processes) flown through gcs_tools.client and the
+pytest plugin's fixtures, lockstep at max speed with the clock in the test's hands.
+
+Every budget is simulated time; wall-clock limits are hang guards only.
+"""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import textwrap
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import pytest
+
+from fc_firmware.firmware import make_registry
+from fc_firmware.modes import Mode
+from gcs_tools.client import HIL_STATE_QUATERNION_ID, CommandDenied, ParamRejected
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _entry_point_installed() -> bool:
+    return any(ep.name == "quad_sitl" for ep in entry_points(group="pytest11"))
+
+
+if not _entry_point_installed():  # dev checkout, not pip-installed: load the plugin by hand
+    pytest_plugins = ["gcs_tools.pytest_plugin"]
+
+
+def test_takeoff_offboard_hold_and_land(vehicle):
+    v = vehicle
+    assert v.clock_held and v.sim_time_s == 0.0
+    assert v.mode == Mode.MANUAL and not v.armed
+    v.run_for(1.0)
+    assert v.sim_time_s == pytest.approx(1.0)
+    v.arm_when_ready(sim_timeout_s=10.0)
+    assert v.armed
+    v.takeoff(20.0)
+    v.wait_until(lambda s: abs(s.altitude - 20.0) <= 0.3, sim_timeout_s=30.0, what="altitude 20 m")
+    t_climb = v.sim_time_s
+    assert 5.0 < t_climb < 20.0  # 20 m at ≤ 3 m/s
+    v.run_for(2.0)
+    v.wait_mode(Mode.AUTO_LOITER, sim_timeout_s=5.0)
+    alt0 = v.altitude
+    # OFFBOARD: zero body rates, thrust field ignored → altitude hold
+    v.send_rates_dps(0.0, 0.0, 0.0, thrust=None)
+    v.set_mode("OFFBOARD")
+    assert v.mode == Mode.OFFBOARD
+    t0 = v.clock_time_s
+    v.run_for(5.0)  # ten 0.5 s chunks, the setpoint re-sent before each
+    assert v.clock_time_s == pytest.approx(t0 + 5.0)
+    v.pump(0.0)
+    assert v.mode == Mode.OFFBOARD, v.state()  # setpoints never went stale
+    assert abs(v.altitude - alt0) < 0.5, v.state()
+    assert all(abs(r) < 5.0 for r in v.rates_dps), v.state()
+    assert abs(v.roll) < 0.1 and abs(v.pitch) < 0.1
+    v.land()
+    v.wait_mode(Mode.AUTO_LAND, sim_timeout_s=1.0)
+    v.wait_until(lambda s: not s.armed, sim_timeout_s=60.0, what="disarmed after landing")
+    assert v.altitude < 0.5
+    texts = v.texts()
+    assert any("Landing detected" in t for t in texts), texts
+    assert any("Disarmed" in t for t in texts), texts
+
+
+def _scripted_flight(v, rows: list) -> None:
+    """The same commands at the same simulated times; truth (HIL_STATE_QUATERNION) at 50 Hz."""
+    def record(m) -> None:
+        if m.get_type() == "HIL_STATE_QUATERNION":
+            rows.append((m.time_usec, tuple(m.attitude_quaternion), m.alt, m.vz))
+    v.add_listener(record)
+    v.set_message_interval(HIL_STATE_QUATERNION_ID, 50.0)
+    v.run_until(1.0)
+    v.arm_when_ready(sim_timeout_s=10.0, step_s=0.25)
+    v.takeoff(5.0)
+    v.run_until(5.0)
+    v.send_rates_dps(0.0, 0.0, 30.0)  # yaw at 30 deg/s, altitude hold
+    v.set_mode(Mode.OFFBOARD)
+    v.run_until(6.5)
+    v.send_rates_dps(15.0, 0.0, 0.0)  # a roll pulse and back
+    v.run_until(6.9)
+    v.send_rates_dps(-15.0, 0.0, 0.0)
+    v.run_until(7.3)
+    v.send_attitude_deg(0.0, 5.0, 0.0, thrust=0.23)  # attitude with thrust given
+    v.run_until(8.5)
+    v.send_position_target(z=-6.0)  # and back to an altitude target
+    v.run_until(10.0)
+    v.pump(0.05)
+    v.remove_listener(record)
+
+
+def test_same_seed_same_commands_same_trajectory_with_and_without_link_loss(vehicle_factory):
+    runs, logs = [], []
+    for extra in ({}, {}, {"link_loss": 0.05}):
+        v = vehicle_factory(seed=7, **extra)
+        rows: list = []
+        _scripted_flight(v, rows)
+        runs.append(rows)
+        v.shutdown()  # one pair of processes at a time
+        logs.append(Path(v.process.log_path).read_text())
+    a, b, c = runs
+    assert len(a) == 501  # 0..10 s at 50 Hz
+    assert a[0][0] == 0 and a[-1][0] == 10_000_000
+    times = [r[0] for r in a]
+    assert times == sorted(set(times)), "truth samples repeated or out of order"
+    assert max(r[2] for r in a) - a[0][2] > 4_000  # climbed more than 4 m (alt in mm)
+    assert a == b
+    assert a == c, "--link-loss changed the trajectory"
+    dropped = re.search(r"\((\d+) dropped by --link-loss\)", logs[2])
+    assert dropped and int(dropped.group(1)) > 0, logs[2]
+    hashes = [re.findall(r"state ([0-9a-f]{8,})", log) for log in logs]
+    if all(hashes):  # the plant reports a hash of its final state
+        assert hashes[0] == hashes[1] == hashes[2], hashes
+
+
+def test_param_round_trip_and_rejection(vehicle):
+    v = vehicle
+    reg = make_registry()
+    assert v.get_param("ALT_P") == pytest.approx(reg["ALT_P"])
+    assert v.set_param("ALT_P", 1.5) == pytest.approx(1.5)
+    assert v.get_param("ALT_P") == pytest.approx(1.5)
+    # an int parameter travels bytewise in the float field
+    assert v.get_param("ALT_MODE") == 0 and isinstance(v.get_param("ALT_MODE"), int)
+    assert v.set_param("ALT_MODE", 1) == 1
+    assert v.get_param("ALT_MODE") == 1
+    with pytest.raises(ParamRejected, match="ALT_P") as ei:
+        v.set_param("ALT_P", 99.0)
+    assert ei.value.current == pytest.approx(1.5)
+    assert "outside" in ei.value.reason
+    ps = v.params()
+    assert list(ps) == reg.names()
+    assert ps["ALT_P"] == pytest.approx(1.5) and ps["ALT_MODE"] == 1
+    assert ps["SYS_LOOP_HZ"] == 500
+
+
+def test_denied_arm_raises_with_the_vehicles_reason(vehicle):
+    v = vehicle
+    v.run_for(2.0)  # battery reading present, estimator converged
+    v.set_param("BAT_ARM_V", 4.3)
+    with pytest.raises(CommandDenied, match=r"Preflight Fail: battery .* below arming") as ei:
+        v.arm()
+    assert ei.value.result == 2  # MAV_RESULT_DENIED
+    assert not v.armed
+    v.set_param("BAT_ARM_V", 3.6)
+    v.arm()
+    assert v.armed
+    v.disarm()
+
+
+def test_takeoff_denied_when_disarmed(vehicle):
+    v = vehicle
+    v.run_for(1.0)
+    with pytest.raises(CommandDenied, match="not armed"):
+        v.takeoff(10.0)
+    with pytest.raises(CommandDenied, match="no offboard setpoint"):
+        v.set_mode("OFFBOARD")
+
+
+OUTSIDE_TESTS = '''
+import os
+import pytest
+
+
+def _record(vehicle, name):
+    with open(os.path.join(os.environ["OUT_DIR"], name), "w") as f:
+        f.write(str(vehicle.process.pid) + "\\n" + open(vehicle.process.log_path).read())
+
+
+def test_fixture_works_outside_the_project(vehicle):
+    _record(vehicle, "a")
+    assert vehicle.clock_held
+    vehicle.run_for(1.0)
+    assert vehicle.sim_time_s == pytest.approx(1.0)
+    assert vehicle.get_param("MIS_TAKEOFF_ALT") == pytest.approx(2.5)
+
+
+@pytest.mark.sitl(seed=5, params={"MIS_TAKEOFF_ALT": 4.0})
+def test_marker_picks_seed_and_params(vehicle):
+    _record(vehicle, "b")
+    args = vehicle.process.args
+    assert args[args.index("--seed") + 1] == "5"
+    assert vehicle.get_param("MIS_TAKEOFF_ALT") == pytest.approx(4.0)
+
+
+def test_teardown_after_failure(vehicle):
+    _record(vehicle, "c")
+    assert vehicle.armed, "deliberate failure"
+'''
+
+
+def _pids_from(path: Path) -> list[int]:
+    text = path.read_text()
+    pids = [int(text.split("\n", 1)[0])]
+    m = re.search(r"plant pid (\d+), fc pid (\d+)", text)
+    if m:
+        pids += [int(m.group(1)), int(m.group(2))]
+    return pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is not alive
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_fixtures_work_from_a_test_file_outside_tests(tmp_path):
+    d = tmp_path / "elsewhere"
+    d.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    (d / "pytest.ini").write_text("[pytest]\n")
+    (d / "test_outside.py").write_text(textwrap.dedent(OUTSIDE_TESTS))
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rfE", str(d)]
+    if not _entry_point_installed():
+        cmd[3:3] = ["-p", "gcs_tools.pytest_plugin"]
+    env = dict(os.environ)
+    if not _entry_point_installed():
+        env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["OUT_DIR"] = str(out)
+    r = subprocess.run(cmd, cwd=d, env=env, capture_output=True, text=True, timeout=180)
+    report = r.stdout + r.stderr
+    assert "2 passed, 1 failed" in report or "1 failed, 2 passed" in report, report
+    assert "deliberate failure" in report
+    assert "quad-sitl vehicle 0" in report  # the up log is attached to the failure
+    for name in "abc":
+        assert (out / name).exists(), report
+        for pid in _pids_from(out / name):
+            assert not _alive(pid), f"process {pid} of test {name} still running"
