@@ -49,7 +49,13 @@ DEFAULT_RATES: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 5.0,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: 0.0,
+    mavlink.MAVLINK_MSG_ID_DEBUG_VECT: 0.0,  # PID terms: names PIDR/PIDP/PIDY/PIDZ, x=P y=I z=D
+    mavlink.MAVLINK_MSG_ID_RAW_RPM: 0.0,
+    mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 0.0,
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.0,
 }
+# common.xml has no PID_TUNING (it is ardupilotmega's): the PID terms travel as DEBUG_VECT
+PID_VECT_NAMES = (b"PIDR", b"PIDP", b"PIDY", b"PIDZ")  # roll, pitch, yaw rate; climb rate
 
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -224,6 +230,8 @@ class Services:
         self.offboard_loss_s = offboard_loss_s
         self.log = log or (lambda s: None)
         self.truth = None  # the plant's last HIL_STATE_QUATERNION (decoded only when used)
+        self.rpm = [None] * 4  # the plant's last RAW_RPM per motor (ESC telemetry), forwarded as it came
+        self._text_id = 0  # STATUSTEXT id of the last chunked text
         self.truth_raw: RawFrame | None = None
         self.t_us = 0
         self.last_hb_wall = 0.0
@@ -249,9 +257,20 @@ class Services:
 
     # ================================================================== helpers
     def statustext(self, severity: int, text: str, link: Link | None = None, addr=None) -> None:
-        msg = mavlink.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"))
-        for ln in ((link,) if link is not None else self.links):
-            ln.send(msg, addr)
+        """STATUSTEXT; a text longer than 50 characters goes as MAVLink 2 chunks (one id,
+        chunk_seq 0, 1, ...; a chunk shorter than 50 characters ends it)."""
+        raw = text.encode("ascii", "replace")
+        if len(raw) <= 50:
+            msgs = [mavlink.MAVLink_statustext_message(severity, raw, 0, 0)]
+        else:
+            self._text_id = self._text_id % 65535 + 1
+            parts = [raw[i:i + 50] for i in range(0, len(raw), 50)]
+            if len(parts[-1]) == 50:
+                parts.append(b"")
+            msgs = [mavlink.MAVLink_statustext_message(severity, c, self._text_id, k) for k, c in enumerate(parts)]
+        for msg in msgs:
+            for ln in ((link,) if link is not None else self.links):
+                ln.send(msg, addr)
 
     def send_all(self, msg) -> None:
         for ln in self.links:
@@ -463,7 +482,8 @@ class Services:
                 self._ack(link, addr, msg, c, D)
                 return
             self._ack(link, addr, msg, c, A)
-            link.send(m, addr)
+            for one in (m if isinstance(m, list) else (m,)):
+                link.send(one, addr)
         elif c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(link, addr, msg, c, A)
             link.send(self.build(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), addr)
@@ -644,6 +664,20 @@ class Services:
             return self.truth
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat()
+        if mid == M.MAVLINK_MSG_ID_DEBUG_VECT:
+            rs = fw.rate.status
+            vp = fw.alt.status.vz_pid
+            return [M.MAVLink_debug_vect_message(name, self.t_us, ps.p, ps.i, ps.d)
+                    for name, ps in zip(PID_VECT_NAMES, (rs.roll, rs.pitch, rs.yaw, vp))]
+        if mid == M.MAVLINK_MSG_ID_RAW_RPM:
+            return [m for m in self.rpm if m is not None] or None
+        if mid == M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            return M.MAVLink_named_value_float_message(ms, b"MIXSAT", 1.0 if fw.mixer.status.saturated else 0.0)
+        if mid == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            a = fw.alt.status
+            return M.MAVLink_position_target_local_ned_message(
+                ms, M.MAV_FRAME_LOCAL_NED, 0b110111111000, fw.x_sp, fw.y_sp, -a.alt_sp, 0.0, 0.0, -a.climb_sp,
+                0.0, 0.0, 0.0, fw.yaw_sp, 0.0)
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return M.MAVLink_autopilot_version_message(
                 CAPABILITIES, (1 << 24) | (15 << 16) | (0 << 8) | 255, 0, 0, 1, [0] * 8, [0] * 8, [0] * 8,
@@ -712,7 +746,12 @@ class Services:
                     nxt = nd[mid] + iv
                     nd[mid] = nxt if nxt > t_us else t_us + iv
                     m = self.build(mid)
-                    if m is not None:
+                    if m is None:
+                        continue
+                    if isinstance(m, list):
+                        for one in m:
+                            ln.send(one)
+                    else:
                         ln.send(m)
 
     def _send_heartbeat(self) -> None:

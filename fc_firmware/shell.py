@@ -283,6 +283,8 @@ class FcShell:
                     self.svc.truth_raw = m
                 elif t in ("HIL_GPS", "BATTERY_STATUS"):
                     fw.handle_sim_message(m)
+                elif t == "RAW_RPM" and 0 <= m.index < 4:
+                    self.svc.rpm[m.index] = m
             if not self.got_frames:
                 self.got_frames = True
                 self.log(f"fc: sensor frames from the plant at {self.sim_addr[0]}:{self.sim_addr[1]}")

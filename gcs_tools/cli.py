@@ -62,9 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_cmd_trim)
     from gcs_tools.launcher import add_subcommands  # plant, fc, up
     add_subcommands(sub)
-    from gcs_tools import bench, demo
+    from gcs_tools import bench, demo, scenarios
     bench.add_subcommand(sub)
     demo.add_subcommand(sub)
+    scenarios.add_subcommand(sub)
     return p
 
 

@@ -41,6 +41,13 @@ def _plant_opts(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-loss", type=float, default=0.0, metavar="P",
                    help="test-only fault: drop this fraction of the plant's sensor-frame datagrams (seeded)")
     p.add_argument("--loop-hz", type=float, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--wind", default=None, metavar="VN,VE,VD", help="constant wind, m/s NED (blowing towards)")
+    p.add_argument("--turbulence", type=float, default=0.0, metavar="SIGMA",
+                   help="seeded turbulence, 1-sigma m/s per axis (correlation 2 s)")
+    p.add_argument("--gust", action="append", default=None, metavar="T,DUR,VN,VE,VD",
+                   help="a 1-cos gust at T s lasting DUR s with peak (VN,VE,VD) m/s (repeatable)")
+    p.add_argument("--fault", action="append", default=None, metavar="SPEC",
+                   help="fault injection, e.g. motor2=0.5@30, gyro_stuck@20, baro_frozen@20, gps_lost@20 (repeatable)")
 
 
 def _fc_opts(p: argparse.ArgumentParser) -> None:
@@ -61,7 +68,7 @@ def _fc_opts(p: argparse.ArgumentParser) -> None:
 
 
 PLANT_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "speed", "seed", "airframe", "hold",
-              "duration", "link_loss", "loop_hz")
+              "duration", "link_loss", "loop_hz", "wind", "turbulence", "gust", "fault")
 FC_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "gcs", "api", "gcs_port", "api_port", "sim_host",
            "params", "wipe", "state_dir", "com_of_loss_t")
 

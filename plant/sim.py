@@ -33,6 +33,7 @@ DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m AMSL
 _F_IMU = 0x3F
 _F_MAG = 0x1C0
 _F_BARO = 0x200 | 0x800 | 0x1000
+ESC_PERIOD_US = 20_000  # ESC telemetry (RAW_RPM: rotor speeds) at 50 Hz
 
 
 class Plant:
@@ -74,12 +75,14 @@ class Plant:
         self.noise = NoiseSource(np.random.default_rng(seed), noise)
         self.bias = SensorBiases(af.sensors, self.noise)
         self.faults = SensorFaults()
+        self.fault_schedule: list = []  # plant.faults.Fault, applied when their time comes
         sp = af.sensors
         self._baro_period_us = int(round(1e6 / sp.baro_rate_hz))
         self._mag_period_us = int(round(1e6 / sp.mag_rate_hz))
         self._gps_period_us = int(round(1e6 / sp.gps_rate_hz))
         self._batt_period_us = int(round(1e6 / sp.battery_rate_hz))
-        self._next_baro = self._next_mag = self._next_gps = self._next_batt = 0
+        self._next_baro = self._next_mag = self._next_gps = self._next_batt = self._next_esc = 0
+        self.esc_due = False
         self._gps_a = math.exp(-1.0 / (sp.gps_rate_hz * sp.gps_noise_tau_s))
         self._gps_err = [0.0, 0.0, 0.0]
         self.gyro = (0.0, 0.0, 0.0)
@@ -122,8 +125,21 @@ class Plant:
         self._sample_sensors(self.physics_dt, (0.0, 0.0, 0.0), tuple(w))
 
     # ------------------------------------------------------------------ stepping
+    def schedule_fault(self, fault) -> None:
+        """Apply a :class:`plant.faults.Fault` when simulated time reaches its t_s."""
+        self.fault_schedule.append(fault)
+        self.fault_schedule.sort(key=lambda f: f.t_s)
+        self._apply_due_faults()
+
+    def _apply_due_faults(self) -> None:
+        fs = self.fault_schedule
+        while fs and fs[0].t_s * 1e6 <= self.time_us:
+            fs.pop(0).apply(self)
+
     def advance(self, dt: float) -> None:
         """Integrate dt seconds (in substeps of at most physics_dt) with the commands held."""
+        if self.fault_schedule:
+            self._apply_due_faults()
         n = max(1, int(round(dt / self.physics_dt)))
         h = dt / n
         s = self.state
@@ -256,6 +272,9 @@ class Plant:
         self.batt_due = t >= self._next_batt
         if self.batt_due:
             self._next_batt = t + self._batt_period_us
+        self.esc_due = t >= self._next_esc
+        if self.esc_due:
+            self._next_esc = t + ESC_PERIOD_US
 
     # ------------------------------------------------------------------ messages
     def hil_sensor(self) -> mavlink.MAVLink_hil_sensor_message:
@@ -324,13 +343,20 @@ class Plant:
             i16(s[3] * 100), i16(s[4] * 100), i16(s[5] * 100), 0, 0,
             i16(fb[0] / g * 1000), i16(fb[1] / g * 1000), i16(fb[2] / g * 1000))
 
+    def rpm_messages(self) -> list:
+        """ESC telemetry: one RAW_RPM per motor (index 0..3 = motors 1..4, frequency in RPM)."""
+        return [mavlink.MAVLink_raw_rpm_message(i, float(w)) for i, w in enumerate(self.rpm)]
+
     def sensor_messages(self) -> list:
-        """The messages of one frame: HIL_SENSOR always, HIL_GPS and BATTERY_STATUS when due."""
+        """The messages of one frame: HIL_SENSOR always; HIL_GPS, BATTERY_STATUS and RAW_RPM
+        when due."""
         out = [self.hil_sensor()]
         if self.gps_due:
             out.append(self.hil_gps())
         if self.batt_due:
             out.append(self.battery_status())
+        if self.esc_due:
+            out += self.rpm_messages()
         return out
 
     # ------------------------------------------------------------------ views

@@ -1,0 +1,177 @@
+"""A MAVLink recorder: turns the flight controller's telemetry (and the plant's ground truth,
+which the FC forwards as HIL_STATE_QUATERNION) into a :class:`FlightLog` on the timeline
+``sim``, for Rerun.  It is a listener on a :class:`gcs_tools.client.Vehicle` connection:
+``vehicle.add_listener(recorder)``.
+
+Message → entity (time from each message's own time_boot_ms / time_usec):
+  HIL_STATE_QUATERNION → /world/vehicle, /attitude/*/true, /altitude/true
+  ATTITUDE             → /attitude/*/estimate, /rates/*/measured
+  ATTITUDE_QUATERNION + LOCAL_POSITION_NED → /world/estimate, /altitude/estimate
+  ATTITUDE_TARGET      → /rates/*/setpoint, /attitude/*/setpoint
+  POSITION_TARGET_LOCAL_NED → /altitude/setpoint
+  SERVO_OUTPUT_RAW     → /motors/N/command;  RAW_RPM (index 0..3) → /motors/N/rpm
+  NAMED_VALUE_FLOAT MIXSAT → /mixer/saturated
+  DEBUG_VECT PIDR/PIDP/PIDY/PIDZ (x = P, y = I, z = D) → /pid/{roll,pitch,yaw,climb}/{p,i,d}
+  BATTERY_STATUS       → /battery/{voltage,current,soc}
+  HEARTBEAT changes, STATUSTEXT → /events
+Lost messages are counted from gaps in each sender's MAVLink sequence numbers.
+"""
+from __future__ import annotations
+
+import math
+
+from gcs_tools.recording import FlightLog
+
+EARTH_RADIUS_M = 6378137.0
+AXES = ("roll", "pitch", "yaw")
+PID_AXES = {"PIDR": "roll", "PIDP": "pitch", "PIDY": "yaw", "PIDZ": "climb"}
+STREAMS_HZ = {  # what the recorder asks the FC for (simulated-time rates)
+    "ATTITUDE": 50, "ATTITUDE_QUATERNION": 50, "ATTITUDE_TARGET": 50, "LOCAL_POSITION_NED": 50,
+    "POSITION_TARGET_LOCAL_NED": 20, "SERVO_OUTPUT_RAW": 50, "RAW_RPM": 50, "DEBUG_VECT": 50,
+    "NAMED_VALUE_FLOAT": 20, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
+}
+_SEV = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO", 7: "DEBUG"}
+
+
+def _euler(w, x, y, z):
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    sp = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, math.asin(sp), yaw
+
+
+class MavlinkRecorder:
+    """Callable listener: ``recorder(msg)`` for every message; ``log`` is the FlightLog."""
+
+    def __init__(self, log: FlightLog | None = None) -> None:
+        self.log = log if log is not None else FlightLog()
+        self.received = 0
+        self.lost = 0
+        self._seq: dict[tuple[int, int], int] = {}
+        self._t = 0.0
+        self._origin = None  # (lat_deg, lon_deg, alt_m) of the first truth sample
+        self._q_est = (1.0, 0.0, 0.0, 0.0)
+        self._hb = None
+
+    def request_streams(self, vehicle) -> None:
+        """Ask the FC for the telemetry this recorder needs (SET_MESSAGE_INTERVAL)."""
+        for name, hz in STREAMS_HZ.items():
+            try:
+                vehicle.set_message_interval(name, hz)
+            except Exception as e:  # an FC without that stream: record what there is
+                self.log.event(self._t, f"recorder: stream {name} refused ({e})", "WARN")
+
+    def __call__(self, m) -> None:
+        t = m.get_type()
+        if t == "BAD_DATA":
+            return
+        self.received += 1
+        key = (m.get_srcSystem(), m.get_srcComponent())
+        seq = m.get_seq()
+        last = self._seq.get(key)
+        if last is not None:
+            gap = (seq - last - 1) % 256
+            if gap and gap < 200:  # a large jump is a restarted sender, not loss
+                self.lost += gap
+        self._seq[key] = seq
+        fn = getattr(self, "_on_" + t, None)
+        if fn is not None:
+            fn(m)
+
+    # ------------------------------------------------------------------ handlers
+    def _time_ms(self, m) -> float:
+        self._t = m.time_boot_ms / 1000.0
+        return self._t
+
+    def _on_HIL_STATE_QUATERNION(self, m) -> None:
+        t = m.time_usec * 1e-6
+        self._t = t
+        lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt / 1000.0
+        if self._origin is None:
+            self._origin = (lat, lon, alt + 0.0)
+        lat0, lon0, alt0 = self._origin
+        x = math.radians(lat - lat0) * EARTH_RADIUS_M
+        y = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        z = -(alt - alt0)
+        q = m.attitude_quaternion
+        self.log.pose("/world/vehicle", t, (x, y, z), q)
+        for k, a in enumerate(_euler(*q)):
+            self.log.scalar(f"/attitude/{AXES[k]}/true", t, math.degrees(a))
+        self.log.scalar("/altitude/true", t, -z)
+
+    def _on_ATTITUDE(self, m) -> None:
+        t = self._time_ms(m)
+        for k, (a, r) in enumerate(((m.roll, m.rollspeed), (m.pitch, m.pitchspeed), (m.yaw, m.yawspeed))):
+            self.log.scalar(f"/attitude/{AXES[k]}/estimate", t, math.degrees(a))
+            self.log.scalar(f"/rates/{AXES[k]}/measured", t, math.degrees(r))
+
+    def _on_ATTITUDE_QUATERNION(self, m) -> None:
+        self._q_est = (m.q1, m.q2, m.q3, m.q4)
+
+    def _on_LOCAL_POSITION_NED(self, m) -> None:
+        t = self._time_ms(m)
+        self.log.pose("/world/estimate", t, (m.x, m.y, m.z), self._q_est)
+        self.log.scalar("/altitude/estimate", t, -m.z)
+
+    def _on_ATTITUDE_TARGET(self, m) -> None:
+        t = self._time_ms(m)
+        for k, r in enumerate((m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)):
+            self.log.scalar(f"/rates/{AXES[k]}/setpoint", t, math.degrees(r))
+        for k, a in enumerate(_euler(*m.q)):
+            self.log.scalar(f"/attitude/{AXES[k]}/setpoint", t, math.degrees(a))
+
+    def _on_POSITION_TARGET_LOCAL_NED(self, m) -> None:
+        self.log.scalar("/altitude/setpoint", self._time_ms(m), -m.z)
+
+    def _on_SERVO_OUTPUT_RAW(self, m) -> None:
+        t = m.time_usec * 1e-6
+        for i in range(4):
+            pwm = getattr(m, f"servo{i + 1}_raw")
+            self.log.scalar(f"/motors/{i + 1}/command", t, (pwm - 1000) / 1000.0 if pwm else 0.0)
+
+    def _on_RAW_RPM(self, m) -> None:
+        if 0 <= m.index < 4:
+            self.log.scalar(f"/motors/{m.index + 1}/rpm", self._t, m.frequency)
+
+    def _on_NAMED_VALUE_FLOAT(self, m) -> None:
+        name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
+        if name == "MIXSAT":
+            self.log.scalar("/mixer/saturated", self._time_ms(m), m.value)
+
+    def _on_DEBUG_VECT(self, m) -> None:
+        name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
+        axis = PID_AXES.get(name)
+        if axis is None:
+            return
+        t = m.time_usec * 1e-6
+        self.log.scalar(f"/pid/{axis}/p", t, m.x)
+        self.log.scalar(f"/pid/{axis}/i", t, m.y)
+        self.log.scalar(f"/pid/{axis}/d", t, m.z)
+
+    def _on_BATTERY_STATUS(self, m) -> None:
+        t = self._t
+        cells = [v for v in m.voltages if v != 65535]
+        if cells:
+            self.log.scalar("/battery/voltage", t, sum(cells) / 1000.0)
+        if m.current_battery >= 0:
+            self.log.scalar("/battery/current", t, m.current_battery / 100.0)
+        if m.battery_remaining >= 0:
+            self.log.scalar("/battery/soc", t, m.battery_remaining / 100.0)
+
+    def _on_HEARTBEAT(self, m) -> None:
+        if m.autopilot == 8:  # MAV_AUTOPILOT_INVALID: a GCS, not the vehicle
+            return
+        from fc_firmware.modes import MODE_NAMES, mode_from_px4
+
+        armed = bool(m.base_mode & 128)
+        prev = self._hb
+        self._hb = (armed, m.custom_mode)
+        if prev is None or prev[0] != armed:
+            self.log.event(self._t, "armed" if armed else "disarmed")
+        if prev is None or prev[1] != m.custom_mode:
+            mode = mode_from_px4(m.custom_mode)
+            self.log.event(self._t, f"mode {MODE_NAMES[mode] if mode is not None else m.custom_mode}")
+
+    def _on_STATUSTEXT(self, m) -> None:
+        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+        self.log.event(self._t, text.rstrip("\x00"), _SEV.get(m.severity, "INFO"))
