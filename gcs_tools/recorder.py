@@ -28,7 +28,7 @@ PID_AXES = {"PIDR": "roll", "PIDP": "pitch", "PIDY": "yaw", "PIDZ": "climb"}
 STREAMS_HZ = {  # what the recorder asks the FC for (simulated-time rates)
     "ATTITUDE": 50, "ATTITUDE_QUATERNION": 50, "ATTITUDE_TARGET": 50, "LOCAL_POSITION_NED": 50,
     "POSITION_TARGET_LOCAL_NED": 20, "SERVO_OUTPUT_RAW": 50, "RAW_RPM": 50, "DEBUG_VECT": 50,
-    "NAMED_VALUE_FLOAT": 20, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
+    "NAMED_VALUE_FLOAT": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
 }
 _SEV = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO", 7: "DEBUG"}
 
@@ -53,8 +53,29 @@ class MavlinkRecorder:
         self._q_est = (1.0, 0.0, 0.0, 0.0)
         self._hb = None
 
-    def request_streams(self, vehicle) -> None:
-        """Ask the FC for the telemetry this recorder needs (SET_MESSAGE_INTERVAL)."""
+    def request_streams(self, vehicle, wall_timeout: float = 2.0) -> None:
+        """Ask the FC for the telemetry this recorder needs (SET_MESSAGE_INTERVAL).
+
+        All requests go out at once (one round trip, so that little telemetry passes at the
+        default rates); if not every one is ACCEPTED within ``wall_timeout`` they are asked
+        again one by one, which tells which stream was refused (logged as an event)."""
+        from gcs_tools.client import mavlink
+
+        ts, tc = vehicle._tgt()
+        cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+        acks = []
+
+        def ack(m) -> bool:
+            if m.get_type() == "COMMAND_ACK" and m.command == cmd:
+                acks.append(m.result)
+            return len(acks) >= len(STREAMS_HZ)
+
+        for name, hz in STREAMS_HZ.items():
+            mid = getattr(mavlink, "MAVLINK_MSG_ID_" + name)
+            vehicle._send(mavlink.MAVLink_command_long_message(ts, tc, cmd, 0, mid, 1e6 / hz, 0, 0, 0, 0, 0))
+        vehicle.pump(wall_timeout, until=ack)
+        if len(acks) == len(STREAMS_HZ) and all(r == mavlink.MAV_RESULT_ACCEPTED for r in acks):
+            return
         for name, hz in STREAMS_HZ.items():
             try:
                 vehicle.set_message_interval(name, hz)

@@ -38,6 +38,7 @@ class Scenario:
     params: dict = field(default_factory=dict)
     airframe_toml: str | None = None
     extra_args: tuple = ()
+    expect: Callable | None = None  # expect(metrics) -> [(ok, text)]
 
 
 @dataclass
@@ -130,20 +131,76 @@ def _fly_gust(v, ctx):
     ctx.mark(v, "end")
 
 
+def _get(m: dict, *keys, default=None):
+    for k in keys:
+        if not isinstance(m, dict) or m.get(k) is None:
+            return default
+        m = m[k]
+    return m
+
+
+def _common_checks(m: dict) -> list:
+    return [(0.0 <= m.get("motor_command_min", 0.0) and m.get("motor_command_max", 0.0) <= 1.0,
+             "motor commands within 0..1"),
+            (m.get("telemetry_lost", 0) == 0, "no telemetry lost")]
+
+
+def _expect_hold(m):
+    return _common_checks(m) + [
+        (_get(m, "altitude_step", "overshoot", default=1.0) <= 0.05, "altitude overshoot <= 5 %"),
+        (abs(m.get("final_altitude_m", 0.0) - 20.0) <= 0.4, "holds 20 m within 2 %"),
+        (max(_get(m, "rate_rms_error_dps_unsaturated", default={}).values() or [99]) <= 2.0,
+         "body rates <= 2 deg/s RMS")]
+
+
+def _expect_rates(m):
+    rms = [v for v in _get(m, "rate_rms_error_dps_unsaturated", default={}).values() if v is not None]
+    return _common_checks(m) + [(bool(rms) and max(rms) <= 5.0,
+                                 "rates tracked within 5 deg/s RMS while airborne and unsaturated")]
+
+
+def _expect_finite(m):
+    return _common_checks(m)
+
+
+def _expect_step(m):
+    out = _common_checks(m)
+    for axis in ("roll", "pitch"):
+        out.append((_get(m, f"{axis}_rate_step", "rise_time_s", default=9.0) <= 0.1, f"{axis} rate rise <= 0.1 s"))
+        out.append((_get(m, f"{axis}_rate_step", "overshoot", default=9.0) <= 0.15, f"{axis} rate overshoot <= 15 %"))
+    out.append((_get(m, "altitude_step_20_25", "overshoot", default=9.0) <= 0.05, "altitude step overshoot <= 5 %"))
+    return out
+
+
+def _expect_battery(m):
+    ev = " | ".join(m.get("events", []))
+    return _common_checks(m) + [("Low battery" in ev, "LOW warned"), ("Critical battery" in ev, "CRITICAL landed it"),
+                                ("Disarmed" in ev, "disarmed after landing"),
+                                (m.get("final_altitude_m", 9.0) < 0.2, "on the ground at the end")]
+
+
+def _expect_gust(m):
+    return _common_checks(m) + [(abs(m.get("final_altitude_m", 0.0) - 20.0) <= 0.5, "back at 20 m after the gust"),
+                                (m.get("gust_max_altitude_error_m", 9.0) <= 1.0, "altitude within 1 m in the gust")]
+
+
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
-    Scenario("report-6.1", "zero body rates, altitude input 20 m (report 6.1)", _fly_61),
-    Scenario("report-6.2a", "roll 10, pitch 10, yaw 0 deg/s at 20 m (report 6.2 case 1)", _rate_case(10, 10, 0, 20.0)),
+    Scenario("report-6.1", "zero body rates, altitude input 20 m (report 6.1)", _fly_61, expect=_expect_hold),
+    Scenario("report-6.2a", "roll 10, pitch 10, yaw 0 deg/s at 20 m (report 6.2 case 1)", _rate_case(10, 10, 0, 20.0),
+             expect=_expect_rates),
     Scenario("report-6.2b", "roll 2, pitch 10 deg/s at 20 m: the Simulink crash (report 6.2 case 2)",
-             _rate_case(2, 10, 0, 20.0)),
-    Scenario("report-6.3", "roll 70, pitch 30 deg/s at 10 m, default gains (report 6.3)", _rate_case(70, 30, 0, 10.0)),
+             _rate_case(2, 10, 0, 20.0), expect=_expect_rates),
+    Scenario("report-6.3", "roll 70, pitch 30 deg/s at 10 m, default gains (report 6.3)", _rate_case(70, 30, 0, 10.0),
+             expect=_expect_rates),
     Scenario("report-6.3-report-gains", "report 6.3 with the report's own gains entered as they were",
-             _rate_case(70, 30, 0, 10.0), params=REPORT_63_GAINS),
-    Scenario("step-response", "90 deg/s rate steps on each axis, then a 20 → 25 m altitude step", _fly_step),
+             _rate_case(70, 30, 0, 10.0), params=REPORT_63_GAINS, expect=_expect_finite),
+    Scenario("step-response", "90 deg/s rate steps on each axis, then a 20 → 25 m altitude step", _fly_step,
+             expect=_expect_step),
     Scenario("battery-endurance", "hover at 5 m on a 1.0 Ah pack until the battery failsafe lands it",
              _fly_battery, params={"BAT_CAPACITY": 1000.0},
-             airframe_toml="[battery]\ncapacity_ah = 1.0\n"),
+             airframe_toml="[battery]\ncapacity_ah = 1.0\n", expect=_expect_battery),
     Scenario("gust", "hold 20 m in AUTO.LOITER through an 8 m/s 1 − cos gust from the west at 40 s",
-             _fly_gust, extra_args=("--gust", "40,3,0,8,0")),
+             _fly_gust, extra_args=("--gust", "40,3,0,8,0"), expect=_expect_gust),
 ]}
 
 
@@ -188,17 +245,22 @@ def metrics(log: FlightLog, ctx: Context, rec: MavlinkRecorder) -> dict:
         m["max_altitude_m"] = float(alt.max())
         m["final_altitude_m"] = float(alt[-1])
     if "climb" in ctx.marks and len(alt):
+        t0 = ctx.marks["climb"]
+        later = [t for t in ctx.marks.values() if t > t0 + 1.0]
+        end = min(later) if later else float(t_alt[-1])
         t_sp, sp = _series(log, "/altitude/setpoint")
-        target = float(sp[-1]) if len(sp) else None
-        if target:
-            end = ctx.marks.get("rates", ctx.marks.get("end"))
-            if end is not None and end <= ctx.marks["climb"] + 1.0:
-                end = ctx.marks.get("end")
-            m["altitude_step"] = step_metrics(t_alt, alt, ctx.marks["climb"], 0.0, target, end)
+        sel = (t_sp >= t0) & (t_sp <= end)
+        if sel.any():
+            m["altitude_step"] = step_metrics(t_alt, alt, t0, 0.0, float(sp[sel][-1]), end)
     rates = ctx.info.get("rates_dps")
     t_sat, sat = _series(log, "/mixer/saturated")
     if rates is not None and "rates" in ctx.marks:
         t0, t1 = ctx.marks["rates"] + 0.5, ctx.marks["end"]
+        if len(alt):  # tracking counts until the vehicle first reaches the ground
+            down = (t_alt >= t0) & (alt < 0.3)
+            if down.any():
+                t1 = min(t1, float(t_alt[np.argmax(down)]))
+                m["ground_contact_s"] = t1
         rms = {}
         for k, axis in enumerate(("roll", "pitch", "yaw")):
             t, y = _series(log, f"/rates/{axis}/measured")
@@ -215,6 +277,10 @@ def metrics(log: FlightLog, ctx: Context, rec: MavlinkRecorder) -> dict:
         if key in ctx.marks:
             t, y = _series(log, f"/rates/{axis}/measured")
             m[f"{axis}_rate_step"] = step_metrics(t, y, ctx.marks[key], 0.0, 90.0, ctx.marks[key] + 0.5, band=0.05)
+    if "gust" in ctx.marks and len(alt):
+        sel = (t_alt >= ctx.marks["gust"]) & (t_alt <= ctx.marks["gust"] + 10.0)
+        if sel.any():
+            m["gust_max_altitude_error_m"] = float(np.abs(alt[sel] - 20.0).max())
     if "step_alt" in ctx.marks:
         m["altitude_step_20_25"] = step_metrics(t_alt, alt, ctx.marks["step_alt"], 20.0, 25.0, ctx.marks["end"])
     if len(sat):
@@ -229,6 +295,7 @@ def metrics(log: FlightLog, ctx: Context, rec: MavlinkRecorder) -> dict:
     t_v, volt = _series(log, "/battery/voltage")
     if len(volt) > 1 and len(cur) > 1:
         m["energy_used_wh"] = float(np.trapezoid(np.interp(t_i, t_v, volt) * cur, t_i) / 3600.0)
+    m["crashed"] = any("crash" in text.lower() for _, text, _ in log.events)
     m["telemetry_received"] = rec.received
     m["telemetry_lost"] = rec.lost
     m["events"] = [f"{t:.2f} s {text}" for t, text, _ in log.events]
@@ -273,6 +340,8 @@ def run_scenario(name: str, out_dir: str | Path, speed: str = "max", seed: int =
     m = metrics(log, ctx, rec)
     m.update({"scenario": name, "description": sc.description, "seed": seed, "params": sc.params,
               "wall_s": wall, "error": error})
+    if sc.expect is not None:
+        ctx.checks.extend(sc.expect(m))
     reasons = [text for ok, text in ctx.checks if not ok]
     if error:
         reasons.append(error)

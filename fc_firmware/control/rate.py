@@ -34,13 +34,13 @@ RATE_MAX_Y = ParamDef("RATE_MAX_Y", 200.0, 10.0, 1800.0, "deg/s", "Max yaw rate 
 
 PARAMS: tuple[ParamDef, ...] = (
     *pid_param_defs("RATE_RLL", "Roll rate", _E, _U, p=0.04, i=0.08, d=0.0008, n=100.0, i_max=0.3,
-                    o_max=1.0, p_max=5.0, i_gain_max=10.0, d_max=0.1),
+                    o_max=1.0, p_max=20.0, i_gain_max=20.0, d_max=1.0),
     ParamDef("RATE_RLL_FF", 0.0, 0.0, 5.0, "norm/(rad/s)", "Roll rate feed-forward gain"),
     *pid_param_defs("RATE_PIT", "Pitch rate", _E, _U, p=0.04, i=0.08, d=0.0008, n=100.0, i_max=0.3,
-                    o_max=1.0, p_max=5.0, i_gain_max=10.0, d_max=0.1),
+                    o_max=1.0, p_max=20.0, i_gain_max=20.0, d_max=1.0),
     ParamDef("RATE_PIT_FF", 0.0, 0.0, 5.0, "norm/(rad/s)", "Pitch rate feed-forward gain"),
     *pid_param_defs("RATE_YAW", "Yaw rate", _E, _U, p=0.3, i=0.3, d=0.0, n=100.0, i_max=0.3,
-                    o_max=1.0, p_max=5.0, i_gain_max=10.0, d_max=0.1),
+                    o_max=1.0, p_max=20.0, i_gain_max=20.0, d_max=1.0),
     ParamDef("RATE_YAW_FF", 0.0, 0.0, 5.0, "norm/(rad/s)", "Yaw rate feed-forward gain"),
     RATE_MAX_RP,
     RATE_MAX_Y,
