@@ -1,89 +1,72 @@
-"""``quad-sitl demo``: takeoff → hold → rate commands → land, written to demo.rrd and demo.png."""
+"""``quad-sitl demo``: a two-process vehicle in lockstep flies takeoff → hold → rate commands →
+land through the MAVLink client; the recorder writes demo.rrd, and demo.png/demo.json beside it."""
 from __future__ import annotations
 
-import math
 import sys
-import time
 from pathlib import Path
 
-from fc_firmware.modes import Mode
+from gcs_tools.scenarios import Scenario, run
 
 
-def fly_demo(seed: int = 1, progress=None):
-    """Fly the demo script on an in-process vehicle; returns (sim, FlightLog)."""
-    from gcs_tools.inproc import InProcessSim
-    from gcs_tools.recording import FlightLog, record_inproc_step
+def fly_demo(v, ctx) -> None:
+    ctx.say(v, "power on: estimator and gyro-bias alignment on the ground")
+    v.run_until(10.0)
+    v.arm_when_ready(sim_timeout_s=20.0)
+    ctx.say(v, "armed; takeoff to 10 m")
+    v.takeoff(10.0)
+    v.wait_mode("AUTO.LOITER", sim_timeout_s=30.0)
+    ctx.say(v, "hold")
+    v.run_for(5.0)
+    for text, rates, secs in (("roll right 30 deg/s", (30, 0, 0), 1.0), ("roll back", (-30, 0, 0), 1.0),
+                              ("pitch up 30 deg/s", (0, 30, 0), 1.0), ("pitch back", (0, -30, 0), 1.0),
+                              ("yaw 45 deg/s", (0, 0, 45), 2.0)):
+        ctx.say(v, f"OFFBOARD body rates: {text}")
+        v.send_rates_dps(*rates)
+        if v.mode_name != "OFFBOARD":
+            v.set_mode("OFFBOARD")
+        v.run_for(secs)
+    v.send_rates_dps(0, 0, 0)
+    v.run_for(0.5)
+    ctx.say(v, "hold")
+    v.set_mode("AUTO.LOITER")
+    v.run_for(3.0)
+    ctx.say(v, "land")
+    v.land()
+    v.wait_disarmed(sim_timeout_s=60.0)
+    ctx.say(v, "landed and disarmed")
+    ctx.mark(v, "end")
 
-    s = InProcessSim(seed=seed)
-    log = FlightLog()
-    n = [0]
-    seen = [0]
 
-    def each(s):
-        n[0] += 1
-        if n[0] % 5 == 0:  # 100 Hz of simulated time
-            record_inproc_step(log, s)
-        if len(s.messages) > seen[0]:
-            for t, _, text in s.messages[seen[0]:]:
-                log.event(t, text)
-            seen[0] = len(s.messages)
+def _expect(m):
+    ev = " | ".join(m.get("events", []))
+    return [(m.get("final_altitude_m", 9.0) < 0.2, "on the ground at the end"),
+            ("Disarmed" in ev, "disarmed by the land detector"),
+            (not m.get("crashed"), "no crash"),
+            (abs(m.get("max_altitude_m", 0.0) - 10.0) < 0.5, "reached 10 m")]
 
-    def phase(name, seconds, cond=None):
-        if progress:
-            progress(f"[{s.t:6.1f} s] {name}")
-        if cond is None:
-            s.run_for(seconds, each)
-        elif not s.run_until(lambda s: (each(s), cond(s))[1], seconds):
-            raise RuntimeError(f"demo: '{name}' did not complete in {seconds} s")
 
-    phase("power on, estimator alignment", 10.0)
-    ok, why = s.fw.arm()
-    if not ok:
-        raise RuntimeError(why)
-    s.fw.takeoff(10.0)
-    phase("takeoff to 10 m", 30.0, lambda s: s.fw.mode == Mode.AUTO_LOITER)
-    phase("hold", 5.0)
-    fw = s.fw
-    for name, rates in (("roll right 30 deg/s", (30, 0, 0)), ("roll back", (-30, 0, 0)),
-                        ("pitch up 30 deg/s", (0, 30, 0)), ("pitch back", (0, -30, 0)),
-                        ("yaw 45 deg/s", (0, 0, 45))):
-        fw.set_attitude_target(128 | 64, (1, 0, 0, 0), tuple(math.radians(v) for v in rates), 0.0)
-        if fw.mode != Mode.OFFBOARD:
-            fw.set_mode(Mode.OFFBOARD)
-        phase(f"OFFBOARD rates: {name}", 1.0 if "yaw" not in name else 2.0)
-    fw.set_mode(Mode.AUTO_LOITER)
-    phase("hold", 3.0)
-    fw.land_now()
-    phase("land", 40.0, lambda s: not s.fw.armed)
-    return s, log
+DEMO = Scenario("demo", "takeoff to 10 m, hold, OFFBOARD roll/pitch/yaw rates, land", fly_demo, expect=_expect)
 
 
 def main(args) -> int:
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    rrd, png = out / "demo.rrd", out / "demo.png"
-    t0 = time.perf_counter()
-    try:
-        s, log = fly_demo(args.seed, progress=lambda m: print(m, flush=True))
-    except RuntimeError as e:
-        print(f"quad-sitl demo: {e}", file=sys.stderr)
-        return 1
-    log.write(str(rrd))
-    from gcs_tools.plots import flight_figure
-
-    flight_figure(log, str(png), "quad-sitl demo flight")
-    wall = time.perf_counter() - t0
-    b = s.plant.battery
-    print(f"\nflew {s.t:.1f} s simulated in {wall:.1f} s wall ({s.t / wall:.0f}× real time)")
-    print(f"max altitude {max(log.scalars['/altitude/true'][1]):.2f} m, energy "
-          f"{b.charge_used_ah * 1000:.0f} mAh, landed {'softly' if not s.plant.crashed else 'HARD (crash)'}, "
-          f"{'disarmed' if not s.fw.armed else 'still armed'}")
-    print(f"wrote {rrd} and {png}; open the recording with:  rerun {rrd}")
-    return 0 if not s.plant.crashed and not s.fw.armed else 1
+    m = run(DEMO, out, args.speed, args.seed, progress=lambda s: print(s, flush=True))
+    sim = m["marks_s"].get("end", 0.0)
+    print(f"\nflew {sim:.1f} s simulated in {m['wall_s']:.1f} s wall "
+          f"({sim / m['wall_s']:.0f}× real time, two processes in lockstep)")
+    print(f"max altitude {m.get('max_altitude_m', float('nan')):.2f} m, charge used "
+          f"{m.get('charge_used_mah', float('nan')):.0f} mAh, telemetry {m['telemetry_received']} messages "
+          f"({m['telemetry_lost']} lost)")
+    if m["fail_reasons"]:
+        print("FAILED: " + "; ".join(m["fail_reasons"]), file=sys.stderr)
+    print(f"wrote {out / 'demo.rrd'}, {out / 'demo.png'} and {out / 'demo.json'}; "
+          f"open the recording with:  rerun {out / 'demo.rrd'}")
+    return 0 if m["pass"] else 1
 
 
 def add_subcommand(sub) -> None:
-    d = sub.add_parser("demo", help="fly a demo flight and write demo.rrd + demo.png")
+    d = sub.add_parser("demo", help="fly a demo flight (two processes, lockstep) and write demo.rrd + demo.png")
     d.add_argument("--out", default=".", help="output directory (default: current)")
     d.add_argument("--seed", type=int, default=1)
+    d.add_argument("--speed", default="max", help="lockstep pace: N (× real time) or max (default)")
     d.set_defaults(func=main)

@@ -35,6 +35,9 @@ class FlightLog:
         self.poses: dict[str, tuple[list, list, list]] = defaultdict(lambda: ([], [], []))
         self.events: list[tuple[float, str, str]] = []
         self.dropped = 0  # samples that arrived non-finite
+        self.flushed: dict[str, int] = defaultdict(int)  # rows already sent and dropped by flush()
+        self._static_sent: set[int] = set()  # id()s of the streams that have the static entities
+        self._trail_n = 0  # /world/vehicle samples seen by flush() (the trail takes every 10th)
 
     def scalar(self, path: str, t: float, v: float) -> None:
         if not math.isfinite(v):
@@ -55,17 +58,29 @@ class FlightLog:
         self.events.append((t, text, level))
 
     def count(self, path: str) -> int:
+        """Rows of ``path`` logged so far (including those :meth:`flush` already sent)."""
+        n = self.flushed.get(path, 0)
         if path in self.scalars:
-            return len(self.scalars[path][0])
-        if path in self.poses:
-            return len(self.poses[path][0])
-        return 0
+            n += len(self.scalars[path][0])
+        elif path in self.poses:
+            n += len(self.poses[path][0])
+        elif path == "/events":
+            n += len(self.events)
+        return n
+
+    @property
+    def pending(self) -> int:
+        """Rows buffered and not yet sent by :meth:`flush`."""
+        return (sum(len(ts) for ts, _ in self.scalars.values()) + sum(len(ts) for ts, _, _ in self.poses.values())
+                + len(self.events))
 
     # ------------------------------------------------------------------ writing
-    def send(self, rec) -> None:
-        """Send everything buffered to a RecordingStream (a file sink, a viewer, ...)."""
+    def _send_static(self, rec) -> None:
         import rerun as rr
 
+        if id(rec) in self._static_sent:
+            return
+        self._static_sent.add(id(rec))
         rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
         a = 0.11844
         rec.log("/world/vehicle/body", rr.Boxes3D(half_sizes=[[0.05, 0.04, 0.02]], colors=[[200, 200, 200]]),
@@ -75,21 +90,61 @@ class FlightLog:
             colors=[[60, 60, 220], [60, 60, 220], [230, 60, 60]]), static=True)
         rec.log("/world/vehicle/props", rr.Points3D([[-a, a, 0], [a, a, 0], [a, -a, 0], [-a, -a, 0]],
                                                      radii=0.05, labels=["1", "2", "3", "4"]), static=True)
+
+    def _send_rows(self, rec, trail_stride: int | None = None) -> None:
+        import rerun as rr
+
         for path, (ts, vs) in self.scalars.items():
-            rec.send_columns(path, indexes=[rr.TimeColumn("sim", duration=np.asarray(ts))],
-                             columns=rr.Scalars.columns(scalars=np.asarray(vs, dtype=np.float64)))
+            if ts:
+                rec.send_columns(path, indexes=[rr.TimeColumn("sim", duration=np.asarray(ts))],
+                                 columns=rr.Scalars.columns(scalars=np.asarray(vs, dtype=np.float64)))
         for path, (ts, ps, qs) in self.poses.items():
+            if not ts:
+                continue
             rec.send_columns(path, indexes=[rr.TimeColumn("sim", duration=np.asarray(ts))],
                              columns=rr.Transform3D.columns(translation=np.asarray(ps), quaternion=np.asarray(qs)))
-            if path == "/world/vehicle" and ts:
-                k = max(1, len(ts) // 2000)
-                pts = np.asarray(ps)[::k]
-                tt = np.asarray(ts)[::k]
-                rec.send_columns("/world/trail", indexes=[rr.TimeColumn("sim", duration=tt)],
-                                 columns=rr.Points3D.columns(positions=pts, radii=np.full(len(pts), 0.03)))
+            if path == "/world/vehicle":
+                if trail_stride is None:  # everything at once: at most ~2000 trail points
+                    k, first = max(1, len(ts) // 2000), 0
+                else:  # incremental: every trail_stride-th sample of the whole flight
+                    k = trail_stride
+                    first = (-self._trail_n) % k
+                    self._trail_n += len(ts)
+                pts = np.asarray(ps)[first::k]
+                tt = np.asarray(ts)[first::k]
+                if len(tt):
+                    rec.send_columns("/world/trail", indexes=[rr.TimeColumn("sim", duration=tt)],
+                                     columns=rr.Points3D.columns(positions=pts, radii=np.full(len(pts), 0.03)))
         for t, text, level in self.events:
             rec.set_time("sim", duration=t)
             rec.log("/events", rr.TextLog(text, level=level))
+
+    def send(self, rec) -> None:
+        """Send everything buffered to a RecordingStream (a file sink, a viewer, ...)."""
+        self._send_static(rec)
+        self._send_rows(rec)
+
+    def flush(self, rec, trail_stride: int = 10) -> int:
+        """Send the rows buffered since the last flush to ``rec`` and drop them from the buffers
+        (for live streams and long recordings: memory stays bounded, the viewer sees the flight
+        as it happens).  :meth:`count` still counts them.  Returns the number of rows sent."""
+        self._send_static(rec)
+        n = self.pending
+        if not n:
+            return 0
+        self._send_rows(rec, trail_stride)
+        for path, (ts, vs) in self.scalars.items():
+            self.flushed[path] += len(ts)
+            ts.clear()
+            vs.clear()
+        for path, (ts, ps, qs) in self.poses.items():
+            self.flushed[path] += len(ts)
+            ts.clear()
+            ps.clear()
+            qs.clear()
+        self.flushed["/events"] += len(self.events)
+        self.events.clear()
+        return n
 
     def write(self, path: str, application_id: str = "quad-sitl") -> None:
         import rerun as rr
@@ -120,41 +175,3 @@ def default_blueprint():
         ),
         collapse_panels=True,
     )
-
-
-def record_inproc_step(log: FlightLog, s) -> None:
-    """Log one frame of an in-process vehicle (gcs_tools.inproc.InProcessSim) from its status structs."""
-    from plant.rigid_body import quat_to_euler
-
-    t = s.t
-    pl, fw = s.plant, s.fw
-    st = pl.state
-    e = fw.est.status
-    d = math.degrees
-    log.pose("/world/vehicle", t, (st[0], st[1], st[2]), st[6:10])
-    log.pose("/world/estimate", t, (e.x, e.y, e.z), (e.qw, e.qx, e.qy, e.qz))
-    rs = fw.rate.status
-    for k, axis in enumerate(("roll", "pitch", "yaw")):
-        log.scalar(f"/rates/{axis}/setpoint", t, d((rs.sp_p, rs.sp_q, rs.sp_r)[k]))
-        log.scalar(f"/rates/{axis}/measured", t, d(st[10 + k]))
-    true_e = quat_to_euler(*st[6:10])
-    asp = quat_to_euler(*fw.q_sp)
-    for k, axis in enumerate(("roll", "pitch", "yaw")):
-        log.scalar(f"/attitude/{axis}/setpoint", t, d(asp[k]))
-        log.scalar(f"/attitude/{axis}/estimate", t, d((e.roll, e.pitch, e.yaw)[k]))
-        log.scalar(f"/attitude/{axis}/true", t, d(true_e[k]))
-    log.scalar("/altitude/setpoint", t, fw.alt.status.alt_sp)
-    log.scalar("/altitude/estimate", t, e.alt)
-    log.scalar("/altitude/true", t, -st[2])
-    for i in range(4):
-        log.scalar(f"/motors/{i + 1}/command", t, fw.motor[i])
-        log.scalar(f"/motors/{i + 1}/rpm", t, pl.rpm[i])
-    log.scalar("/mixer/saturated", t, 1.0 if fw.mixer.status.saturated else 0.0)
-    b = fw.batt.status
-    log.scalar("/battery/voltage", t, pl.battery.voltage)
-    log.scalar("/battery/current", t, pl.battery.current)
-    log.scalar("/battery/soc", t, b.remaining)
-    for axis, ps in (("roll", rs.roll), ("pitch", rs.pitch), ("yaw", rs.yaw), ("climb", fw.alt.status.vz_pid)):
-        log.scalar(f"/pid/{axis}/p", t, ps.p)
-        log.scalar(f"/pid/{axis}/i", t, ps.i)
-        log.scalar(f"/pid/{axis}/d", t, ps.d)

@@ -49,8 +49,14 @@ class Context:
     checks: list = field(default_factory=list)  # (ok, text)
     info: dict = field(default_factory=dict)
 
+    progress: Callable[[str], None] | None = None
+
     def mark(self, v, name: str) -> None:
         self.marks[name] = v.clock_time_s
+
+    def say(self, v, text: str) -> None:
+        if self.progress is not None:
+            self.progress(f"[{v.clock_time_s:6.1f} s] {text}")
 
     def check(self, ok: bool, text: str) -> None:
         self.checks.append((bool(ok), text))
@@ -306,10 +312,16 @@ def metrics(log: FlightLog, ctx: Context, rec: MavlinkRecorder) -> dict:
 def run_scenario(name: str, out_dir: str | Path, speed: str = "max", seed: int = 1,
                  progress: Callable[[str], None] | None = None) -> dict:
     """Fly scenario ``name``; write NAME.rrd, NAME.png, NAME.json into out_dir; return the metrics."""
+    return run(SCENARIOS[name], out_dir, speed, seed, progress)
+
+
+def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
+        progress: Callable[[str], None] | None = None) -> dict:
+    """Fly a :class:`Scenario` on a fresh two-process vehicle with the recorder attached."""
     from gcs_tools.client import launch
     from gcs_tools.plots import flight_figure
 
-    sc = SCENARIOS[name]
+    name = sc.name
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f"quad-sitl-{name}-"))
@@ -321,7 +333,7 @@ def run_scenario(name: str, out_dir: str | Path, speed: str = "max", seed: int =
     say = progress or (lambda s: None)
     log = FlightLog()
     rec = MavlinkRecorder(log)
-    ctx = Context()
+    ctx = Context(progress=progress)
     t_wall = time.perf_counter()
     say(f"{name}: starting the vehicle (seed {seed}, speed {speed})")
     v = launch(seed=seed, speed=speed, hold=True, params=sc.params or None, state_dir=str(tmp),

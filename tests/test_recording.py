@@ -30,11 +30,16 @@ def test_flightlog_round_trip(tmp_path):
 
 
 def test_demo_writes_recording_and_png(tmp_path):
+    """The README's first command: two processes in lockstep, the recorder, demo.rrd and demo.png."""
+    import json
     r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "demo", "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert "rerun" in r.stdout and "disarmed" in r.stdout
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "rerun" in r.stdout and "landed and disarmed" in r.stdout
     assert (tmp_path / "demo.png").stat().st_size > 10000
+    m = json.loads((tmp_path / "demo.json").read_text())
+    assert m["pass"], m["fail_reasons"]
+    sim_s = m["marks_s"]["end"]
     rows = _rows(tmp_path / "demo.rrd")
     for ent in ["/world/vehicle", "/world/estimate", "/world/trail", "/events", "/mixer/saturated",
                 "/battery/voltage", "/battery/current", "/battery/soc", "/altitude/setpoint",
@@ -42,8 +47,9 @@ def test_demo_writes_recording_and_png(tmp_path):
         assert ent in rows, ent
     for axis in ("roll", "pitch", "yaw"):
         for k in ("setpoint", "measured"):
-            assert rows[f"/rates/{axis}/{k}"] > 3000  # 100 Hz over ~40 s
+            assert rows[f"/rates/{axis}/{k}"] == pytest.approx(50 * sim_s, rel=0.1)
         for k in ("setpoint", "estimate", "true"):
             assert f"/attitude/{axis}/{k}" in rows
-    for m in range(1, 5):
-        assert rows[f"/motors/{m}/command"] == rows[f"/motors/{m}/rpm"] > 3000
+    for mo in range(1, 5):
+        assert rows[f"/motors/{mo}/command"] == pytest.approx(50 * sim_s, rel=0.1)
+        assert rows[f"/motors/{mo}/rpm"] == pytest.approx(50 * sim_s, rel=0.1)
