@@ -506,10 +506,8 @@ class Firmware:
         m[0], m[1], m[2], m[3] = out
 
     # ------------------------------------------------------------------ commands (from the shell)
-    def arm(self, force: bool = False) -> tuple[bool, str]:
-        """ARM: returns (accepted, reason)."""
-        if self.armed:
-            return True, "already armed"
+    def prearm_failures(self) -> list[str]:
+        """Why arming would be refused now (empty: ready); see fc_firmware.commander."""
         b = self.batt.status
         e = self.est.status
         ctx = ArmContext(battery_v=b.voltage_filt, battery_present=b.valid,
@@ -517,7 +515,13 @@ class Firmware:
                          battery_level=int(b.level), att_converged=e.attitude_converged,
                          alt_converged=e.alt_converged, imu_fresh=not self.sensor_stale and self.last_imu_us >= 0,
                          mode=self.mode, throttle=self.sticks[2] if self.have_sticks else 0.0)
-        fails = prearm_failures(ctx)
+        return prearm_failures(ctx)
+
+    def arm(self, force: bool = False) -> tuple[bool, str]:
+        """ARM: returns (accepted, reason)."""
+        if self.armed:
+            return True, "already armed"
+        fails = self.prearm_failures()
         if fails and not force:
             reason = "Preflight Fail: " + fails[0]
             self.say(SEV_CRITICAL, reason)

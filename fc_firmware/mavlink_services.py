@@ -240,6 +240,7 @@ class Services:
         self.offboard_run_s = 0.0  # wall time the clock ran since the last setpoint
         self._ticked = False
         self.extra_errors = 0  # malformed datagrams on the simulator link
+        self._reject_said: dict[str, float] = {}  # sim time (s) a rejection was last reported, per kind
         self._dispatch = {
             "HEARTBEAT": None,
             "PARAM_REQUEST_LIST": self._param_request_list,
@@ -557,23 +558,37 @@ class Services:
         self.last_sp_wall = time.monotonic()
         self.offboard_run_s = 0.0
 
+    def _rejected(self, link, addr, what: str, now: float) -> None:
+        """A setpoint without an ack was refused (counted in the firmware): say why, at most once
+        per second of simulated time per kind, so a flood of bad setpoints cannot flood the link."""
+        t = self.t_us * 1e-6
+        if t - self._reject_said.get(what, -1e9) >= 1.0:
+            self._reject_said[what] = t
+            self.statustext(SEV_WARNING, f"{what} rejected (non-finite or out of range)", link, addr)
+
     def _set_attitude_target(self, link, addr, msg, now) -> None:
         if self.fw.set_attitude_target(msg.type_mask, msg.q, (msg.body_roll_rate, msg.body_pitch_rate,
                                                               msg.body_yaw_rate), msg.thrust):
             self._setpoint_ok(link, addr, "attitude")
+        else:
+            self._rejected(link, addr, "SET_ATTITUDE_TARGET", now)
 
     def _set_position_target(self, link, addr, msg, now) -> None:
         if msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
             self.fw.rejected_setpoints += 1
+            self._rejected(link, addr, "SET_POSITION_TARGET_LOCAL_NED (frame)", now)
             return
         if self.fw.set_position_target(msg.type_mask, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
             self._setpoint_ok(link, addr, "position")
+        else:
+            self._rejected(link, addr, "SET_POSITION_TARGET_LOCAL_NED", now)
 
     def _manual_control(self, link, addr, msg, now) -> None:
         if msg.target not in (0, self.sysid):
             link.stats.rx_ignored += 1
             return
-        self.fw.manual_control(msg.x, msg.y, msg.z, msg.r)
+        if not self.fw.manual_control(msg.x, msg.y, msg.z, msg.r):
+            self._rejected(link, addr, "MANUAL_CONTROL", now)
 
     def _mission_request_list(self, link, addr, msg, now) -> None:
         link.send(mavlink.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
@@ -701,13 +716,18 @@ class Services:
             health |= mavlink.MAV_SYS_STATUS_SENSOR_GPS
         if b.valid and b.level < BatteryLevel.CRITICAL:
             health |= mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+        if not fw.armed and not fw.prearm_failures():
+            health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
         errors = sum(ln.stats.rx_bad for ln in self.links) + self.extra_errors
+        present = _SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        # errors_count1: setpoints and parameter writes refused for their values
+        refused = fw.rejected_setpoints + fw.params.rejected
         return mavlink.MAVLink_sys_status_message(
-            _SENSORS, _SENSORS, health, 0,
+            present, present, health, 0,
             min(65534, int(round(b.voltage_filt * 1000))) if b.valid else 65535,
             _i16(b.current_filt * 100) if b.valid else -1,
             int(round(max(0.0, min(1.0, b.remaining)) * 100)) if b.valid else -1,
-            0, min(65535, errors), 0, 0, 0, 0)
+            0, min(65535, errors), min(65535, refused), 0, 0, 0)
 
     def _battery_status(self):
         fw = self.fw
