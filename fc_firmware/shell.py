@@ -118,7 +118,13 @@ class ParamStore:
             return False
 
     def load(self) -> tuple[dict[str, float], str | None]:
-        """Returns (values, problem): a corrupt file is renamed aside and problem says so."""
+        """Returns (values, problem): a corrupt file is renamed aside and problem says so.
+        Temporary files of saves that were interrupted (the process killed) are removed."""
+        for stale in self.dir.glob(self.path.name + ".*.tmp"):
+            try:
+                stale.unlink()
+            except OSError:
+                pass
         if not self.path.exists():
             return {}, None
         try:
