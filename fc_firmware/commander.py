@@ -43,6 +43,8 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FS_SENS_TO", 0.2, 0.02, 5.0, "s", "IMU data older than this is stale"),
     ParamDef("FS_SENS_THR", 0.85, 0.0, 1.0, "", "Blind descent collective (fraction of hover) on IMU loss"),
     ParamDef("FS_SENS_DISARM", 5.0, 0.5, 60.0, "s", "Disarm after this long without IMU data"),
+    ParamDef("FS_GYRO_STUCK_T", 0.2, 0.02, 5.0, "s", "Gyro output unchanged this long in flight: IMU failed"),
+    ParamDef("FS_BARO_STUCK_T", 1.0, 0.1, 10.0, "s", "Baro output unchanged this long in flight: baro failed"),
     ParamDef("ALT_RATE_HZ", 100.0, 20.0, 250.0, "Hz", "Altitude / position controller rate"),
     ParamDef("ATT_RATE_HZ", 250.0, 50.0, 1000.0, "Hz", "Attitude controller rate"),
 )

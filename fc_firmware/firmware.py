@@ -20,6 +20,11 @@ Failsafes (documented behaviour):
   landed; if IMU data returns in the air → AUTO.LAND.
   OFFBOARD setpoints lost (:meth:`offboard_lost`, timed by the shell on the wall clock) →
   AUTO.LOITER for COM_OBL_HOLD s, then AUTO.LAND.
+  Sensor failures in flight (a real sensor is never noise-free, so an output that does not
+  change at all has failed): gyro unchanged for FS_GYRO_STUCK_T → the IMU counts as stale (the
+  failsafe above); baro unchanged for FS_BARO_STUCK_T → baro ignored, altitude from the
+  accelerometer alone, AUTO.LAND; GPS samples stop → position hold is dropped (level attitude,
+  altitude still held), said by STATUSTEXT.
 """
 from __future__ import annotations
 
@@ -119,6 +124,13 @@ class Firmware:
         self.offboard_hold_t = -1.0
         self.t_armed_landed = 0.0
         self.land_seen_airborne = False
+        self.gyro_failed = False
+        self._gyro_same_t = 0.0
+        self._last_gyro = (0.0, 0.0, 0.0)
+        self.baro_failed = False
+        self._baro_last = float("nan")
+        self._baro_changed_t = 0.0
+        self._xy_was_valid = False
         # setpoints
         self.v_kind = V_THRUST
         self.h_kind = H_LEVEL
@@ -219,10 +231,24 @@ class Firmware:
         self._sensor = sensor
         imu_ok = bool(int(sensor.fields_updated) & _IMU_BITS)
         if imu_ok:
-            vals = (sensor.xacc, sensor.yacc, sensor.zacc, sensor.xgyro, sensor.ygyro, sensor.zgyro)
-            if not all(math.isfinite(v) for v in vals):
+            fin = math.isfinite
+            if not (fin(sensor.xacc) and fin(sensor.yacc) and fin(sensor.zacc) and fin(sensor.xgyro)
+                    and fin(sensor.ygyro) and fin(sensor.zgyro)):
                 imu_ok = False
                 self.bad_inputs += 1
+        if imu_ok and self.armed and not self.land.status.landed:
+            g = (sensor.xgyro, sensor.ygyro, sensor.zgyro)
+            if g == self._last_gyro:
+                self._gyro_same_t += dt
+                if self._gyro_same_t >= self.params["FS_GYRO_STUCK_T"]:
+                    imu_ok = False
+                    if not self.gyro_failed:
+                        self.gyro_failed = True
+                        self.say(SEV_CRITICAL, "Gyro output stuck: IMU failed")
+            else:
+                self._gyro_same_t = 0.0
+                self.gyro_failed = False
+            self._last_gyro = g
         if imu_ok:
             self.last_imu_us = t
         self._update_stale(dt)
@@ -301,8 +327,38 @@ class Firmware:
         fu = int(s.fields_updated)
         if not fu & _IMU_BITS:
             return
+        baro_new = bool(fu & _BARO_BITS)
+        if baro_new:
+            baro_new = self._check_baro(s.pressure_alt)
         e.update(dt, s.xgyro, s.ygyro, s.zgyro, s.xacc, s.yacc, s.zacc, s.xmag, s.ymag, s.zmag,
-                 s.pressure_alt, bool(fu & _MAG_BITS), bool(fu & _BARO_BITS))
+                 s.pressure_alt, bool(fu & _MAG_BITS), baro_new)
+        xy = e.status.xy_valid
+        if xy != self._xy_was_valid:
+            self._xy_was_valid = xy
+            if not xy and self.armed:
+                self.say(SEV_CRITICAL, "GPS lost: position hold off, altitude held")
+            elif xy and self.armed:
+                self.say(SEV_NOTICE, "GPS back: position hold on")
+                self.x_sp, self.y_sp = self._stop_point(e.status)
+
+    def _check_baro(self, alt: float) -> bool:
+        """False (sample not used) once the baro output has not changed for FS_BARO_STUCK_T in flight."""
+        t = self.time_us * 1e-6
+        if alt != self._baro_last:
+            self._baro_last = alt
+            self._baro_changed_t = t
+            if self.baro_failed:
+                self.baro_failed = False
+                self.say(SEV_NOTICE, "Baro output changing again")
+            return True
+        if self.armed and not self.land.status.landed and t - self._baro_changed_t >= self.params["FS_BARO_STUCK_T"]:
+            if not self.baro_failed:
+                self.baro_failed = True
+                self.say(SEV_CRITICAL, "Baro output frozen: baro ignored, landing")
+                if self.mode != Mode.AUTO_LAND:
+                    self._set_mode(Mode.AUTO_LAND, "baro failure")
+            return False
+        return not self.baro_failed
 
     def _task_battery(self, dt: float) -> None:
         if not self.bat_new:

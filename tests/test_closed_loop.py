@@ -224,3 +224,49 @@ def test_prearm_refuses_with_reason_and_force_arms():
     assert not ok and "battery" in why
     ok, _ = s.fw.arm(force=True)
     assert ok and s.fw.armed
+
+
+def _fault(s, spec):
+    from plant.faults import parse_fault
+    f = parse_fault(spec)
+    s.plant.schedule_fault(type(f)(s.t + f.t_s, f.kind, f.motor, f.value))
+
+
+def test_motor_losing_half_its_thrust_is_flown_through():
+    s = hover_at(20.0)
+    s.run_for(3.0)
+    _fault(s, "motor2=0.5@0")
+    alts = []
+    s.run_for(10.0, lambda s: alts.append(s.altitude_m))
+    assert s.finite() and not s.plant.crashed and s.fw.armed
+    assert min(alts) > 18.5 and abs(s.altitude_m - 20.0) < 0.5
+    r, p, _ = s.plant.euler
+    assert abs(r) < math.radians(5) and abs(p) < math.radians(5)
+
+
+def test_gyro_stuck_in_flight_is_an_imu_failure():
+    s = hover_at(20.0)
+    _fault(s, "gyro_stuck@0")
+    s.run_for(1.0)
+    assert s.fw.gyro_failed and s.fw.blind_descent
+    assert any("Gyro output stuck" in t for t in s.texts())
+    assert s.finite()
+
+
+def test_baro_frozen_in_flight_lands_on_the_accelerometer():
+    s = hover_at(20.0)
+    _fault(s, "baro_frozen@0")
+    s.run_for(2.0)
+    assert s.fw.baro_failed and s.fw.mode == Mode.AUTO_LAND
+    assert any("Baro output frozen" in t for t in s.texts())
+    assert s.run_until(lambda s: not s.fw.armed, 90.0)
+    assert s.plant.on_ground and s.finite()
+
+
+def test_gps_lost_drops_position_hold_and_keeps_altitude():
+    s = hover_at(20.0)
+    _fault(s, "gps_lost@0")
+    s.run_for(5.0)
+    assert not s.fw.est.status.xy_valid
+    assert any("GPS lost" in t for t in s.texts())
+    assert abs(s.altitude_m - 20.0) < 0.5 and s.fw.armed and s.finite()
