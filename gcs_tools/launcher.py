@@ -9,6 +9,15 @@ is a normal end (exit 0).  Children get SIGTERM if ``up`` itself dies (Linux PDE
 Ports for instance I: simulator link 4560+I (plant binds), GCS link bound at 18570+I sending to
 --gcs (default 127.0.0.1:14550), API link bound at 14580+I sending to --api (default
 127.0.0.1:14540+I); system id 1+I.
+
+Recording (``--rerun FILE.rrd``, ``--rerun-spawn``, ``--rerun-connect [URL]``, ``--tlog FILE``):
+``up`` starts a third child first, ``python -m gcs_tools.cli record --listen 127.0.0.1:0 …``,
+which binds an ephemeral port and reports it through a pipe; that address is added to the
+FC's --gcs list (after the default 127.0.0.1:14550 or the --gcs given).  Unless --hold was
+given (then the clock is the client's and the recorder never touches it) the plant starts
+held and the recorder lets it run once it has set its stream rates, so that the whole flight
+is recorded at full rate.  On the way out the plant and the FC are stopped first, then the
+recorder (SIGTERM), which drains what reached it and writes its files.
 """
 from __future__ import annotations
 
@@ -65,6 +74,16 @@ def _fc_opts(p: argparse.ArgumentParser) -> None:
                    help="where parameters persist (default $XDG_STATE_HOME/quad-sitl or ~/.local/state/quad-sitl)")
     p.add_argument("--com-of-loss-t", type=float, default=1.0, metavar="S",
                    help="OFFBOARD setpoint time-out, wall seconds of running clock (default 1.0)")
+
+
+def _record_opts(p: argparse.ArgumentParser) -> None:
+    from gcs_tools.record_cmd import DEFAULT_VIEWER_URL
+    g = p.add_argument_group("recording (a third process: quad-sitl record)")
+    g.add_argument("--rerun", default=None, metavar="FILE.rrd", help="record the flight to a Rerun file")
+    g.add_argument("--rerun-spawn", action="store_true", help="open a Rerun viewer and stream the flight to it")
+    g.add_argument("--rerun-connect", nargs="?", const=DEFAULT_VIEWER_URL, default=None, metavar="URL",
+                   help=f"stream the flight to a running Rerun viewer (default URL {DEFAULT_VIEWER_URL})")
+    g.add_argument("--tlog", default=None, metavar="FILE", help="write a MAVLink telemetry log of the GCS link")
 
 
 PLANT_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "speed", "seed", "airframe", "hold",
@@ -127,6 +146,19 @@ def _validate(args: argparse.Namespace) -> str | None:
             load_airframe(args.airframe)
         except AirframeError as e:
             return str(e)
+    if getattr(args, "rerun_spawn", False) or getattr(args, "rerun_connect", None):
+        from gcs_tools.record_cmd import RecordError, check_spawn, check_viewer_url
+        try:
+            if args.rerun_spawn:
+                check_spawn()
+            if args.rerun_connect:
+                check_viewer_url(args.rerun_connect)
+        except RecordError as e:
+            return str(e)
+    for opt in ("rerun", "tlog"):
+        f = getattr(args, opt, None)
+        if f and not os.path.isdir(os.path.dirname(os.path.abspath(f))):
+            return f"--{opt}: directory {os.path.dirname(os.path.abspath(f))} does not exist"
     if args.params:
         from fc_firmware.shell import ParamFileError, load_param_file
         try:
@@ -157,10 +189,22 @@ def _cmd_up(args: argparse.Namespace) -> int:
     kw = dict(env=env, preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None,
               start_new_session=True)
     procs: dict[str, subprocess.Popen] = {}
+    recording = bool(args.rerun or args.rerun_spawn or args.rerun_connect or args.tlog)
+    plant_argv, fc_argv = _argv(args, PLANT_KEYS), _argv(args, FC_KEYS)
     try:
-        procs["plant"] = subprocess.Popen(base + ["plant"] + _argv(args, PLANT_KEYS), **kw)
-        procs["fc"] = subprocess.Popen(base + ["fc"] + _argv(args, FC_KEYS), **kw)
-        print(f"quad-sitl up: plant pid {procs['plant'].pid}, fc pid {procs['fc'].pid}", file=sys.stderr, flush=True)
+        if recording:
+            port = _start_recorder(args, base, kw, procs, stopping)
+            if port is None:
+                return 1
+            if not args.gcs:
+                fc_argv += ["--gcs", "127.0.0.1:14550"]  # the default stays
+            fc_argv += ["--gcs", f"127.0.0.1:{port}"]
+            if not args.hold and not args.realtime:
+                plant_argv.append("--hold")  # the recorder lets it run once its streams are set
+        procs["plant"] = subprocess.Popen(base + ["plant"] + plant_argv, **kw)
+        procs["fc"] = subprocess.Popen(base + ["fc"] + fc_argv, **kw)
+        print(f"quad-sitl up: plant pid {procs['plant'].pid}, fc pid {procs['fc'].pid}"
+              + (f", recorder pid {procs['recorder'].pid}" if "recorder" in procs else ""), file=sys.stderr, flush=True)
         while True:
             if stopping["why"]:
                 print(f"quad-sitl up: {stopping['why']}: stopping the plant and the flight controller",
@@ -174,10 +218,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
                     print(f"quad-sitl up: --duration {args.duration:g} s reached; stopping", file=sys.stderr,
                           flush=True)
                     return 0
-                other = "fc" if name == "plant" else "plant"
+                others = " and the ".join(n for n in procs if n != name)
                 how = f"signal {signal.Signals(-code).name}" if code < 0 else f"code {code}"
-                print(f"quad-sitl up: the {'plant' if name == 'plant' else 'flight controller (fc)'} process "
-                      f"(pid {p.pid}) exited with {how}; stopping the {other}", file=sys.stderr, flush=True)
+                what = {"plant": "plant", "fc": "flight controller (fc)", "recorder": "recorder"}[name]
+                print(f"quad-sitl up: the {what} process (pid {p.pid}) exited with {how}; stopping the {others}",
+                      file=sys.stderr, flush=True)
                 return code if code > 0 else 1
             time.sleep(0.05)
     finally:
@@ -185,19 +230,70 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
 
 def _stop_all(procs: dict) -> None:
-    for p in procs.values():
-        if p.poll() is None:
+    """SIGTERM the plant and the FC, then (once they are gone) the recorder, so that it has
+    everything the FC sent; SIGKILL whatever does not end in time."""
+    groups = [([p for n, p in procs.items() if n != "recorder"], 3.0)]
+    if "recorder" in procs:
+        groups.append(([procs["recorder"]], 10.0))
+    for group, grace in groups:
+        for p in group:
+            if p.poll() is None:
+                try:
+                    p.send_signal(signal.SIGTERM)
+                except OSError:
+                    pass
+        deadline = time.monotonic() + grace
+        for p in group:
             try:
-                p.send_signal(signal.SIGTERM)
-            except OSError:
-                pass
-    deadline = time.monotonic() + 3.0
-    for p in procs.values():
-        try:
-            p.wait(max(0.05, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+                p.wait(max(0.05, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _start_recorder(args, base, kw, procs, stopping, timeout: float = 20.0) -> int | None:
+    """Start ``record --listen 127.0.0.1:0`` and return the port it bound (None on failure)."""
+    import select
+    r, w = os.pipe()
+    cmd = base + ["record", "--listen", "127.0.0.1:0", "--ready-fd", str(w), "--idle-timeout", "0",
+                  "--timeout", "120"]
+    if args.rerun:
+        cmd += ["--out", args.rerun]
+    if args.rerun_spawn:
+        cmd.append("--rerun-spawn")
+    if args.rerun_connect:
+        cmd += ["--rerun-connect", args.rerun_connect]
+    if args.tlog:
+        cmd += ["--tlog", args.tlog]
+    if not args.hold and not args.realtime:
+        cmd.append("--release-clock")
+    try:
+        procs["recorder"] = p = subprocess.Popen(cmd, pass_fds=(w,), **kw)
+    finally:
+        os.close(w)
+    buf = b""
+    deadline = time.monotonic() + timeout
+    try:
+        while not buf.endswith(b"\n"):
+            left = deadline - time.monotonic()
+            if left <= 0 or stopping["why"]:
+                break
+            ready, _, _ = select.select([r], [], [], min(left, 0.2))
+            if ready:
+                chunk = os.read(r, 64)
+                if not chunk:  # the recorder closed the pipe without a port: it failed
+                    break
+                buf += chunk
+    finally:
+        os.close(r)
+    if buf.strip().isdigit():
+        return int(buf.strip())
+    code = p.poll()
+    why = f"exited with code {code}" if code is not None else f"did not report its port within {timeout:g} s"
+    if stopping["why"]:
+        why = stopping["why"]
+    print(f"quad-sitl up: the recorder (pid {p.pid}) {why}; not starting the vehicle", file=sys.stderr, flush=True)
+    return None
 
 
 def add_subcommands(sub) -> None:
@@ -214,4 +310,5 @@ def add_subcommands(sub) -> None:
     _common(u)
     _plant_opts(u)
     _fc_opts(u)
+    _record_opts(u)
     u.set_defaults(func=_cmd_up)

@@ -14,7 +14,12 @@ Message → entity (time from each message's own time_boot_ms / time_usec):
   DEBUG_VECT PIDR/PIDP/PIDY/PIDZ (x = P, y = I, z = D) → /pid/{roll,pitch,yaw,climb}/{p,i,d}
   BATTERY_STATUS       → /battery/{voltage,current,soc}
   HEARTBEAT changes, STATUSTEXT → /events
-Lost messages are counted from gaps in each sender's MAVLink sequence numbers.
+Lost messages are counted from gaps in each sender's MAVLink sequence numbers (``lost``).  The
+FC numbers all messages of a link in one sequence, also those it sends to one peer only
+(COMMAND_ACK, answers to another ground station), so with other peers active on the link
+``lost`` counts those too.  ``missing`` counts samples missing from the time-stamped 50 Hz
+streams once they were requested (a gap in their simulated time stamps), which other peers do
+not disturb.
 """
 from __future__ import annotations
 
@@ -30,6 +35,10 @@ STREAMS_HZ = {  # what the recorder asks the FC for (simulated-time rates)
     "POSITION_TARGET_LOCAL_NED": 20, "SERVO_OUTPUT_RAW": 50, "RAW_RPM": 50, "DEBUG_VECT": 50,
     "NAMED_VALUE_FLOAT": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
 }
+# streams with one message per time stamp: (time field, scale to s)
+_TIMED = {"ATTITUDE": ("time_boot_ms", 1e-3), "ATTITUDE_QUATERNION": ("time_boot_ms", 1e-3),
+          "ATTITUDE_TARGET": ("time_boot_ms", 1e-3), "LOCAL_POSITION_NED": ("time_boot_ms", 1e-3),
+          "SERVO_OUTPUT_RAW": ("time_usec", 1e-6), "HIL_STATE_QUATERNION": ("time_usec", 1e-6)}
 _SEV = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO", 7: "DEBUG"}
 
 
@@ -47,6 +56,8 @@ class MavlinkRecorder:
         self.log = log if log is not None else FlightLog()
         self.received = 0
         self.lost = 0
+        self.missing = 0  # samples missing from the requested timed streams
+        self._stream_t: dict[str, float] | None = None  # last time stamp per timed stream, once requested
         self._seq: dict[tuple[int, int], int] = {}
         self._t = 0.0
         self._origin = None  # (lat_deg, lon_deg, alt_m) of the first truth sample
@@ -75,7 +86,9 @@ class MavlinkRecorder:
             vehicle._send(mavlink.MAVLink_command_long_message(ts, tc, cmd, 0, mid, 1e6 / hz, 0, 0, 0, 0, 0))
         vehicle.pump(wall_timeout, until=ack)
         if len(acks) == len(STREAMS_HZ) and all(r == mavlink.MAV_RESULT_ACCEPTED for r in acks):
+            self._stream_t = {}
             return
+        self._stream_t = {}
         for name, hz in STREAMS_HZ.items():
             try:
                 vehicle.set_message_interval(name, hz)
@@ -95,6 +108,17 @@ class MavlinkRecorder:
             if gap and gap < 200:  # a large jump is a restarted sender, not loss
                 self.lost += gap
         self._seq[key] = seq
+        st = self._stream_t
+        if st is not None and t in _TIMED:
+            field, scale = _TIMED[t]
+            ts = getattr(m, field) * scale
+            last = st.get(t)
+            st[t] = ts
+            if last is not None:
+                period = 1.0 / STREAMS_HZ[t]
+                n = round((ts - last) / period) - 1
+                if 0 < n < 1000:  # a restart or a rate set by someone else is not a gap we can judge
+                    self.missing += n
         fn = getattr(self, "_on_" + t, None)
         if fn is not None:
             fn(m)
