@@ -39,6 +39,7 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("COM_DISARM_PRFL", 10.0, 0.0, 60.0, "s", "Auto-disarm when armed but not taken off (0: off)"),
     ParamDef("COM_OBL_HOLD", 5.0, 0.0, 60.0, "s", "OFFBOARD loss: hold this long, then land"),
     ParamDef("MIS_TAKEOFF_ALT", 2.5, 0.5, 500.0, "m", "Default takeoff altitude above home"),
+    ParamDef("MIS_TKO_AMSL", 0, 0, 1, "", "NAV_TAKEOFF param7: 0 m above home, 1 m AMSL (PX4/QGC)", "int"),
     ParamDef("MPC_TKO_SPEED", 3.0, 0.3, 10.0, "m/s", "Takeoff climb speed"),
     ParamDef("FS_SENS_TO", 0.2, 0.02, 5.0, "s", "IMU data older than this is stale"),
     ParamDef("FS_SENS_THR", 0.85, 0.0, 1.0, "", "Blind descent collective (fraction of hover) on IMU loss"),

@@ -118,6 +118,7 @@ class Firmware:
         self.bat_new = False
         self.bat_level_reported = BatteryLevel.OK
         self.gps = None
+        self.last_gps = None  # the last HIL_GPS as it came (GPS_RAW_INT to the ground)
         self.truth = None
         self.home_set = False
         self.takeoff_alt = 0.0
@@ -202,7 +203,7 @@ class Firmware:
         """HIL_GPS, BATTERY_STATUS or HIL_STATE_QUATERNION from the plant."""
         t = msg.get_type()
         if t == "HIL_GPS":
-            self.gps = msg
+            self.gps = self.last_gps = msg
         elif t == "BATTERY_STATUS":
             cells = [v for v in msg.voltages if v != 65535]
             v = sum(cells) / 1000.0 if cells else float("nan")
@@ -665,7 +666,8 @@ class Firmware:
         return e.x + e.vx / v * d, e.y + e.vy / v * d
 
     def takeoff(self, alt_m: float | None) -> tuple[bool, str]:
-        """NAV_TAKEOFF to alt_m above home (None/NaN: MIS_TAKEOFF_ALT)."""
+        """NAV_TAKEOFF to alt_m above home (None/NaN: MIS_TAKEOFF_ALT); disarmed, it selects
+        AUTO.TAKEOFF and the climb starts on arming."""
         if alt_m is None or (isinstance(alt_m, float) and math.isnan(alt_m)):
             alt_m = self.params["MIS_TAKEOFF_ALT"]
         d = self.params.definition("MIS_TAKEOFF_ALT")
@@ -675,9 +677,13 @@ class Firmware:
             self.say(SEV_WARNING, reason)
             return False, reason
         if not self.armed:
-            reason = "Takeoff denied: not armed"
-            self.say(SEV_WARNING, reason)
-            return False, reason
+            # as PX4: a takeoff commanded on the ground selects AUTO.TAKEOFF, and the climb starts
+            # when the vehicle is armed (QGroundControl sends NAV_TAKEOFF, then ARM)
+            fails = self.prearm_failures()
+            if fails:
+                reason = "Takeoff denied: " + fails[0]
+                self.say(SEV_WARNING, reason)
+                return False, reason
         why = mode_denied(Mode.AUTO_TAKEOFF, alt_ok=self.est.status.alt_valid, have_offboard_sp=False,
                           armed=True, landed=True, via_command=True,
                           battery_emergency=self.batt.status.level >= BatteryLevel.CRITICAL)

@@ -44,6 +44,7 @@ DEFAULT_RATES: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,  # the last HIL_GPS (fix, satellites): GCS GPS indicators
     mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 5.0,
@@ -57,7 +58,9 @@ DEFAULT_RATES: dict[int, float] = {
 # common.xml has no PID_TUNING (it is ardupilotmega's): the PID terms travel as DEBUG_VECT
 PID_VECT_NAMES = (b"PIDR", b"PIDP", b"PIDY", b"PIDZ")  # roll, pitch, yaw rate; climb rate
 
+# as PX4 says it (PARAM_FLOAT and PARAM_ENCODE_BYTEWISE both: integers travel bytewise in param_value)
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
@@ -254,6 +257,7 @@ class Services:
             "MANUAL_CONTROL": self._manual_control,
             "MISSION_REQUEST_LIST": self._mission_request_list,
             "TIMESYNC": self._timesync,
+            "PING": self._ping,
         }
 
     # ================================================================== helpers
@@ -397,7 +401,10 @@ class Services:
         c = msg.command
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         if c == mavlink.MAV_CMD_NAV_TAKEOFF:
-            res = self._takeoff(link, addr, p[6])
+            alt = p[6]
+            if self.fw.params["MIS_TKO_AMSL"] and math.isfinite(alt):
+                alt -= self.home[2]  # QGroundControl sends the AMSL altitude, as PX4 reads it
+            res = self._takeoff(link, addr, alt)
             self._ack(link, addr, msg, c, res)
             return
         self._command(link, addr, msg, c, p)
@@ -598,6 +605,13 @@ class Services:
         if msg.tc1 == 0:
             link.send(mavlink.MAVLink_timesync_message(self.t_us * 1000, msg.ts1), addr)
 
+    def _ping(self, link, addr, msg, now) -> None:
+        """A PING request (target 0/0; MAVSDK sends one every 5 s) is answered as PX4 does: the
+        same time_usec and seq, addressed to the sender.  A PING addressed to us is an answer."""
+        if msg.target_system == 0 and msg.target_component == 0:
+            link.send(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                                   msg.get_srcComponent()), addr)
+
     # ================================================================== output
     def heartbeat(self):
         fw = self.fw
@@ -646,6 +660,13 @@ class Services:
             return M.MAVLink_global_position_int_message(
                 ms, lat, lon, int(round((self.home[2] + e.alt) * 1000)), int(round(e.alt * 1000)),
                 _i16(e.vx * 100), _i16(e.vy * 100), _i16(e.vz * 100), hdg)
+        if mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
+            g = fw.last_gps
+            if g is None or self.t_us - g.time_usec > 1_500_000:  # none yet, or the receiver went silent
+                return M.MAVLink_gps_raw_int_message(self.t_us, M.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 65535, 65535,
+                                                     65535, 65535, 255)
+            return M.MAVLink_gps_raw_int_message(g.time_usec, g.fix_type, g.lat, g.lon, g.alt, g.eph, g.epv,
+                                                 g.vel, g.cog, g.satellites_visible)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
             q = fw.q_sp
             r = fw.rate_sp

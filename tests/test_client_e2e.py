@@ -150,13 +150,31 @@ def test_denied_arm_raises_with_the_vehicles_reason(vehicle):
     v.disarm()
 
 
-def test_takeoff_denied_when_disarmed(vehicle):
+def test_takeoff_before_arming_as_qgc_does_it(vehicle):
+    """Refused while the pre-arm checks fail; once they pass, NAV_TAKEOFF on the ground selects
+    AUTO.TAKEOFF and the climb starts on ARM (PX4's behaviour, which QGroundControl relies on)."""
     v = vehicle
     v.run_for(1.0)
-    with pytest.raises(CommandDenied, match="not armed"):
+    with pytest.raises(CommandDenied, match="not converged"):
         v.takeoff(10.0)
     with pytest.raises(CommandDenied, match="no offboard setpoint"):
         v.set_mode("OFFBOARD")
+    v.run_until(10.0)
+    v.takeoff(6.0)
+    v.wait_mode("AUTO.TAKEOFF", sim_timeout_s=1.0)
+    v.run_for(2.0)
+    assert not v.armed and v.altitude < 0.2
+    v.arm()
+    v.wait_altitude(6.0, 0.3, sim_timeout_s=20.0)
+
+
+def test_takeoff_altitude_amsl_when_asked(vehicle):
+    v = vehicle
+    v.set_param("MIS_TKO_AMSL", 1)
+    v.run_until(10.0)
+    v.arm_when_ready()
+    v.takeoff(488.0 + 7.0)  # home is 488 m AMSL
+    v.wait_altitude(7.0, 0.3, sim_timeout_s=20.0)
 
 
 OUTSIDE_TESTS = '''
