@@ -74,6 +74,65 @@ _F32 = struct.Struct("<f")
 _I32 = struct.Struct("<i")
 
 
+try:  # pymavlink's own CRC backend (x25crc uses it when present)
+    from fastcrc.crc16 import mcrf4xx as crc16
+except ImportError:  # pragma: no cover
+    from pymavlink.generator.mavcrc import x25crc as _x25
+
+    def crc16(b: bytes) -> int:
+        return _x25(b).crc
+
+_HDR8 = struct.Struct("<BBBBBBHB")  # MAVLink 2 header after the magic: len, flags, seq, sys, comp, id
+_U16 = struct.Struct("<H")
+
+
+def mav2_frame(msg_id: int, crc_extra: bytes, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
+    """One unsigned MAVLink 2 frame, byte for byte what pymavlink's ``pack`` makes (trailing
+    zero bytes of the payload cut, at least one kept)."""
+    p = payload.rstrip(b"\0") or payload[:1]
+    body = _HDR8.pack(len(p), 0, 0, seq, sysid, compid, msg_id & 0xFFFF, msg_id >> 16) + p
+    return b"\xfd" + body + _U16.pack(crc16(body + crc_extra))
+
+
+_ENCODERS: dict = {}
+
+
+def _encoder(cls):
+    """A function msg → payload bytes for a pymavlink message class: its fields in wire order
+    read straight off the object (what the class's generated ``pack`` feeds its Struct)."""
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    fmt = cls.unpacker.format
+    parts = []
+    for name, alen in zip(cls.ordered_fieldnames, cls.array_lengths):
+        if types.get(name) == "char":
+            parts.append(f"m._{name}_raw")
+        elif alen:
+            parts += [f"m.{name}[{i}]" for i in range(alen)]
+        else:
+            parts.append(f"m.{name}")
+    pack = cls.unpacker.pack
+    fn = eval(f"lambda m: pack({', '.join(parts)})", {"pack": pack})  # noqa: S307 (generated from pymavlink)
+    fn.fmt = fmt
+    return fn, bytes((cls.crc_extra,))
+
+
+def encode(msg, mav) -> bytes:
+    """``msg.pack(mav)`` with the lean packer (and mav.seq advanced): same bytes, a third of the
+    time.  Falls back to pymavlink when the link signs."""
+    cls = type(msg)
+    enc = _ENCODERS.get(cls)
+    if enc is None:
+        enc = _ENCODERS[cls] = _encoder(cls)
+    seq = mav.seq
+    mav.seq = (seq + 1) & 0xFF
+    if mav.signing.sign_outgoing:
+        mav.seq = seq
+        buf = msg.pack(mav)
+        mav.seq = (seq + 1) & 0xFF
+        return buf
+    return mav2_frame(cls.id, enc[1], enc[0](msg), seq, mav.srcSystem, mav.srcComponent)
+
+
 def f32(v: float) -> float:
     """v rounded to float32 (what travels in a MAVLink float field)."""
     try:
@@ -145,14 +204,14 @@ def split_datagram(mav: mavlink.MAVLink, data: bytes, raw_ids: frozenset = froze
 
 
 class LinkStats:
-    __slots__ = ("rx", "rx_msgs", "rx_bad", "rx_ignored", "tx", "tx_errors")
+    __slots__ = ("rx", "rx_msgs", "rx_bad", "rx_ignored", "rx_unsigned", "tx", "tx_errors")
 
     def __init__(self) -> None:
-        self.rx = self.rx_msgs = self.rx_bad = self.rx_ignored = self.tx = self.tx_errors = 0
+        self.rx = self.rx_msgs = self.rx_bad = self.rx_ignored = self.rx_unsigned = self.tx = self.tx_errors = 0
 
     def __str__(self) -> str:
-        return (f"rx {self.rx} datagrams ({self.rx_bad} malformed, {self.rx_ignored} messages for others), "
-                f"tx {self.tx} ({self.tx_errors} send errors)")
+        return (f"rx {self.rx} datagrams ({self.rx_bad} malformed, {self.rx_unsigned} refused unsigned or "
+                f"wrongly signed, {self.rx_ignored} messages for others), tx {self.tx} ({self.tx_errors} send errors)")
 
 
 class Link:
@@ -172,6 +231,8 @@ class Link:
             self.set_rate(mid, hz, 0)
         self.param_queue: deque[int] = deque()
         self.param_next = 0.0
+        self.next_any = 0  # earliest next_due of the enabled streams (0: recompute)
+        self.signing = False
 
     def set_rate(self, msg_id: int, hz: float, now_us: int) -> None:
         if hz <= 0.0:
@@ -179,11 +240,20 @@ class Link:
         else:
             self.intervals[msg_id] = max(1, int(round(1e6 / hz)))
         self.next_due[msg_id] = now_us
+        self.next_any = 0
+
+    def enable_signing(self, key: bytes, link_id: int) -> None:
+        """MAVLink 2 signing: sign what is sent, accept only messages signed with ``key``."""
+        from fc_firmware import signing
+        signing.enable(self.mav, self.rx_mav, key, link_id)
+        self.signing = True
+
+    def signature_rejections(self) -> int:
+        from fc_firmware import signing
+        return signing.rejected(self.rx_mav)
 
     def pack(self, msg) -> bytes:
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) & 0xFF
-        return buf
+        return encode(msg, self.mav)
 
     def send(self, msg, addr=None) -> None:
         """To one address, or to every peer of the link."""
@@ -565,6 +635,15 @@ class Services:
         self.last_sp_wall = time.monotonic()
         self.offboard_run_s = 0.0
 
+    def unsigned_rejected(self, link, addr) -> None:
+        """A datagram refused for its signature (counted in the link's stats): say so to that
+        peer at most once per second of simulated time."""
+        t = self.t_us * 1e-6
+        key = ("unsigned", addr)
+        if t - self._reject_said.get(key, -1e9) >= 1.0:
+            self._reject_said[key] = t
+            self.statustext(SEV_WARNING, "Unsigned or wrongly signed message refused (signing is on)", link, addr)
+
     def _rejected(self, link, addr, what: str, now: float) -> None:
         """A setpoint without an ack was refused (counted in the firmware): say why, at most once
         per second of simulated time per kind, so a flood of bad setpoints cannot flood the link."""
@@ -743,12 +822,13 @@ class Services:
         present = _SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
         # errors_count1: setpoints and parameter writes refused for their values
         refused = fw.rejected_setpoints + fw.params.rejected
+        unsigned = sum(ln.stats.rx_unsigned for ln in self.links)  # errors_count2
         return mavlink.MAVLink_sys_status_message(
             present, present, health, 0,
             min(65534, int(round(b.voltage_filt * 1000))) if b.valid else 65535,
             _i16(b.current_filt * 100) if b.valid else -1,
             int(round(max(0.0, min(1.0, b.remaining)) * 100)) if b.valid else -1,
-            0, min(65535, errors), min(65535, refused), 0, 0, 0)
+            0, min(65535, errors), min(65535, refused), min(65535, unsigned), 0, 0)
 
     def _battery_status(self):
         fw = self.fw

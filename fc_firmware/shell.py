@@ -335,7 +335,11 @@ class FcShell:
             st.rx += 1
             msgs = split_datagram(link.rx_mav, data)
             if msgs is None:
-                st.rx_bad += 1
+                if link.signing and link.signature_rejections() > st.rx_unsigned:
+                    st.rx_unsigned = link.signature_rejections()
+                    svc.unsigned_rejected(link, addr)
+                else:
+                    st.rx_bad += 1
                 continue
             if link.heard(addr, now):
                 self.log(f"fc: {link.name} peer {addr[0]}:{addr[1]}")
@@ -496,6 +500,15 @@ def main(args) -> int:
         print(f"quad-sitl fc: cannot bind the GCS/API ports {args.bind}:{gcs_port}/{api_port}: {e.strerror}",
               file=sys.stderr)
         return 1
+    if getattr(args, "signing_key", None):
+        from fc_firmware.signing import SigningKeyError, load_signing_key
+        try:
+            key = load_signing_key(args.signing_key)
+        except SigningKeyError as e:
+            return err(str(e))
+        shell.gcs.enable_signing(key, 1)
+        shell.api.enable_signing(key, 2)
+        shell.log("fc: MAVLink 2 signing on the GCS and API links: unsigned commands are refused")
 
     def _stop(signum, frame):
         shell.stop = True

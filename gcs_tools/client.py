@@ -260,15 +260,26 @@ class Vehicle:
     # ------------------------------------------------------------------ connection
     @classmethod
     def connect(cls, listen: str = "127.0.0.1:14550", timeout: float = 30.0, *, wait: bool = True,
-                source_system: int = 255, source_component: int = 190, **kw) -> "Vehicle":
+                source_system: int = 255, source_component: int = 190, signing_key: bytes | str | None = None,
+                **kw) -> "Vehicle":
         """Bind ``listen`` (host:port or a mavutil URL) and wait for the autopilot's heartbeat.
 
         With ``wait=False`` it returns at once (call :meth:`wait_heartbeat` later).  A URL with
-        port 0 binds an ephemeral port; :attr:`local_port` tells which.
+        port 0 binds an ephemeral port; :attr:`local_port` tells which.  ``signing_key`` (32
+        bytes, or a key file's path: see fc_firmware.signing) signs everything sent and accepts
+        only messages signed with it.
         """
         url = _parse_listen(listen)
         conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
                                           autoreconnect=False)
+        if signing_key is not None:
+            from fc_firmware.signing import load_signing_key, signing_timestamp
+
+            key = signing_key if isinstance(signing_key, bytes) else load_signing_key(signing_key)
+            # a link id of its own: the receiver keeps one timestamp per (link id, system, component),
+            # so two clients with the same ids and link id would lock each other out as replays
+            conn.setup_signing(key, sign_outgoing=True, initial_timestamp=signing_timestamp(),
+                               link_id=1 + os.getpid() % 255)
         v = cls(conn, **kw)
         if wait:
             try:
@@ -1199,7 +1210,8 @@ def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, para
            params_file: str | None = None, airframe: str | None = None, home: tuple | str | None = None,
            link_loss: float | None = None, extra_args: list[str] | tuple = (), state_dir: str | None = None,
            wipe: bool = True, log_path: str | None = None, startup_timeout: float = 60.0,
-           python: str | None = None, env: dict | None = None, **client_kw) -> Vehicle:
+           python: str | None = None, env: dict | None = None, signing_key_file: str | None = None,
+           **client_kw) -> Vehicle:
     """Start ``python -m gcs_tools.cli up`` on free ports and return a connected :class:`Vehicle`.
 
     The vehicle's ``process`` attribute is the :class:`SitlProcess`; ``vehicle.shutdown()``
@@ -1211,6 +1223,9 @@ def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, para
     import sys
     import tempfile
 
+    if signing_key_file is not None:
+        client_kw.setdefault("signing_key", signing_key_file)
+        extra_args = list(extra_args) + ["--signing-key", str(signing_key_file)]
     v = Vehicle.connect("udpin:127.0.0.1:0", wait=False, **client_kw)
     sinks = []
     try:

@@ -54,22 +54,22 @@ def link_url(args) -> tuple[str, str]:
     return _parse_listen(listen), f"{listen} (listening)"
 
 
-def apply_signing(vehicle, key_file: str) -> None:
-    """Hook for MAVLink 2 message signing (``--signing-key FILE``); not supported yet."""
-    raise GcsError("--signing-key: MAVLink 2 signing is not supported by quad-sitl yet", 2)
-
-
 def open_vehicle(args):
+    from fc_firmware.signing import SigningKeyError, load_signing_key
     from gcs_tools.client import LinkTimeout, Vehicle
 
     url, desc = link_url(args)
+    key = None
+    if getattr(args, "signing_key", None):
+        try:
+            key = load_signing_key(args.signing_key)
+        except SigningKeyError as e:
+            raise GcsError(f"--signing-key: {e}", 2) from None
     try:
-        v = Vehicle.connect(url, wait=False)
+        v = Vehicle.connect(url, wait=False, signing_key=key)
     except OSError as e:
         raise GcsError(f"cannot open {desc}: {e.strerror or e}", 1) from None
     try:
-        if getattr(args, "signing_key", None):
-            apply_signing(v, args.signing_key)
         try:
             v.wait_heartbeat(args.timeout)
         except LinkTimeout:
@@ -317,7 +317,7 @@ def _conn_opts(p: argparse.ArgumentParser, suppress: bool) -> None:
                    help="write to the FC's GCS port (18570+I) and become its peer")
     p.add_argument("--timeout", type=float, default=d(10.0), metavar="S",
                    help="wall seconds to wait for the vehicle's heartbeat (default 10)")
-    p.add_argument("--signing-key", default=d(None), metavar="FILE", help="MAVLink 2 signing key (not yet supported)")
+    p.add_argument("--signing-key", default=d(None), metavar="FILE", help="MAVLink 2 signing key file (32 bytes, hex, or a passphrase)")
 
 
 def add_subcommand(sub) -> None:

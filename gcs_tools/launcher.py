@@ -60,6 +60,8 @@ def _plant_opts(p: argparse.ArgumentParser) -> None:
 
 
 def _fc_opts(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing on the GCS/API links: key file (32 bytes, 64 hex digits, or a passphrase)")
     p.add_argument("--gcs", action="append", default=None, metavar="HOST:PORT",
                    help="send GCS telemetry here (repeatable; default 127.0.0.1:14550)")
     p.add_argument("--api", action="append", default=None, metavar="HOST:PORT",
@@ -89,7 +91,7 @@ def _record_opts(p: argparse.ArgumentParser) -> None:
 PLANT_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "speed", "seed", "airframe", "hold",
               "duration", "link_loss", "loop_hz", "wind", "turbulence", "gust", "fault")
 FC_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "gcs", "api", "gcs_port", "api_port", "sim_host",
-           "params", "wipe", "state_dir", "com_of_loss_t")
+           "params", "wipe", "state_dir", "com_of_loss_t", "signing_key")
 
 
 def _argv(args: argparse.Namespace, keys) -> list[str]:
@@ -265,6 +267,8 @@ def _start_recorder(args, base, kw, procs, stopping, timeout: float = 20.0) -> i
         cmd += ["--rerun-connect", args.rerun_connect]
     if args.tlog:
         cmd += ["--tlog", args.tlog]
+    if args.signing_key:
+        cmd += ["--signing-key", args.signing_key]
     if not args.hold and not args.realtime:
         cmd.append("--release-clock")
     try:

@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{_PREFIX}: {e}", file=sys.stderr)
         return 2
     try:
-        v = Vehicle.connect(url, wait=False)
+        v = Vehicle.connect(url, wait=False, signing_key=args.signing_key)
     except OSError as e:
         print(f"{_PREFIX}: cannot open {desc}: {e}", file=sys.stderr)
         return 2
@@ -291,6 +291,7 @@ def add_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rerun-connect", nargs="?", const=DEFAULT_VIEWER_URL, default=None, metavar="URL",
                    help=f"stream to a running Rerun viewer (default URL {DEFAULT_VIEWER_URL})")
     p.add_argument("--tlog", default=None, metavar="FILE", help="also write a MAVLink telemetry log (.tlog)")
+    p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     p.add_argument("--timeout", type=float, default=30.0, metavar="S",
                    help="wall seconds to wait for the vehicle's heartbeat (default 30)")
