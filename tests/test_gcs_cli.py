@@ -100,8 +100,10 @@ def test_arm_denied_with_reason_then_fly(sitl):
     assert gcs(sitl, "param", "set", "BAT_ARM_V", "3.6").returncode == 0
     r = gcs(sitl, "mode", "NO_SUCH_MODE")
     assert r.returncode == 2 and "unknown mode" in r.stderr
-    r = gcs(sitl, "takeoff", "3")
-    assert r.returncode == 1 and "not armed" in r.stderr, r.stderr
+    r = gcs(sitl, "takeoff", "3")  # on the ground, as PX4: AUTO.TAKEOFF selected, the climb waits for ARM
+    assert r.returncode == 0, r.stderr
+    sitl.pump(0.5)
+    assert not sitl.armed and sitl.mode_name == "AUTO.TAKEOFF" and sitl.altitude < 0.3, sitl.state()
     r = gcs(sitl, "arm")
     assert r.returncode == 0 and r.stdout.strip() == "armed", r.stderr
     r = gcs(sitl, "takeoff", "3", "--wait")
