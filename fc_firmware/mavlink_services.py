@@ -267,6 +267,15 @@ class Link:
             except OSError:  # e.g. ICMP port unreachable reported on a later call: nobody listens
                 self.stats.tx_errors += 1
 
+    def send_bytes(self, buf: bytes) -> None:
+        """Packed frames (one datagram) to every peer of the link."""
+        for a in tuple(self.peers):
+            try:
+                self.sock.sendto(buf, a)
+                self.stats.tx += 1
+            except OSError:
+                self.stats.tx_errors += 1
+
     def heard(self, addr, now: float) -> bool:
         """Note a datagram from addr; True if it is a new peer."""
         new = addr not in self.peers
@@ -859,21 +868,31 @@ class Services:
             self.next_hb_us = t_us + 1_000_000
             self._send_heartbeat()
         for ln in self.links:
-            if not ln.peers:
+            if not ln.peers or t_us < ln.next_any:
                 continue
+            # the streams due now go out in one datagram per peer
             nd = ln.next_due
+            bufs = []
+            nxt_any = 1 << 62
             for mid, iv in ln.intervals.items():
-                if iv and t_us >= nd[mid]:
-                    nxt = nd[mid] + iv
-                    nd[mid] = nxt if nxt > t_us else t_us + iv
+                if not iv:
+                    continue
+                due = nd[mid]
+                if t_us >= due:
+                    nxt = due + iv
+                    due = nd[mid] = nxt if nxt > t_us else t_us + iv
                     m = self.build(mid)
-                    if m is None:
-                        continue
-                    if isinstance(m, list):
-                        for one in m:
-                            ln.send(one)
-                    else:
-                        ln.send(m)
+                    if m is not None:
+                        if isinstance(m, list):
+                            for one in m:
+                                bufs.append(ln.pack(one))
+                        else:
+                            bufs.append(ln.pack(m))
+                if due < nxt_any:
+                    nxt_any = due
+            ln.next_any = nxt_any
+            if bufs:
+                ln.send_bytes(b"".join(bufs))
 
     def _send_heartbeat(self) -> None:
         self.last_hb_wall = time.monotonic()

@@ -34,7 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from fc_firmware.firmware import Firmware, make_registry  # noqa: E402
 from fc_firmware.mavlink_services import (SEV_CRITICAL, SEV_WARNING, SIM_CLOCK, Link, LinkStats,  # noqa: E402
-                                          Services, split_datagram)
+                                          RawFrame, Services, crc16, encode, split_datagram)
 from fc_firmware.params import ParamError, ParamRegistry  # noqa: E402
 
 STALL_S = 2.0
@@ -44,6 +44,56 @@ HELLO_PERIOD_S = 0.5
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 _HSQ = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 _LAZY = frozenset((_HSQ,))
+_SENSOR = mavlink.MAVLink_hil_sensor_message
+_SENSOR_ID, _SENSOR_S, _SENSOR_X = _SENSOR.id, _SENSOR.unpacker, bytes((_SENSOR.crc_extra,))
+
+
+def split_sim_datagram(mav, data: bytes, truth_lazy: bool) -> list | None:
+    """``split_datagram`` for the simulator link, HIL_SENSOR parsed lean (CRC, struct) and, with
+    truth_lazy, HIL_STATE_QUATERNION left undecoded; other frames through pymavlink.  Same
+    result and the same rejections (bad magic, truncated, bad CRC, unknown id: None)."""
+    out = []
+    i, n = 0, len(data)
+    size = _SENSOR_S.size
+    try:
+        while i < n:
+            magic = data[i]
+            if magic == 0xFD:
+                if i + 10 > n:
+                    return None
+                ln = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+                if i + ln > n:
+                    return None
+                mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+                if mid == _SENSOR_ID and not data[i + 2] & 1:
+                    end = i + ln - 2
+                    if crc16(data[i + 1:end] + _SENSOR_X) != (data[end] | data[end + 1] << 8):
+                        return None
+                    pl = data[i + 10:end]
+                    k = len(pl)
+                    out.append(_SENSOR(*_SENSOR_S.unpack(pl + bytes(size - k) if k < size else pl[:size])))
+                    i += ln
+                    continue
+                if truth_lazy and mid == _HSQ:
+                    out.append(RawFrame(mid, data[i:i + ln], mav))
+                    i += ln
+                    continue
+            elif magic == 0xFE:
+                if i + 6 > n:
+                    return None
+                ln = 8 + data[i + 1]
+                if i + ln > n:
+                    return None
+            else:
+                return None
+            m = mav.decode(bytearray(data[i:i + ln]))
+            if isinstance(m, mavlink.MAVLink_unknown):
+                return None
+            out.append(m)
+            i += ln
+    except Exception:  # MAVError, struct.error, ValueError, TypeError … never crash on input
+        return None
+    return out
 
 
 # ====================================================================== parameter files
@@ -222,6 +272,11 @@ class FcShell:
         self.held = False
         self.rt_offset_us = 0  # real time only: FC clock minus plant clock after a sensor gap
         self._stall_reported = False
+        from plant.shell import PeriodStats  # shared with the plant shell (no core depends on it)
+        self.period = PeriodStats()  # real time: wall period between ticks on sensor frames
+        self.tick_max_s = 0.0  # real time: longest frame-in to output-out
+        self.tick_late = 0  # real time: ticks that took longer than a frame period
+        self._t_rx = 0.0
 
     # ------------------------------------------------------------------ plumbing
     def _persist(self, name: str, value: float) -> None:
@@ -257,8 +312,7 @@ class FcShell:
         st = self.sim_stats
         st.rx += 1
         fw = self.fw
-        truth_used = fw.est.params.use_truth or self.gcs.intervals[_HSQ] or self.api.intervals[_HSQ]
-        msgs = split_datagram(self.sim_rx_mav, data, frozenset() if truth_used else _LAZY)
+        msgs = self.split_sim(data)
         if msgs is None:
             st.rx_bad += 1
             self.svc.extra_errors += 1
@@ -298,6 +352,15 @@ class FcShell:
             self._send_output(out)
             self.frames += 1
             self.last_frame_wall = time.monotonic()
+            if self.realtime:
+                now = time.perf_counter()
+                dt = 1.0 / fw.params["SYS_LOOP_HZ"]
+                self.period.mark(now, dt)
+                busy = now - self._t_rx
+                if busy > self.tick_max_s:
+                    self.tick_max_s = busy
+                if busy > dt:
+                    self.tick_late += 1
             if self._stall_reported:
                 self._stall_reported = False
                 self.log("fc: sensor frames flowing again")
@@ -311,9 +374,17 @@ class FcShell:
             elif m.get_type() == "HEARTBEAT":  # the plant answers our hello
                 self.held = m.system_status == mavlink.MAV_STATE_STANDBY
 
+    def split_sim(self, data: bytes) -> list | None:
+        """The messages of one simulator-link datagram (truth left undecoded when unused)."""
+        truth_used = self.fw.est.params.use_truth or self.gcs.intervals[_HSQ] or self.api.intervals[_HSQ]
+        return split_sim_datagram(self.sim_rx_mav, data, not truth_used)
+
+    def encode_output(self, out) -> bytes:
+        """HIL_ACTUATOR_CONTROLS → one MAVLink 2 frame (the next sequence number)."""
+        return encode(out, self.sim_mav)
+
     def _send_output(self, out) -> None:
-        buf = out.pack(self.sim_mav)
-        self.sim_mav.seq = (self.sim_mav.seq + 1) & 0xFF
+        buf = self.encode_output(out)
         try:
             self.sim.sendto(buf, self.sim_addr)
             self.sim_stats.tx += 1
@@ -400,6 +471,7 @@ class FcShell:
                         except OSError:  # the plant is not there (ICMP port unreachable)
                             data = None
                         if data is not None:
+                            self._t_rx = time.perf_counter()
                             self._sim_datagram(data)
                 self.svc.on_wall(now, now - last_wall)
                 last_wall = now
@@ -427,6 +499,14 @@ class FcShell:
                      f"GCS: {self.gcs.stats}; API: {self.api.stats}")
             for s in socks:
                 s.close()
+            from plant.shell import write_stats
+            d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
+                 "resent": self.resent, "sim_s": fw.time_us * 1e-6}
+            if self.realtime:
+                d["period"] = self.period.summary()
+                d["tick_max_ms"] = self.tick_max_s * 1e3
+                d["tick_late"] = self.tick_late
+            write_stats("fc", d)
         return 0
 
 
@@ -490,6 +570,8 @@ def main(args) -> int:
     for sev, text in notes:
         fw.say(sev, text)
     sim_port = args.sim_port if args.sim_port is not None else 4560 + inst
+    from plant.shell import apply_placement
+    apply_placement(sim_port, args.realtime)
     gcs_port = args.gcs_port if args.gcs_port is not None else 18570 + inst
     api_port = args.api_port if args.api_port is not None else 14580 + inst
     try:

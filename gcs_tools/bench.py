@@ -4,8 +4,12 @@ Figures are medians over a few repeats; machines are noisy, so compare ratios wi
 """
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import statistics
+import sys
+import tempfile
 import time
 
 
@@ -70,31 +74,300 @@ def inproc_rtf(seconds: float = 20.0, loop_hz: int = 500) -> float:
     return seconds / (time.perf_counter() - t0)
 
 
-def run(seconds: float = 20.0) -> dict:
+def codec_us(n: int = 3000) -> dict:
+    """MAVLink per exchanged frame, as the two shells do it: the plant's sensor frame
+    (HIL_SENSOR [+ HIL_GPS, BATTERY_STATUS, RAW_RPM when due] + HIL_STATE_QUATERNION) encoded and
+    split on the FC side (truth left undecoded, as the FC does when nobody uses it), and
+    HIL_ACTUATOR_CONTROLS encoded by the FC and decoded by the plant."""
+    from fc_firmware.firmware import Firmware
+    from fc_firmware.shell import FcShell
+    from plant.shell import PlantShell
+    from plant.sim import Plant
+
+    pl = Plant(seed=1)
+    pl.place(z=-10.0, rpm=5547)
+    ps = PlantShell(pl, 0, log=lambda s: None)
+    fc = FcShell(Firmware(), 1, ("127.0.0.1", 9), ("127.0.0.1", 0), ("127.0.0.1", 0), [], [],
+                 log=lambda s: None)
+    try:
+        frames = []
+        for _ in range(100):
+            pl.advance(0.002)
+            frames.append(ps._build_frame())
+        out = Firmware()._output(1000)
+        addr = ("127.0.0.1", 9)
+        ps.fc_addr = addr
+        k = [0]
+
+        def enc_frames(m: int) -> float:  # the plant moves on between frames (sensors come due)
+            acc = 0.0
+            pc = time.perf_counter
+            for _ in range(m):
+                pl.advance(0.002)
+                t0 = pc()
+                ps._build_frame()
+                acc += pc() - t0
+            return acc / m * 1e6
+
+        def dec_frame():
+            k[0] += 1
+            fc.split_sim(frames[k[0] % 100])
+
+        acts = [fc.encode_output(out) for _ in range(100)]
+
+        def enc_out():
+            fc.encode_output(out)
+
+        def dec_out():
+            k[0] += 1
+            ps._datagram(acts[k[0] % 100], addr)
+
+        r = {"encode_frame_us": statistics.median(enc_frames(n) for _ in range(5)), "decode_frame_us": _median_us(dec_frame, n),
+             "encode_actuators_us": _median_us(enc_out, n), "decode_actuators_us": _median_us(dec_out, n)}
+        r["codec_per_frame_us"] = sum(r.values())
+        r["frame_bytes"] = sum(len(f) for f in frames) / len(frames)
+        return r
+    finally:
+        ps.sock.close()
+        for sock in (fc.sim, fc.gcs.sock, fc.api.sock):
+            sock.close()
+
+
+# ---------------------------------------------------------------------- the two processes
+def _children(pid: int) -> list[int]:
+    out = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                out += [int(x) for x in f.read().split()]
+    except OSError:
+        pass
+    return out
+
+
+def _roles(v) -> dict[str, int]:
+    """{'plant': pid, 'fc': pid} of a launched vehicle (the children of its `up` process)."""
+    out = {}
+    for c in _children(v.process.pid):
+        try:
+            with open(f"/proc/{c}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+        except OSError:
+            continue
+        for role in ("plant", "fc"):
+            if role.encode() in argv:
+                out[role] = c
+    return out
+
+
+def _launch(stats_dir: str | None = None, **kw):
+    from gcs_tools.client import launch
+
+    env = dict(os.environ)
+    if stats_dir:
+        env["QUAD_SITL_STATS_DIR"] = stats_dir
+    return launch(seed=1, env=env, **kw)
+
+
+def _read_stats(d: str) -> dict:
+    out = {}
+    for name in os.listdir(d):
+        if name.endswith(".json"):
+            with open(os.path.join(d, name)) as f:
+                data = json.load(f)
+            out[data["role"]] = data
+    return out
+
+
+def scripted_flight(v, seconds: float = 60.0) -> None:
+    """Takeoff, hold, OFFBOARD rate commands, land, on the held clock (times scale with seconds)."""
+    from fc_firmware.modes import Mode
+
+    k = seconds / 60.0
+    v.run_until(1.0 * k)
+    v.arm_when_ready(sim_timeout_s=10.0, step_s=0.25)
+    v.takeoff(10.0)
+    v.run_until(15.0 * k)
+    v.send_rates_dps(0.0, 0.0, 30.0)  # yaw at 30 deg/s, altitude hold
+    v.set_mode(Mode.OFFBOARD)
+    v.run_until(25.0 * k)
+    v.send_rates_dps(15.0, 0.0, 0.0)
+    v.run_until(26.0 * k)
+    v.send_rates_dps(-15.0, 0.0, 0.0)
+    v.run_until(27.0 * k)
+    v.send_rates_dps(0.0, 0.0, 0.0)
+    v.run_until(35.0 * k)
+    v.land()
+    v.run_until(seconds)
+
+
+def lockstep_rtf(seconds: float = 60.0, recorder: bool = False) -> dict:
+    """The scripted flight on two processes, lockstep at --speed max, this process the GCS."""
+    with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-") as d:
+        v = _launch(d, speed="max", hold=True)
+        try:
+            rec = None
+            t0 = time.perf_counter()
+            if recorder:
+                from gcs_tools.recorder import MavlinkRecorder
+                rec = MavlinkRecorder()
+                v.add_listener(rec)
+                rec.request_streams(v)
+            scripted_flight(v, seconds)
+            wall = time.perf_counter() - t0
+            out = {"rtf": seconds / wall, "wall_s": wall}
+            if rec is not None:
+                t1 = time.perf_counter()
+                rec.log.write(os.path.join(d, "flight.rrd"))
+                out["write_s"] = time.perf_counter() - t1
+                out["recorded_msgs"] = rec.received
+                out["lost_msgs"] = rec.lost
+        finally:
+            v.shutdown()
+        st = _read_stats(d).get("plant", {})
+        if st.get("run_wall_s"):
+            out["plant_rtf_running"] = st["sim_s"] / st["run_wall_s"]
+        return out
+
+
+def realtime_stats(seconds: float = 60.0) -> dict:
+    """--realtime for `seconds` of wall time, hovering: the plant's and FC's wall-period statistics."""
+    with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-") as d:
+        v = _launch(d, speed="1", hold=False, extra_args=["--realtime"])
+        t0 = time.monotonic()
+        try:
+            try:
+                v.arm_when_ready(sim_timeout_s=10.0)
+                v.takeoff(5.0)
+            except Exception as e:  # still measure the loop
+                print(f"bench: real time: {e}", file=sys.stderr)
+            while time.monotonic() - t0 < seconds:
+                v.pump(0.1)
+        finally:
+            v.shutdown()
+        st = _read_stats(d)
+    out = {}
+    for role in ("plant", "fc"):
+        s = st.get(role, {})
+        p = s.get("period", {})
+        for k2, val in p.items():
+            out[f"{role}_{k2}"] = val
+        if role == "fc" and s:
+            out["fc_tick_max_ms"] = s.get("tick_max_ms")
+            out["fc_tick_late"] = s.get("tick_late")
+    return out
+
+
+def soak(minutes: float = 30.0, sample_s: float = 60.0) -> dict:
+    """A `minutes`-long simulated flight at --speed max: the plant's and FC's VmRSS over it."""
+    from gcs_tools.client import CommandDenied
+    from plant.shell import rss_kb
+
+    v = _launch(None, speed="max", hold=True)
+    samples = []
+    try:
+        pids = _roles(v)
+
+        def sample():
+            samples.append((round(v.clock_time_s, 3), {r: rss_kb(p) for r, p in pids.items()}))
+        v.run_until(1.0)
+        sample()
+        v.arm_when_ready(sim_timeout_s=10.0, step_s=0.25)
+        v.takeoff(10.0)
+        t = 1.0
+        end = minutes * 60.0
+        t0 = time.perf_counter()
+        while t < end:
+            t = min(end, t + sample_s)
+            v.run_until(t)
+            sample()
+            if not v.armed and t < end - 60.0:  # landed (battery failsafe): fly again if it lets us
+                try:
+                    v.arm()
+                    v.takeoff(10.0)
+                except CommandDenied:
+                    pass
+        wall = time.perf_counter() - t0
+    finally:
+        v.shutdown()
+    out = {"sim_s": minutes * 60.0, "wall_s": wall, "samples": samples}
+    for r in ("plant", "fc"):
+        vals = [s[1].get(r, 0) for s in samples]
+        if vals:
+            out[f"{r}_rss_start_kb"] = vals[0]
+            out[f"{r}_rss_warm_kb"] = vals[min(1, len(vals) - 1)]
+            out[f"{r}_rss_end_kb"] = vals[-1]
+    return out
+
+
+def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0) -> dict:
     out = {
         "plant_step_us": plant_step_us(),
         "firmware_tick_us": firmware_tick_us(),
-        "inproc_rtf_500hz": inproc_rtf(seconds, 500),
-        "inproc_rtf_1000hz": inproc_rtf(seconds, 1000),
     }
+    out.update(codec_us())
+    out["inproc_rtf_500hz"] = inproc_rtf(seconds, 500)
+    out["inproc_rtf_1000hz"] = inproc_rtf(seconds, 1000)
+    ls = lockstep_rtf(flight_s)
+    out["lockstep_rtf"] = ls["rtf"]
+    out["lockstep_plant_rtf_running"] = ls.get("plant_rtf_running")
+    lr = lockstep_rtf(flight_s, recorder=True)
+    out["lockstep_rtf_recorder"] = lr["rtf"]
+    out["recorder_cost_pct"] = 100.0 * (1.0 - lr["rtf"] / ls["rtf"])
+    out["recorder_write_s"] = lr.get("write_s")
+    out["recorder_msgs"] = lr.get("recorded_msgs")
+    out["recorder_lost_msgs"] = lr.get("lost_msgs")
+    if realtime_s > 0:
+        for k, val in realtime_stats(realtime_s).items():
+            out["realtime_" + k] = val
+    out["placement"] = os.environ.get("QUAD_SITL_CPU", "auto")
     return out
 
 
 def main(args) -> int:
-    d = run(args.seconds)
+    if args.soak:
+        d = soak(args.soak_minutes)
+        if args.json:
+            print(json.dumps(d))
+            return 0
+        print(f"quad-sitl bench --soak: {d['sim_s'] / 60:.0f} min simulated in {d['wall_s']:.0f} s wall")
+        for r in ("plant", "fc"):
+            print(f"  {r:<6} VmRSS start {d.get(r + '_rss_start_kb', 0):7d} kB   after 1 min "
+                  f"{d.get(r + '_rss_warm_kb', 0):7d} kB   end {d.get(r + '_rss_end_kb', 0):7d} kB")
+        return 0
+    s = args.seconds
+    d = run(s, flight_s=60.0 if s >= 20 else max(3.0, s * 3), realtime_s=60.0 if s >= 20 else s)
     if args.json:
         print(json.dumps(d))
         return 0
+    f = lambda k, fmt="8.1f": format(d[k], fmt) if isinstance(d.get(k), (int, float)) else "       -"  # noqa: E731
     print("quad-sitl bench (one run on this machine)")
-    print(f"  plant step, 1 kHz, with sensor messages   {d['plant_step_us']:8.1f} µs")
-    print(f"  firmware tick (hover)                    {d['firmware_tick_us']:8.1f} µs")
-    print(f"  in-process closed loop, 500 Hz loop      {d['inproc_rtf_500hz']:8.1f} × real time")
-    print(f"  in-process closed loop, 1 kHz loop       {d['inproc_rtf_1000hz']:8.1f} × real time")
+    print(f"  plant step, 1 kHz, with sensor messages   {f('plant_step_us')} µs")
+    print(f"  firmware tick (hover)                    {f('firmware_tick_us')} µs")
+    print(f"  MAVLink encode+decode per frame          {f('codec_per_frame_us')} µs  (frame "
+          f"{f('encode_frame_us', '.1f')} + {f('decode_frame_us', '.1f')}, actuators "
+          f"{f('encode_actuators_us', '.1f')} + {f('decode_actuators_us', '.1f')})")
+    print(f"  in-process closed loop, 500 Hz loop      {f('inproc_rtf_500hz')} × real time")
+    print(f"  in-process closed loop, 1 kHz loop       {f('inproc_rtf_1000hz')} × real time")
+    print(f"  two processes, lockstep, scripted flight {f('lockstep_rtf')} × real time "
+          f"(plant while running {f('lockstep_plant_rtf_running', '.1f')}×)")
+    print(f"    with the Rerun recorder                {f('lockstep_rtf_recorder')} × real time "
+          f"(cost {f('recorder_cost_pct', '.1f')} %, write {f('recorder_write_s', '.2f')} s)")
+    print(f"  real time 500 Hz, plant period error     p50 {f('realtime_plant_err_p50_ms', '.3f')} "
+          f"p99 {f('realtime_plant_err_p99_ms', '.3f')} max {f('realtime_plant_err_max_ms', '.2f')} ms, "
+          f"misses {d.get('realtime_plant_deadline_misses', '-')}")
+    print(f"  real time 500 Hz, FC tick period error   p50 {f('realtime_fc_err_p50_ms', '.3f')} "
+          f"p99 {f('realtime_fc_err_p99_ms', '.3f')} max {f('realtime_fc_err_max_ms', '.2f')} ms, "
+          f"misses {d.get('realtime_fc_deadline_misses', '-')}, late ticks {d.get('realtime_fc_tick_late', '-')}")
     return 0
 
 
 def add_subcommand(sub) -> None:
-    b = sub.add_parser("bench", help="measure plant, firmware and loop speed on this machine")
+    b = sub.add_parser("bench", help="measure plant, firmware, codec, loop and link speed on this machine")
     b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per loop measurement")
+    b.add_argument("--seconds", type=float, default=20.0,
+                   help="simulated seconds per in-process measurement (default 20; below 20 the flights and the "
+                        "real-time run shrink too, for a quick check)")
+    b.add_argument("--soak", action="store_true", help="only the memory soak: a 30-minute simulated flight")
+    b.add_argument("--soak-minutes", type=float, default=30.0, help=argparse.SUPPRESS)
     b.set_defaults(func=main)

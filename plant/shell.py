@@ -46,6 +46,14 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from plant.sim import DEFAULT_HOME, Plant  # noqa: E402
 
+try:  # pymavlink's own CRC backend (x25crc uses it when present)
+    from fastcrc.crc16 import mcrf4xx as _crc16  # noqa: E402
+except ImportError:  # pragma: no cover
+    from pymavlink.generator.mavcrc import x25crc as _x25  # noqa: E402
+
+    def _crc16(b: bytes) -> int:
+        return _x25(b).crc
+
 SIM_CLOCK = 31010
 CLOCK_HOLD, CLOCK_RUN_UNTIL, CLOCK_RUN = 0, 1, 2
 PLANT_SYSID = 1
@@ -54,6 +62,173 @@ STALL_S = 2.0
 RESEND_MIN_S, RESEND_MAX_S = 0.005, 0.05
 # lockstep: busy-poll this long for the answer before blocking (env QUAD_SITL_SPIN_US)
 SPIN_S = float(os.environ.get("QUAD_SITL_SPIN_US", "0")) * 1e-6
+# real time: sleep until this long before a frame is due, then busy-wait for it (env
+# QUAD_SITL_RT_SPIN_US; 0 = sleep all the way: select's wake-up lateness becomes period jitter)
+RT_SPIN_S = float(os.environ.get("QUAD_SITL_RT_SPIN_US", "0")) * 1e-6
+# QUAD_SITL_STATS_DIR: on exit, write <dir>/plant-<pid>.json (frame counts, wall-period statistics)
+STATS_DIR_ENV = "QUAD_SITL_STATS_DIR"
+
+
+class PeriodStats:
+    """Wall-clock period statistics of a loop in O(1) memory: |period - nominal| in a 10-µs
+    histogram (0..50 ms, then an overflow bin), the maximum, and deadline misses (a period
+    longer than 1.5 x nominal: that frame came late by more than half a period)."""
+
+    BIN_S = 1e-5
+    NBINS = 5000
+
+    def __init__(self) -> None:
+        self.hist = [0] * (self.NBINS + 1)
+        self.n = 0
+        self.max_err = 0.0
+        self.misses = 0
+        self.last = 0.0
+
+    def mark(self, now: float, nominal: float) -> None:
+        last = self.last
+        self.last = now
+        if last == 0.0:
+            return
+        period = now - last
+        err = period - nominal
+        if err < 0.0:
+            err = -err
+        k = int(err / self.BIN_S)
+        self.hist[k if k < self.NBINS else self.NBINS] += 1
+        self.n += 1
+        if err > self.max_err:
+            self.max_err = err
+        if period > 1.5 * nominal:
+            self.misses += 1
+
+    def reset_anchor(self) -> None:
+        """The loop paused on purpose (held clock, re-anchor): the next period is not counted."""
+        self.last = 0.0
+
+    def percentile_ms(self, q: float) -> float:
+        if not self.n:
+            return 0.0
+        want = q * self.n
+        acc = 0
+        for k, c in enumerate(self.hist):
+            acc += c
+            if acc >= want:
+                return min((k + 1) * self.BIN_S, self.max_err) * 1e3
+        return self.max_err * 1e3
+
+    def summary(self) -> dict:
+        return {"n": self.n, "err_p50_ms": self.percentile_ms(0.5), "err_p99_ms": self.percentile_ms(0.99),
+                "err_max_ms": self.max_err * 1e3, "deadline_misses": self.misses}
+
+
+CPU_ENV = "QUAD_SITL_CPU"
+
+
+def apply_placement(sim_port: int, realtime: bool, env: dict | None = None) -> int | None:
+    """Process placement, $QUAD_SITL_CPU: ``auto`` (default) pins the plant and the FC of one
+    vehicle to the same CPU in lockstep (they never run at the same time, and a same-CPU
+    hand-over avoids the cross-core wake-up that dominates an exchange: ~1.4x faster measured),
+    the CPU chosen by the simulator port so that parallel vehicles spread; real time is left to
+    the scheduler.  A CPU number or ``last`` pins there in both modes; ``off`` never pins.
+    Returns the CPU pinned to (None: not pinned)."""
+    v = (os.environ if env is None else env).get(CPU_ENV, "auto").strip().lower() or "auto"
+    if v in ("off", "none") or not hasattr(os, "sched_setaffinity"):
+        return None
+    try:
+        allowed = sorted(os.sched_getaffinity(0))
+        if len(allowed) < 2:
+            return None
+        if v == "auto":
+            if realtime:
+                return None
+            cpu = allowed[sim_port % len(allowed)]
+        elif v == "last":
+            cpu = allowed[-1]
+        else:
+            cpu = int(v)
+        if cpu not in allowed:
+            return None
+        os.sched_setaffinity(0, {cpu})
+        return cpu
+    except (ValueError, OSError):
+        return None
+
+
+def rss_kb(pid: int | str = "self") -> int:
+    """VmRSS of a process (kB; 0 if unknown)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def write_stats(role: str, data: dict) -> None:
+    """Write the run's statistics to $QUAD_SITL_STATS_DIR/<role>-<pid>.json (if set)."""
+    d = os.environ.get(STATS_DIR_ENV)
+    if not d:
+        return
+    import json
+    data = dict(data, role=role, pid=os.getpid(), rss_kb=rss_kb())
+    try:
+        tmp = os.path.join(d, f".{role}-{os.getpid()}.tmp")
+        with open(tmp, "w") as f:
+            json.dump(data, f)
+        os.replace(tmp, os.path.join(d, f"{role}-{os.getpid()}.json"))
+    except OSError:
+        pass
+
+
+# ---------------------------------------------------------------------- lean codec (hot path)
+# The frames of every exchange are packed and parsed with struct directly instead of through
+# pymavlink's generic pack/decode; tests/test_perf_codec.py checks the bytes against pymavlink.
+_HDR8 = struct.Struct("<BBBBBBHB")  # MAVLink 2 header after the magic: len, flags, seq, sys, comp, id
+_U16 = struct.Struct("<H")
+_SENSOR = mavlink.MAVLink_hil_sensor_message
+_HSQ = mavlink.MAVLink_hil_state_quaternion_message
+_ACT = mavlink.MAVLink_hil_actuator_controls_message
+_SENSOR_S, _SENSOR_X = _SENSOR.unpacker, bytes((_SENSOR.crc_extra,))
+_HSQ_S, _HSQ_X = _HSQ.unpacker, bytes((_HSQ.crc_extra,))
+_ACT_S, _ACT_X = _ACT.unpacker, bytes((_ACT.crc_extra,))
+_ACT_ID = _ACT.id
+
+
+def mav2_frame(msg_id: int, crc_extra: bytes, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
+    """One unsigned MAVLink 2 frame, byte for byte what pymavlink's ``pack`` makes (trailing
+    zero bytes of the payload cut, at least one kept)."""
+    p = payload.rstrip(b"\0") or payload[:1]
+    body = _HDR8.pack(len(p), 0, 0, seq, sysid, compid, msg_id & 0xFFFF, msg_id >> 16) + p
+    return b"\xfd" + body + _U16.pack(_crc16(body + crc_extra))
+
+
+class Actuators:
+    """HIL_ACTUATOR_CONTROLS as the plant uses it (from the lean parser)."""
+
+    __slots__ = ("time_usec", "controls", "mode", "flags")
+
+    def __init__(self, time_usec: int, controls, mode: int, flags: int) -> None:
+        self.time_usec, self.controls, self.mode, self.flags = time_usec, controls, mode, flags
+
+    def get_type(self) -> str:
+        return "HIL_ACTUATOR_CONTROLS"
+
+
+def parse_actuators(data: bytes) -> Actuators | None:
+    """A datagram that is exactly one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS with a good CRC →
+    its content; None for anything else (the generic parser takes it)."""
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] or (data[7] | data[8] << 8 | data[9] << 16) != _ACT_ID:
+        return None
+    ln = data[1]
+    if 12 + ln != n or _crc16(data[1:n - 2] + _ACT_X) != (data[n - 2] | data[n - 1] << 8):
+        return None
+    size = _ACT_S.size
+    pl = data[10:n - 2]
+    f = _ACT_S.unpack(pl + bytes(size - ln) if ln < size else pl[:size])
+    return Actuators(f[0], list(f[2:18]), f[18], f[1])
 
 
 def split_datagram(mav: mavlink.MAVLink, data: bytes) -> list | None:
@@ -135,6 +310,9 @@ class PlantShell:
         self._frame_t = -1
         self._pace_wall = 0.0
         self._pace_sim = 0
+        self.period = PeriodStats()  # real time: wall period of the sent frames
+        self.frames = 0  # frames completed (lockstep) or sent (real time)
+        self.run_wall_s = 0.0  # lockstep: wall time with the clock running
 
     # ------------------------------------------------------------------ sending
     def _pack(self, msg) -> bytes:
@@ -155,9 +333,28 @@ class PlantShell:
             pass
 
     def _build_frame(self) -> bytes:
+        """HIL_SENSOR, [HIL_GPS, BATTERY_STATUS, RAW_RPM when due,] HIL_STATE_QUATERNION: the
+        messages of ``Plant.sensor_messages`` + truth, the two every-frame ones packed lean."""
         pl = self.plant
-        parts = [self._pack(m) for m in pl.sensor_messages()]
-        parts.append(self._pack(pl.hil_state_quaternion()))
+        mav = self.mav
+        seq = mav.seq
+        sysid, compid = mav.srcSystem, mav.srcComponent
+        parts = [mav2_frame(107, _SENSOR_X, _SENSOR_S.pack(*pl.hil_sensor_fields()), seq, sysid, compid)]
+        seq = (seq + 1) & 0xFF
+        if pl.gps_due or pl.batt_due or pl.esc_due:
+            mav.seq = seq
+            extra = []
+            if pl.gps_due:
+                extra.append(pl.hil_gps())
+            if pl.batt_due:
+                extra.append(pl.battery_status())
+            if pl.esc_due:
+                extra += pl.rpm_messages()
+            for m in extra:
+                parts.append(self._pack(m))
+            seq = mav.seq
+        parts.append(mav2_frame(115, _HSQ_X, _HSQ_S.pack(*pl.hil_state_quaternion_fields()), seq, sysid, compid))
+        mav.seq = (seq + 1) & 0xFF
         return b"".join(parts)
 
     def _ack_clock(self, progress: int) -> None:
@@ -198,7 +395,18 @@ class PlantShell:
                 return None
             except OSError:
                 return None
+        return self._datagram(data, addr)
+
+    def _datagram(self, data: bytes, addr):
+        """Act on one datagram from the FC; returns the HIL_ACTUATOR_CONTROLS in it (or None)."""
         self.stats.rx += 1
+        act = parse_actuators(data)
+        if act is not None:  # the every-frame answer: nothing else in the datagram
+            if addr != self.fc_addr:
+                if self.fc_addr is not None:
+                    self.log(f"plant: flight controller now at {addr[0]}:{addr[1]}")
+                self.fc_addr = addr
+            return act
         msgs = split_datagram(self.rx_mav, data)
         if msgs is None:
             self.stats.rx_bad += 1
@@ -285,7 +493,17 @@ class PlantShell:
             self.log(f"plant: stopped at t = {self.plant.time_us * 1e-6:.3f} s; link: {self.stats}; "
                      f"state {self.state_digest()}")
             self.sock.close()
+            write_stats("plant", self.run_stats())
         return self.exit_code
+
+    def run_stats(self) -> dict:
+        d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
+             "frame_us": self.frame_us, "sim_s": self.plant.time_us * 1e-6, "resends": self.stats.resends}
+        if self.realtime:
+            d["period"] = self.period.summary()
+        else:
+            d["run_wall_s"] = self.run_wall_s
+        return d
 
     def state_digest(self) -> str:
         """A short hash of the true state (determinism checks compare it between runs)."""
@@ -313,8 +531,10 @@ class PlantShell:
         self._pace_wall = time.perf_counter()
         self._pace_sim = pl.time_us
         stall_reported = False
+        t_prev = 0.0  # wall time of the last completed exchange while running (0: none yet)
         while not self.stop:
             if self.held:
+                t_prev = 0.0
                 self._recv(0.2)
                 continue
             if self._frame is None:
@@ -349,6 +569,10 @@ class PlantShell:
             pl.advance(self.frame_dt)
             self.last_done_us = self._frame_t
             self._frame = None
+            self.frames += 1
+            if t_prev:
+                self.run_wall_s += now - t_prev
+            t_prev = now
             if self.duration_us is not None and self.last_done_us >= self.duration_us:
                 self.log(f"plant: --duration reached (t = {self.last_done_us * 1e-6:.3f} s)")
                 return
@@ -379,14 +603,18 @@ class PlantShell:
         next_t = time.perf_counter()
         last_act = time.perf_counter()
         stall_reported = False
+        period = self.period
         while not self.stop:
             self._send(self._build_frame(), lossy=True)
+            period.mark(time.perf_counter(), self.frame_dt)
+            self.frames += 1
             next_t += self.frame_dt
             while True:
                 now = time.perf_counter()
                 if now >= next_t or self.stop:
                     break
-                act = self._recv(next_t - now)
+                left = next_t - now
+                act = self._recv(left - RT_SPIN_S if left > RT_SPIN_S else 0.0)
                 if act is not None:
                     pl.set_commands(act.controls)
                     last_act = time.perf_counter()
@@ -404,6 +632,7 @@ class PlantShell:
                 return
             if now - next_t > 0.25:
                 next_t = time.perf_counter()  # far behind: re-anchor
+                period.reset_anchor()
 
 
 # ---------------------------------------------------------------------- entry point
@@ -474,6 +703,7 @@ def main(args) -> int:
         print("quad-sitl plant: --link-loss must be in [0, 1)", file=sys.stderr)
         return 2
     port = args.sim_port if args.sim_port is not None else 4560 + args.instance
+    apply_placement(port, args.realtime)
     frame_hz = float(getattr(args, "loop_hz", None) or 500)
     plant = Plant(af, seed=args.seed, home=home, physics_hz=1000.0, wind=wind)
     for f in faults:

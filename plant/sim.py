@@ -277,11 +277,14 @@ class Plant:
             self._next_esc = t + ESC_PERIOD_US
 
     # ------------------------------------------------------------------ messages
-    def hil_sensor(self) -> mavlink.MAVLink_hil_sensor_message:
+    def hil_sensor_fields(self) -> tuple:
+        """HIL_SENSOR's fields in wire order (= the constructor's order)."""
         a, g, m = self.accel, self.gyro, self.mag
-        return mavlink.MAVLink_hil_sensor_message(
-            self.time_us, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1], m[2],
-            self.baro_hpa, 0.0, self.baro_alt_m, self.baro_temp_c, self.fields_updated, 0)
+        return (self.time_us, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1], m[2],
+                self.baro_hpa, 0.0, self.baro_alt_m, self.baro_temp_c, self.fields_updated, 0)
+
+    def hil_sensor(self) -> mavlink.MAVLink_hil_sensor_message:
+        return mavlink.MAVLink_hil_sensor_message(*self.hil_sensor_fields())
 
     def hil_gps(self) -> mavlink.MAVLink_hil_gps_message:
         sp = self.af.sensors
@@ -324,24 +327,24 @@ class Plant:
             0, 1, 3, 32767, volts, min(32767, int(round(i * 100))), -1, -1, -1, 0,
             0, [0, 0, 0, 0], 0, 1 if b.overcurrent else 0)
 
-    def hil_state_quaternion(self) -> mavlink.MAVLink_hil_state_quaternion_message:
-        """Ground truth: attitude, body rates, position (as lat/lon/alt), velocity, acceleration."""
+    def hil_state_quaternion_fields(self) -> tuple:
+        """HIL_STATE_QUATERNION's fields in wire order, the quaternion flattened (w, x, y, z)."""
         s = self.state
         lat0, lon0, alt0 = self.home
         lat = lat0 + math.degrees(s[0] / EARTH_RADIUS_M)
         lon = lon0 + math.degrees(s[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
         g = self.af.body.g_mps2
-        fb = rotate_world_to_body(s[6], s[7], s[8], s[9], self.accel_world[0], self.accel_world[1],
-                                  self.accel_world[2] - g)
+        aw = self.accel_world
+        fb = rotate_world_to_body(s[6], s[7], s[8], s[9], aw[0], aw[1], aw[2] - g)
+        return (self.time_us, s[6], s[7], s[8], s[9], s[10], s[11], s[12],
+                int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 - s[2]) * 1000)),
+                _i16(s[3] * 100), _i16(s[4] * 100), _i16(s[5] * 100), 0, 0,
+                _i16(fb[0] / g * 1000), _i16(fb[1] / g * 1000), _i16(fb[2] / g * 1000))
 
-        def i16(v: float) -> int:
-            return max(-32767, min(32767, int(round(v))))
-
-        return mavlink.MAVLink_hil_state_quaternion_message(
-            self.time_us, [s[6], s[7], s[8], s[9]], s[10], s[11], s[12],
-            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 - s[2]) * 1000)),
-            i16(s[3] * 100), i16(s[4] * 100), i16(s[5] * 100), 0, 0,
-            i16(fb[0] / g * 1000), i16(fb[1] / g * 1000), i16(fb[2] / g * 1000))
+    def hil_state_quaternion(self) -> mavlink.MAVLink_hil_state_quaternion_message:
+        """Ground truth: attitude, body rates, position (as lat/lon/alt), velocity, acceleration."""
+        f = self.hil_state_quaternion_fields()
+        return mavlink.MAVLink_hil_state_quaternion_message(f[0], [f[1], f[2], f[3], f[4]], *f[5:])
 
     def rpm_messages(self) -> list:
         """ESC telemetry: one RAW_RPM per motor (index 0..3 = motors 1..4, frequency in RPM)."""
@@ -369,6 +372,10 @@ class Plant:
     def altitude_m(self) -> float:
         """Height above the ground (m, up positive)."""
         return -self.state[2]
+
+
+def _i16(v: float) -> int:
+    return max(-32767, min(32767, int(round(v))))
 
 
 class SensorFaults:

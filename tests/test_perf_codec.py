@@ -1,0 +1,117 @@
+"""The lean MAVLink codec of the hot paths (plant and FC shells) against pymavlink, byte for byte."""
+from __future__ import annotations
+
+import math
+import os
+import random
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from plant.shell import PlantShell, parse_actuators  # noqa: E402
+from plant.sim import Plant  # noqa: E402
+
+
+def _reference_frame(pl: Plant, mav) -> bytes:
+    parts = []
+    for m in pl.sensor_messages() + [pl.hil_state_quaternion()]:
+        parts.append(m.pack(mav))
+        mav.seq = (mav.seq + 1) & 0xFF
+    return b"".join(parts)
+
+
+def test_plant_frame_bytes_equal_pymavlink():
+    pl = Plant(seed=3)
+    ref = Plant(seed=3)
+    for p in (pl, ref):
+        p.place(z=-5.0, rpm=5547, q=(0.99, 0.05, -0.08, 0.1), v=(1.0, -2.0, 0.5), w=(0.2, -0.1, 0.3))
+    shell = PlantShell(pl, 0, log=lambda s: None)
+    try:
+        ref_mav = mavlink.MAVLink(None, shell.mav.srcSystem, shell.mav.srcComponent)
+        shell.mav.seq = ref_mav.seq = 250  # across the sequence wrap
+        rng = random.Random(1)
+        for k in range(700):  # GPS, battery and ESC frames come due in this span
+            cmds = [0.3 + 0.2 * rng.random() for _ in range(4)]
+            assert shell._build_frame() == _reference_frame(ref, ref_mav), k
+            assert shell.mav.seq == ref_mav.seq
+            for p in (pl, ref):
+                p.set_commands(cmds)
+                p.advance(0.002)
+        pl.state[2] = ref.state[2] = 0.0  # zeros in the payload (trailing-zero cut)
+        assert shell._build_frame() == _reference_frame(ref, ref_mav)
+    finally:
+        shell.sock.close()
+
+
+def test_actuator_parse_matches_pymavlink():
+    mav = mavlink.MAVLink(None, 1, 1)
+    rx = mavlink.MAVLink(None, 0, 0)
+    for controls, mode, t in (([0.1, 0.2, 0.3, 0.4] + [0.0] * 12, 129, 1_234_000),
+                              ([0.0] * 16, 0, 0), ([1.0, math.nan, -0.5, 2.0] + [0.0] * 12, 1, 2 ** 40)):
+        m = mavlink.MAVLink_hil_actuator_controls_message(t, controls, mode, 1)
+        buf = m.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        a = parse_actuators(buf)
+        r = rx.decode(bytearray(buf))
+        assert a is not None and a.time_usec == r.time_usec and a.mode == r.mode and a.flags == r.flags
+        assert [x if not math.isnan(x) else "nan" for x in a.controls] == \
+            [x if not math.isnan(x) else "nan" for x in r.controls]
+        bad = bytearray(buf)
+        bad[15] ^= 1
+        assert parse_actuators(bytes(bad)) is None  # CRC
+        assert parse_actuators(buf + buf) is None  # not a lone frame: the generic parser takes it
+    hb = mavlink.MAVLink_heartbeat_message(1, 2, 0, 0, 3, 3).pack(mav)
+    assert parse_actuators(hb) is None
+
+
+def test_fc_sim_split_matches_pymavlink_split():
+    from fc_firmware.mavlink_services import RawFrame, split_datagram
+    from fc_firmware.shell import split_sim_datagram
+
+    pl = Plant(seed=5)
+    pl.place(z=-3.0, rpm=5000)
+    shell = PlantShell(pl, 0, log=lambda s: None)
+    rx = mavlink.MAVLink(None, 0, 0)
+    try:
+        for k in range(300):
+            pl.advance(0.002)
+            data = shell._build_frame()
+            for lazy in (True, False):
+                ids = frozenset((115,)) if lazy else frozenset()
+                a, b = split_sim_datagram(rx, data, lazy), split_datagram(rx, data, ids)
+                assert a is not None and len(a) == len(b)
+                for x, y in zip(a, b):
+                    assert type(x) is type(y)
+                    if isinstance(x, RawFrame):
+                        assert x.data == y.data
+                    else:
+                        assert x.to_dict() == y.to_dict(), (k, x, y)
+            bad = bytearray(data)
+            bad[20] ^= 0x40  # inside HIL_SENSOR's payload
+            assert split_sim_datagram(rx, bytes(bad), True) is None
+            assert split_sim_datagram(rx, data[:-3], True) is None
+    finally:
+        shell.sock.close()
+
+
+def test_generic_encoder_bytes_equal_pymavlink():
+    from fc_firmware.firmware import Firmware
+    from fc_firmware.mavlink_services import encode
+
+    a, b = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 1, 1)
+    a.seq = b.seq = 254
+    out = Firmware()._output(123_456)
+    out.controls[:4] = [0.25, 0.5, 0.0, 1.0]
+    msgs = [out, mavlink.MAVLink_attitude_message(10, 0.1, -0.2, 3.0, 0.0, 0.0, 0.01),
+            mavlink.MAVLink_statustext_message(4, b"Low battery: 20% remaining", 0, 0),
+            mavlink.MAVLink_debug_vect_message(b"PIDR", 5, 0.1, 0.0, -0.3),
+            mavlink.MAVLink_named_value_float_message(7, b"MIXSAT", 1.0),
+            mavlink.MAVLink_param_value_message(b"SYS_LOOP_HZ", 1e-42, 6, 120, 0),
+            mavlink.MAVLink_heartbeat_message(2, 12, 129, 0, 4, 3),
+            mavlink.MAVLink_battery_status_message(0, 0, 1, 32767, [3800] * 3 + [65535] * 7, 1390, 120, -1, 80,
+                                                   0, 0)]
+    for m in msgs:
+        ref = m.pack(a)
+        a.seq = (a.seq + 1) & 0xFF
+        assert encode(m, b) == ref, m.get_type()
+        assert a.seq == b.seq
