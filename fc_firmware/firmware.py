@@ -277,6 +277,24 @@ class Firmware:
         self.last_output = mavlink.MAVLink_hil_actuator_controls_message(t, controls, base, 1)
         return self.last_output
 
+    def sim_link_lost(self, quiet_s: float) -> None:
+        """Lockstep: the shell saw no sensor frame for quiet_s wall seconds while the clock ran.
+        Simulated time stands still, so the IMU is declared stale now and the IMU failsafe is
+        entered (disarm on the ground, blind descent in the air); frames coming back in the air
+        bring AUTO.LAND, as for any IMU loss."""
+        if self.sensor_stale:
+            return
+        self.last_imu_us = -1
+        self.sensor_stale = True
+        self.say(SEV_CRITICAL, f"Sensor data stale: no frame from the simulator for {quiet_s:.1f} s")
+        if self.armed:
+            if self.land.status.landed:
+                self._disarm_now("IMU lost on the ground")
+            else:
+                self.blind_descent = True
+                self.blind_t = 0.0
+                self.say(SEV_CRITICAL, "Failsafe: blind descent")
+
     def _update_stale(self, dt: float) -> None:
         age = (self.time_us - self.last_imu_us) * 1e-6 if self.last_imu_us >= 0 else 1e9
         stale = age > self.params["FS_SENS_TO"]

@@ -38,6 +38,7 @@ from fc_firmware.mavlink_services import (SEV_CRITICAL, SEV_WARNING, SIM_CLOCK, 
 from fc_firmware.params import ParamError, ParamRegistry  # noqa: E402
 
 STALL_S = 2.0
+SIM_LOST_S = 0.3  # lockstep, clock running: no frame for this long (wall) means the plant is gone
 # lockstep: busy-poll this long for the next frame before blocking (env QUAD_SITL_SPIN_US)
 SPIN_S = float(os.environ.get("QUAD_SITL_SPIN_US", "0")) * 1e-6
 HELLO_PERIOD_S = 0.5
@@ -272,6 +273,7 @@ class FcShell:
         self.held = False
         self.rt_offset_us = 0  # real time only: FC clock minus plant clock after a sensor gap
         self._stall_reported = False
+        self._sim_lost = False  # lockstep: the simulator went silent and the firmware was told
         from plant.shell import PeriodStats  # shared with the plant shell (no core depends on it)
         self.period = PeriodStats()  # real time: wall period between ticks on sensor frames
         self.tick_max_s = 0.0  # real time: longest frame-in to output-out
@@ -361,6 +363,7 @@ class FcShell:
                     self.tick_max_s = busy
                 if busy > dt:
                     self.tick_late += 1
+            self._sim_lost = False
             if self._stall_reported:
                 self._stall_reported = False
                 self.log("fc: sensor frames flowing again")
@@ -487,6 +490,12 @@ class FcShell:
                     # frames stopped in real time: keep the loop (and its failsafes) running
                     fw.tick_stale(fw.last_tick_us + int(loop_dt * 1e6))
                     self.svc.on_tick(fw.time_us)
+                if (not self.realtime and self.got_frames and not self.held and not self._sim_lost
+                        and quiet > SIM_LOST_S):
+                    # lockstep: the plant is gone (its frames are re-sent within 50 ms when lost)
+                    self._sim_lost = True
+                    fw.sim_link_lost(quiet)
+                    self.svc.on_tick(fw.time_us)  # says it now (STATUSTEXT), without a frame
                 if quiet > STALL_S and not self.held and not self._stall_reported:
                     self._stall_reported = True
                     what = ("no sensor frame from the plant yet" if not self.got_frames

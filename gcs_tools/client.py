@@ -278,8 +278,12 @@ class Vehicle:
             key = signing_key if isinstance(signing_key, bytes) else load_signing_key(signing_key)
             # a link id of its own: the receiver keeps one timestamp per (link id, system, component),
             # so two clients with the same ids and link id would lock each other out as replays
+            try:
+                port = conn.port.getsockname()[1]
+            except (AttributeError, OSError):
+                port = 0
             conn.setup_signing(key, sign_outgoing=True, initial_timestamp=signing_timestamp(),
-                               link_id=1 + os.getpid() % 255)
+                               link_id=1 + (os.getpid() * 7919 + port) % 255)
         v = cls(conn, **kw)
         if wait:
             try:

@@ -30,6 +30,9 @@ import sys
 import time
 
 
+FC_DEATH_GRACE_S = 5.0  # the plant notices in 1 s and the vehicle falls; then both are stopped
+PLANT_DEATH_GRACE_S = 1.0  # the FC reports the sensor time-out before it is stopped
+
 # ---------------------------------------------------------------------- options
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--instance", type=int, default=0, metavar="I",
@@ -223,6 +226,20 @@ def _cmd_up(args: argparse.Namespace) -> int:
                 others = " and the ".join(n for n in procs if n != name)
                 how = f"signal {signal.Signals(-code).name}" if code < 0 else f"code {code}"
                 what = {"plant": "plant", "fc": "flight controller (fc)", "recorder": "recorder"}[name]
+                if name == "plant" and procs["fc"].poll() is None:
+                    # the FC notices the silent simulator link (0.3 s) and says so to the ground
+                    try:
+                        procs["fc"].wait(PLANT_DEATH_GRACE_S)
+                    except subprocess.TimeoutExpired:
+                        pass
+                if name == "fc" and procs["plant"].poll() is None and not args.realtime:
+                    print(f"quad-sitl up: the {what} process (pid {p.pid}) exited with {how}; the plant lets the "
+                          f"vehicle fall for up to {FC_DEATH_GRACE_S:g} s before it is stopped", file=sys.stderr,
+                          flush=True)
+                    try:
+                        procs["plant"].wait(FC_DEATH_GRACE_S)
+                    except subprocess.TimeoutExpired:
+                        pass
                 print(f"quad-sitl up: the {what} process (pid {p.pid}) exited with {how}; stopping the {others}",
                       file=sys.stderr, flush=True)
                 return code if code > 0 else 1

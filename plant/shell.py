@@ -59,6 +59,7 @@ CLOCK_HOLD, CLOCK_RUN_UNTIL, CLOCK_RUN = 0, 1, 2
 PLANT_SYSID = 1
 PLANT_COMPID = 220  # MAV_COMP_ID_SIMULATOR-like; the FC does not check it
 STALL_S = 2.0
+FC_LOST_S = 1.0  # lockstep: no actuator command for this long (wall) means the FC is gone
 RESEND_MIN_S, RESEND_MAX_S = 0.005, 0.05
 # lockstep: busy-poll this long for the answer before blocking (env QUAD_SITL_SPIN_US)
 SPIN_S = float(os.environ.get("QUAD_SITL_SPIN_US", "0")) * 1e-6
@@ -261,14 +262,14 @@ def split_datagram(mav: mavlink.MAVLink, data: bytes) -> list | None:
 
 
 class LinkStats:
-    __slots__ = ("rx", "rx_bad", "tx", "tx_dropped", "resends")
+    __slots__ = ("rx", "rx_bad", "rx_foreign", "tx", "tx_dropped", "resends")
 
     def __init__(self) -> None:
-        self.rx = self.rx_bad = self.tx = self.tx_dropped = self.resends = 0
+        self.rx = self.rx_bad = self.rx_foreign = self.tx = self.tx_dropped = self.resends = 0
 
     def __str__(self) -> str:
-        return (f"rx {self.rx} datagrams ({self.rx_bad} malformed), tx {self.tx} "
-                f"({self.tx_dropped} dropped by --link-loss), {self.resends} frames re-sent")
+        return (f"rx {self.rx} datagrams ({self.rx_bad} malformed, {self.rx_foreign} not from the flight "
+                f"controller), tx {self.tx} ({self.tx_dropped} dropped by --link-loss), {self.resends} frames re-sent")
 
 
 class PlantShell:
@@ -403,18 +404,22 @@ class PlantShell:
         act = parse_actuators(data)
         if act is not None:  # the every-frame answer: nothing else in the datagram
             if addr != self.fc_addr:
-                if self.fc_addr is not None:
-                    self.log(f"plant: flight controller now at {addr[0]}:{addr[1]}")
-                self.fc_addr = addr
+                # another address is the FC only if it answers the frame in flight (a restarted FC)
+                if self.fc_addr is not None and int(act.time_usec) != self._frame_t:
+                    self.stats.rx_foreign += 1
+                    return None
+                self._fc_at(addr)
             return act
         msgs = split_datagram(self.rx_mav, data)
         if msgs is None:
             self.stats.rx_bad += 1
             return None
         if addr != self.fc_addr:
-            if self.fc_addr is not None:
-                self.log(f"plant: flight controller now at {addr[0]}:{addr[1]}")
-            self.fc_addr = addr
+            # a new FC introduces itself with its hello (a HEARTBEAT of a quadrotor autopilot)
+            if not any(m.get_type() == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_QUADROTOR for m in msgs):
+                self.stats.rx_foreign += 1
+                return None
+            self._fc_at(addr)
         act = None
         for m in msgs:
             t = m.get_type()
@@ -430,6 +435,11 @@ class PlantShell:
                                                        0, 0, st, 3)
                 self._send(self._pack(hb), lossy=False)
         return act
+
+    def _fc_at(self, addr) -> None:
+        if self.fc_addr is not None:
+            self.log(f"plant: flight controller now at {addr[0]}:{addr[1]}")
+        self.fc_addr = addr
 
     def _set_frame_rate(self, m) -> None:
         """The FC says its loop rate (hello, and on change): frames follow it from the next one."""
@@ -551,6 +561,11 @@ class PlantShell:
                     self._send(self._frame, lossy=True)
                     self.stats.resends += 1
                     t_sent = now
+                if now - t_wait0 > FC_LOST_S and not self.held:
+                    self._fall_without_fc(now - t_wait0)
+                    t_sent = t_wait0 = time.perf_counter()
+                    t_prev = 0.0
+                    continue
                 if now - t_wait0 > STALL_S and not stall_reported:
                     stall_reported = True
                     self.log(f"plant: no HIL_ACTUATOR_CONTROLS for frame t = {self._frame_t * 1e-6:.3f} s "
@@ -594,6 +609,34 @@ class PlantShell:
                 elif ahead < -0.25:  # far behind (stall, slow machine): do not race to catch up
                     self._pace_wall = time.perf_counter()
                     self._pace_sim = pl.time_us
+
+    def _fall_without_fc(self, quiet_s: float) -> None:
+        """The FC stopped answering: the ESCs lose their command (motors spin down), and the
+        world goes on in real time, so the vehicle falls.  Frames keep going to the FC; an
+        answer to the current frame resumes lockstep.  The touchdown is reported."""
+        pl = self.plant
+        self.log(f"plant: no actuator command for {quiet_s:.1f} s at t = {pl.time_us * 1e-6:.3f} s: the flight "
+                 "controller is gone; motors spin down and the vehicle falls (real time)")
+        pl.set_commands((0.0, 0.0, 0.0, 0.0))
+        reported = False
+        next_t = time.perf_counter()
+        while not self.stop and not self.held:
+            act = self._recv(max(0.0, next_t - time.perf_counter()))
+            if act is not None and int(act.time_usec) == self._frame_t:
+                self.log(f"plant: the flight controller answers again at t = {pl.time_us * 1e-6:.3f} s; lockstep resumed")
+                return
+            if time.perf_counter() < next_t:
+                continue
+            next_t += self.frame_dt
+            pl.advance(self.frame_dt)
+            self._frame = self._build_frame()
+            self._frame_t = pl.time_us
+            self._send(self._frame, lossy=False)
+            if pl.on_ground and not reported:
+                reported = True
+                v = pl.touchdown_speed
+                self.log(f"plant: vehicle on the ground at t = {pl.time_us * 1e-6:.3f} s, touchdown {v:.1f} m/s"
+                         + (": CRASH" if pl.crashed else ""))
 
     def _run_realtime(self) -> None:
         if not self._wait_fc():
