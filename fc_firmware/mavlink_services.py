@@ -204,10 +204,11 @@ def split_datagram(mav: mavlink.MAVLink, data: bytes, raw_ids: frozenset = froze
 
 
 class LinkStats:
-    __slots__ = ("rx", "rx_msgs", "rx_bad", "rx_ignored", "rx_unsigned", "tx", "tx_errors")
+    __slots__ = ("rx", "rx_msgs", "rx_bad", "rx_ignored", "rx_unsigned", "rx_stale", "tx", "tx_errors")
 
     def __init__(self) -> None:
-        self.rx = self.rx_msgs = self.rx_bad = self.rx_ignored = self.rx_unsigned = self.tx = self.tx_errors = 0
+        self.rx = self.rx_msgs = self.rx_bad = self.rx_ignored = self.rx_unsigned = self.rx_stale = 0
+        self.tx = self.tx_errors = 0
 
     def __str__(self) -> str:
         return (f"rx {self.rx} datagrams ({self.rx_bad} malformed, {self.rx_unsigned} refused unsigned or "

@@ -272,6 +272,7 @@ class FcShell:
         self.got_frames = False
         self.held = False
         self.rt_offset_us = 0  # real time only: FC clock minus plant clock after a sensor gap
+        self.rt_last_plant_us = -1  # real time only: the newest plant time_usec used
         self._stall_reported = False
         self._sim_lost = False  # lockstep: the simulator went silent and the firmware was told
         from plant.shell import PeriodStats  # shared with the plant shell (no core depends on it)
@@ -326,11 +327,17 @@ class FcShell:
                 break
         if sensor is not None:
             if self.realtime:
+                t_plant = int(sensor.time_usec)
+                if t_plant <= self.rt_last_plant_us:
+                    # overtaken on the way (older than a frame already used): dropped, counted
+                    self.sim_stats.rx_stale += 1
+                    return
+                self.rt_last_plant_us = t_plant
                 # after stale ticks (frames stopped) the FC clock ran on: keep it monotonic
-                if int(sensor.time_usec) + self.rt_offset_us <= fw.last_tick_us:
-                    self.rt_offset_us = fw.last_tick_us + 1000 - int(sensor.time_usec)
+                if t_plant + self.rt_offset_us <= fw.last_tick_us:
+                    self.rt_offset_us = fw.last_tick_us + 1000 - t_plant
                 if self.rt_offset_us:
-                    sensor.time_usec = int(sensor.time_usec) + self.rt_offset_us
+                    sensor.time_usec = t_plant + self.rt_offset_us
             elif int(sensor.time_usec) == fw.last_tick_us and fw.last_output is not None:
                 self.resent += 1
                 self._send_output(fw.last_output)

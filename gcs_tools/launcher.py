@@ -53,6 +53,10 @@ def _plant_opts(p: argparse.ArgumentParser) -> None:
     p.add_argument("--link-loss", type=float, default=0.0, metavar="P",
                    help="test-only fault: drop this fraction of the plant's sensor-frame datagrams (seeded)")
     p.add_argument("--loop-hz", type=float, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--link-delay", type=float, default=0.0, metavar="MS",
+                   help="test-only fault: delay the plant's sensor-frame datagrams by MS milliseconds")
+    p.add_argument("--link-reorder", action="store_true",
+                   help="test-only fault: let 5 %% of the sensor-frame datagrams be overtaken by the next one")
     p.add_argument("--wind", default=None, metavar="VN,VE,VD", help="constant wind, m/s NED (blowing towards)")
     p.add_argument("--turbulence", type=float, default=0.0, metavar="SIGMA",
                    help="seeded turbulence, 1-sigma m/s per axis (correlation 2 s)")
@@ -92,7 +96,7 @@ def _record_opts(p: argparse.ArgumentParser) -> None:
 
 
 PLANT_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "speed", "seed", "airframe", "hold",
-              "duration", "link_loss", "loop_hz", "wind", "turbulence", "gust", "fault")
+              "duration", "link_loss", "loop_hz", "wind", "turbulence", "gust", "fault", "link_delay", "link_reorder")
 FC_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "gcs", "api", "gcs_port", "api_port", "sim_host",
            "params", "wipe", "state_dir", "com_of_loss_t", "signing_key")
 

@@ -59,6 +59,7 @@ CLOCK_HOLD, CLOCK_RUN_UNTIL, CLOCK_RUN = 0, 1, 2
 PLANT_SYSID = 1
 PLANT_COMPID = 220  # MAV_COMP_ID_SIMULATOR-like; the FC does not check it
 STALL_S = 2.0
+REORDER_P = 0.05  # --link-reorder: the fraction of datagrams overtaken by the next one
 FC_LOST_S = 1.0  # lockstep: no actuator command for this long (wall) means the FC is gone
 RESEND_MIN_S, RESEND_MAX_S = 0.005, 0.05
 # lockstep: busy-poll this long for the answer before blocking (env QUAD_SITL_SPIN_US)
@@ -278,6 +279,7 @@ class PlantShell:
     def __init__(self, plant: Plant, port: int, bind: str = "127.0.0.1", speed: float = 1.0,
                  realtime: bool = False, frame_hz: float = 500.0, hold: bool = False,
                  duration: float | None = None, link_loss: float = 0.0, seed: int = 0,
+                 link_delay_ms: float = 0.0, link_reorder: bool = False,
                  resend_s: float | None = None, log=None) -> None:
         self.plant = plant
         self.frame_us = int(round(1e6 / frame_hz))
@@ -286,6 +288,9 @@ class PlantShell:
         self.realtime = realtime
         self.duration_us = None if duration is None else int(round(duration * 1e6))
         self.link_loss = link_loss
+        self.link_delay_s = link_delay_ms * 1e-3
+        self.link_reorder = link_reorder
+        self._delayed: list[tuple[float, bytes]] = []
         self.loss_rng = random.Random(seed * 7919 + 17)
         self.resend_fixed = resend_s  # None: adaptive
         self.resend_s = resend_s if resend_s is not None else RESEND_MAX_S
@@ -327,11 +332,33 @@ class PlantShell:
         if lossy and self.link_loss > 0.0 and self.loss_rng.random() < self.link_loss:
             self.stats.tx_dropped += 1
             return
+        if lossy and (self.link_delay_s > 0.0 or self.link_reorder):
+            # test-only faults: hold the datagram back (delay), or let the next one overtake it
+            due = time.perf_counter() + self.link_delay_s
+            if self.link_reorder and self.loss_rng.random() < REORDER_P:
+                due += self.link_delay_s + 0.003
+            self._delayed.append((due, data))
+            self._flush_delayed()
+            return
+        self._sendto(data)
+
+    def _sendto(self, data: bytes) -> None:
         try:
             self.sock.sendto(data, self.fc_addr)
             self.stats.tx += 1
         except OSError:
             pass
+
+    def _flush_delayed(self) -> None:
+        """Send the held-back datagrams whose time has come (in due order, so late ones are overtaken)."""
+        if not self._delayed:
+            return
+        now = time.perf_counter()
+        due = sorted((d for d in self._delayed if d[0] <= now), key=lambda d: d[0])
+        if due:
+            self._delayed = [d for d in self._delayed if d[0] > now]
+            for _, data in due:
+                self._sendto(data)
 
     def _build_frame(self) -> bytes:
         """HIL_SENSOR, [HIL_GPS, BATTERY_STATUS, RAW_RPM when due,] HIL_STATE_QUATERNION: the
@@ -372,6 +399,10 @@ class PlantShell:
         """Wait up to timeout for one datagram; returns the HIL_ACTUATOR_CONTROLS in it (or None)."""
         sock = self.sock
         data = None
+        if self._delayed:
+            self._flush_delayed()
+            timeout = min(timeout, max(0.0, min(d[0] for d in self._delayed) - time.perf_counter())) \
+                if self._delayed else timeout
         if self.spin_s > 0.0:  # busy-poll briefly: a blocking wake-up costs ~35 µs each way
             end = time.perf_counter() + min(self.spin_s, timeout)
             while True:
@@ -742,6 +773,9 @@ def main(args) -> int:
     except (AirframeError, ValueError, FaultError) as e:
         print(f"quad-sitl plant: {e}", file=sys.stderr)
         return 2
+    if not 0.0 <= (getattr(args, "link_delay", 0.0) or 0.0) <= 1000.0:
+        print("quad-sitl plant: --link-delay must be in [0, 1000] ms", file=sys.stderr)
+        return 2
     if not 0.0 <= args.link_loss < 1.0:
         print("quad-sitl plant: --link-loss must be in [0, 1)", file=sys.stderr)
         return 2
@@ -754,7 +788,9 @@ def main(args) -> int:
     try:
         shell = PlantShell(plant, port, bind=args.bind, speed=speed, realtime=args.realtime,
                            frame_hz=frame_hz, hold=args.hold, duration=args.duration,
-                           link_loss=args.link_loss, seed=args.seed)
+                           link_loss=args.link_loss, seed=args.seed,
+                           link_delay_ms=getattr(args, "link_delay", 0.0) or 0.0,
+                           link_reorder=bool(getattr(args, "link_reorder", False)))
     except OSError as e:
         print(f"quad-sitl plant: cannot bind UDP {args.bind}:{port}: {e.strerror}", file=sys.stderr)
         return 1

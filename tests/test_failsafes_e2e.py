@@ -13,7 +13,7 @@ def _hover(v, alt):
 
 
 def test_offboard_setpoints_stop_hold_then_land():
-    v = launch(seed=2, extra_args=["--com-of-loss-t", "0.2"])
+    v = launch(seed=2, extra_args=["--com-of-loss-t", "0.6"])
     try:
         _hover(v, 10.0)
         v.send_rates_dps(0, 0, 0)
@@ -68,5 +68,24 @@ def test_motor_fault_from_the_command_line():
         v.run_until(35.0)
         assert alts and min(alts) > 13.5 and abs(alts[-1] - 15.0) < 0.6
         assert v.armed and all(math.isfinite(x) for x in (v.roll, v.pitch, v.yaw))
+    finally:
+        v.shutdown()
+
+
+def test_realtime_with_loss_delay_and_reordering_holds_20m():
+    """Real time (both sides on the wall clock) with 5 % of the sensor frames lost, 20 ms of
+    delay and some reordering: the takeoff and hold still work, within 0.5 m."""
+    v = launch(seed=6, hold=False, extra_args=["--realtime", "--link-loss", "0.05", "--link-delay", "20",
+                                               "--link-reorder"])
+    try:
+        v.wait_until(lambda v: v.prearm_ok, sim_timeout_s=30.0, wall_timeout_s=60.0, what="pre-arm ready")
+        v.arm()
+        v.takeoff(20.0)
+        v.wait_until(lambda v: v.mode_name == "AUTO.LOITER", sim_timeout_s=30.0, wall_timeout_s=60.0)
+        alts = []
+        t_end = v.sim_time_s + 8.0
+        v.add_listener(lambda m: alts.append(m.relative_alt / 1000.0) if m.get_type() == "GLOBAL_POSITION_INT" else None)
+        v.wait_until(lambda v: v.sim_time_s >= t_end, sim_timeout_s=20.0, wall_timeout_s=60.0)
+        assert len(alts) > 20 and all(abs(a - 20.0) <= 0.5 for a in alts), (min(alts), max(alts))
     finally:
         v.shutdown()
