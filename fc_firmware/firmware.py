@@ -22,8 +22,8 @@ Failsafes (documented behaviour):
   AUTO.LOITER for COM_OBL_HOLD s, then AUTO.LAND.
   Sensor failures in flight (a real sensor is never noise-free, so an output that does not
   change at all has failed): gyro unchanged for FS_GYRO_STUCK_T → the IMU counts as stale (the
-  failsafe above); baro unchanged for FS_BARO_STUCK_T → baro ignored, altitude from the
-  accelerometer alone, AUTO.LAND; GPS samples stop → position hold is dropped (level attitude,
+  failsafe above); baro unchanged for FS_BARO_STUCK_T → baro ignored, GPS altitude in its
+  place (the accelerometer alone without GPS), AUTO.LAND; GPS samples stop → position hold is dropped (level attitude,
   altitude still held), said by STATUSTEXT.
 """
 from __future__ import annotations
@@ -132,6 +132,8 @@ class Firmware:
         self._baro_last = float("nan")
         self._baro_changed_t = 0.0
         self._xy_was_valid = False
+        self._gps_alt = 0.0  # m AMSL, the last 3-D fix's altitude (stands in for a failed baro)
+        self._gps_alt_new = False
         # setpoints
         self.v_kind = V_THRUST
         self.h_kind = H_LEVEL
@@ -341,16 +343,26 @@ class Firmware:
             self.gps = None
             e.update_gps(g.lat * 1e-7, g.lon * 1e-7, g.alt / 1000.0, g.vn / 100.0, g.ve / 100.0,
                          g.vd / 100.0, g.fix_type)
+            if g.fix_type >= 3:
+                self._gps_alt, self._gps_alt_new = g.alt / 1000.0, True
         if s is None or self.sensor_stale:
             return
         fu = int(s.fields_updated)
         if not fu & _IMU_BITS:
             return
         baro_new = bool(fu & _BARO_BITS)
+        baro_alt = s.pressure_alt
         if baro_new:
-            baro_new = self._check_baro(s.pressure_alt)
+            baro_new = self._check_baro(baro_alt)
+        if self.baro_failed:
+            # no baro: each new GPS fix stands in for it (its altitude on the baro's home datum)
+            baro_new = self._gps_alt_new
+            if baro_new:
+                st = e.status
+                baro_alt = self._gps_alt - st.origin_alt_m + st.home_baro_alt_m
+            self._gps_alt_new = False
         e.update(dt, s.xgyro, s.ygyro, s.zgyro, s.xacc, s.yacc, s.zacc, s.xmag, s.ymag, s.zmag,
-                 s.pressure_alt, bool(fu & _MAG_BITS), baro_new)
+                 baro_alt, bool(fu & _MAG_BITS), baro_new)
         xy = e.status.xy_valid
         if xy != self._xy_was_valid:
             self._xy_was_valid = xy
@@ -373,7 +385,7 @@ class Firmware:
         if self.armed and not self.land.status.landed and t - self._baro_changed_t >= self.params["FS_BARO_STUCK_T"]:
             if not self.baro_failed:
                 self.baro_failed = True
-                self.say(SEV_CRITICAL, "Baro output frozen: baro ignored, landing")
+                self.say(SEV_CRITICAL, "Baro output frozen: GPS altitude instead, landing")
                 if self.mode != Mode.AUTO_LAND:
                     self._set_mode(Mode.AUTO_LAND, "baro failure")
             return False

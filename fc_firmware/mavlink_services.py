@@ -26,6 +26,11 @@ from fc_firmware.modes import Mode, mode_from_px4, px4_custom_mode  # noqa: E402
 from fc_firmware.params import ParamError  # noqa: E402
 
 SIM_CLOCK = 31010
+# SIM_FAULT (MAV_CMD_USER_2): param1 kind (0 motor efficiency, 1 gyro stuck, 2 baro frozen,
+# 3 GPS lost, 4 clear all), param2 motor efficiency 0..1, param3 motor 1..4, param4 simulated
+# time (s) to apply it at (NaN or < 0: now).  Checked here, forwarded to the plant.
+SIM_FAULT = 31011
+_FAULT_KINDS = 5
 COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 EARTH_RADIUS_M = 6378137.0
 PEER_TIMEOUT_S = 30.0
@@ -577,6 +582,8 @@ class Services:
             link.send(self.build(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), addr)
         elif c == SIM_CLOCK:
             self._sim_clock(link, addr, msg, p)
+        elif c == SIM_FAULT:
+            self._sim_fault(link, addr, msg, p)
         else:
             self._ack(link, addr, msg, c, mavlink.MAV_RESULT_UNSUPPORTED)
 
@@ -634,6 +641,19 @@ class Services:
             return
         self._ack(link, addr, msg, SIM_CLOCK, mavlink.MAV_RESULT_IN_PROGRESS)
         self.forward_clock(mavlink.MAVLink_command_long_message(0, 0, SIM_CLOCK, 0, mode, p[1], 0, 0, 0, 0, 0))
+
+    def _sim_fault(self, link, addr, msg, p) -> None:
+        kind, value, motor, t = p[0], p[1], p[2], p[3]
+        ok = math.isfinite(kind) and kind == int(kind) and 0 <= kind < _FAULT_KINDS
+        if ok and kind == 0:
+            ok = math.isfinite(value) and 0.0 <= value <= 1.0 and motor in (1.0, 2.0, 3.0, 4.0)
+        if not ok:
+            self.statustext(SEV_WARNING, "Sim fault: param1 kind 0..4; motor: param2 0..1, param3 1..4", link, addr)
+            self._ack(link, addr, msg, SIM_FAULT, mavlink.MAV_RESULT_DENIED)
+            return
+        at = t if math.isfinite(t) and t >= 0.0 else self.t_us * 1e-6
+        self.forward_clock(mavlink.MAVLink_command_long_message(0, 0, SIM_FAULT, 0, kind, value, motor, at, 0, 0, 0))
+        self._ack(link, addr, msg, SIM_FAULT, mavlink.MAV_RESULT_ACCEPTED)
 
     def clock_ack(self, ack) -> None:
         """The plant's answer to SIM_CLOCK: to every peer of every link."""

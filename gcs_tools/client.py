@@ -985,6 +985,17 @@ class Vehicle:
             return self._clock_target_s
         return self.sim_time_s
 
+    def inject_fault(self, spec: str):
+        """Plant fault injection through the FC (SIM_FAULT, COMMAND_LONG 31011): ``spec`` as on the
+        command line, 'motor2=0.5@30', 'gyro_stuck@20', 'baro_frozen', 'gps_lost', 'clear'; without
+        '@T' it applies now.  Raises CommandDenied with the vehicle's reason."""
+        from plant.faults import KIND_CODE, parse_fault
+
+        now = "@" not in spec
+        f = parse_fault(spec + "@0" if now else spec)
+        return self.command_long(31011, KIND_CODE[f.kind], f.value, f.motor, float("nan") if now else f.t_s,
+                                 what=f"SIM_FAULT {spec}")
+
     def hold(self):
         """Hold the simulation now."""
         return self._clock(CLOCK_HOLD)

@@ -55,6 +55,7 @@ except ImportError:  # pragma: no cover
         return _x25(b).crc
 
 SIM_CLOCK = 31010
+SIM_FAULT = 31011  # forwarded by the FC: see fc_firmware.mavlink_services
 CLOCK_HOLD, CLOCK_RUN_UNTIL, CLOCK_RUN = 0, 1, 2
 PLANT_SYSID = 1
 PLANT_COMPID = 220  # MAV_COMP_ID_SIMULATOR-like; the FC does not check it
@@ -458,6 +459,8 @@ class PlantShell:
                 act = m
             elif t == "COMMAND_LONG" and m.command == SIM_CLOCK:
                 self._clock_request(m)
+            elif t == "COMMAND_LONG" and m.command == SIM_FAULT:
+                self._fault_request(m)
             elif t == "PARAM_VALUE" and m.param_id == "SYS_LOOP_HZ":
                 self._set_frame_rate(m)
             elif t == "HEARTBEAT":  # the FC's hello: answer with our clock state
@@ -466,6 +469,18 @@ class PlantShell:
                                                        0, 0, st, 3)
                 self._send(self._pack(hb), lossy=False)
         return act
+
+    def _fault_request(self, m) -> None:
+        """SIM_FAULT forwarded by the FC: param1 kind, param2 efficiency, param3 motor, param4 time (s)."""
+        from plant.faults import KINDS, FaultError, make_fault
+        try:
+            f = make_fault(m.param4, KINDS[int(m.param1)], m.param2, int(m.param3))
+        except (FaultError, IndexError, ValueError) as e:
+            self.log(f"plant: fault request refused: {e}")
+            return
+        self.plant.schedule_fault(f)
+        self.log(f"plant: fault {f.kind}{f' motor {f.motor} = {f.value:g}' if f.kind == 'motor' else ''} "
+                 f"at t = {f.t_s:.3f} s")
 
     def _fc_at(self, addr) -> None:
         if self.fc_addr is not None:

@@ -89,3 +89,30 @@ def test_realtime_with_loss_delay_and_reordering_holds_20m():
         assert len(alts) > 20 and all(abs(a - 20.0) <= 0.5 for a in alts), (min(alts), max(alts))
     finally:
         v.shutdown()
+
+
+def test_faults_from_the_client_library():
+    v = launch(seed=9)
+    try:
+        _hover(v, 12.0)
+        v.wait_mode("AUTO.LOITER", sim_timeout_s=10.0)
+        v.inject_fault("motor1=0.6")
+        v.run_for(5.0)
+        assert v.armed and abs(v.altitude - 12.0) < 1.0
+        since = len(v.statustexts)
+        v.inject_fault(f"gps_lost@{v.clock_time_s + 1.0:.3f}")
+        v.run_for(4.0)
+        assert any("GPS lost" in t for t in v.texts(since)), v.texts(since)
+        assert abs(v.altitude - 12.0) < 1.0 and v.armed
+        v.inject_fault("clear")
+        v.run_for(3.0)
+        v.inject_fault("baro_frozen")
+        v.wait_until(lambda v: v.mode_name == "AUTO.LAND", sim_timeout_s=5.0)
+        assert any("Baro output frozen" in t for t in v.texts(since))
+        from gcs_tools.client import CommandDenied
+        import pytest
+        with pytest.raises(CommandDenied):
+            v.command_long(31011, 0, 1.5, 2, float("nan"), what="bad fault")
+        v.wait_disarmed(sim_timeout_s=60.0)
+    finally:
+        v.shutdown()
