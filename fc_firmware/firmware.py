@@ -183,6 +183,13 @@ class Firmware:
         s.add("mixer", self._task_mixer)
         self._sensor = None
 
+    def reboot(self) -> None:
+        """Start again from power-on with the same parameters (the shell calls this when the
+        simulated world restarts): every block, estimate and state is new."""
+        reg = self.params
+        reg.unsubscribe_all()
+        self.__init__(reg, timer=self.sched.timer)
+
     def _on_sys_params(self, reg: ParamRegistry) -> None:
         p = reg
         self.land.lnd_time = p["LND_TIME"]

@@ -655,6 +655,15 @@ class Services:
         self.forward_clock(mavlink.MAVLink_command_long_message(0, 0, SIM_FAULT, 0, kind, value, motor, at, 0, 0, 0))
         self._ack(link, addr, msg, SIM_FAULT, mavlink.MAV_RESULT_ACCEPTED)
 
+    def clock_restarted(self) -> None:
+        """Simulated time began again at 0 (a restarted plant): streams and heartbeat from now."""
+        self.t_us = 0
+        self.next_hb_us = 0
+        for ln in self.links:
+            for mid in ln.next_due:
+                ln.next_due[mid] = 0
+            ln.next_any = 0
+
     def clock_ack(self, ack) -> None:
         """The plant's answer to SIM_CLOCK: to every peer of every link."""
         for ln in self.links:

@@ -178,6 +178,10 @@ class ParamRegistry:
         self._subs.append((keys, callback))
         callback(self)
 
+    def unsubscribe_all(self) -> None:
+        """Forget every subscriber (the firmware reboots and subscribes its new blocks)."""
+        self._subs.clear()
+
     def _notify(self, changed: set[str]) -> None:
         for keys, cb in self._subs:
             if keys is None or not keys.isdisjoint(changed):

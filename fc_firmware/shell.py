@@ -38,6 +38,7 @@ from fc_firmware.mavlink_services import (SEV_CRITICAL, SEV_WARNING, SIM_CLOCK, 
 from fc_firmware.params import ParamError, ParamRegistry  # noqa: E402
 
 STALL_S = 2.0
+PLANT_RESTART_US = 500_000  # lockstep: a frame this much older than the last tick is a new world
 SIM_LOST_S = 0.3  # lockstep, clock running: no frame for this long (wall) means the plant is gone
 # lockstep: busy-poll this long for the next frame before blocking (env QUAD_SITL_SPIN_US)
 SPIN_S = float(os.environ.get("QUAD_SITL_SPIN_US", "0")) * 1e-6
@@ -342,6 +343,13 @@ class FcShell:
                 self.resent += 1
                 self._send_output(fw.last_output)
                 return
+            elif int(sensor.time_usec) < fw.last_tick_us - PLANT_RESTART_US:
+                # the simulated world started again (a restarted plant): so does the firmware
+                self.log(f"fc: simulator time went back from {fw.last_tick_us * 1e-6:.3f} s to "
+                         f"{int(sensor.time_usec) * 1e-6:.3f} s: the plant restarted; rebooting the firmware")
+                fw.reboot()
+                self.svc.clock_restarted()
+                fw.say(SEV_WARNING, "Simulator restarted: firmware rebooted")
             for m in msgs:
                 t = m.get_type()
                 if t == "HIL_STATE_QUATERNION":

@@ -95,3 +95,41 @@ def test_restarted_fc_resumes_the_lockstep(tmp_path):
                     p.wait(5)
                 except subprocess.TimeoutExpired:
                     p.kill()
+
+
+def test_restarted_plant_reboots_the_firmware(tmp_path):
+    sim, gcs, fc_gcs, fc_api, api = (free_udp_port() for _ in range(5))
+    env = {**os.environ, "MAVLINK20": "1"}
+    base = [sys.executable, "-m", "gcs_tools.cli"]
+    plant_args = base + ["plant", "--sim-port", str(sim), "--speed", "5"]
+    plant = subprocess.Popen(plant_args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+    fc = subprocess.Popen(base + ["fc", "--sim-port", str(sim), "--gcs", f"127.0.0.1:{gcs}", "--gcs-port",
+                                  str(fc_gcs), "--api", f"127.0.0.1:{api}", "--api-port", str(fc_api),
+                                  "--state-dir", str(tmp_path), "--wipe"],
+                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    v = Vehicle.connect(f"127.0.0.1:{gcs}", timeout=30.0)
+    try:
+        v.wait_until(lambda v: v.sim_time_s > 4.0, sim_timeout_s=30.0)
+        plant.send_signal(signal.SIGKILL)
+        plant.wait()
+        plant = subprocess.Popen(plant_args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                 start_new_session=True)
+        v.wait_until(lambda v: any("Simulator restarted" in t for t in v.texts()), sim_timeout_s=60.0,
+                     wall_timeout_s=30.0, what="reboot said")
+        # the new world's clock in telemetry, and the rebooted firmware ready to arm again
+        m = v.pump(20.0, until=lambda m: m.get_type() == "ATTITUDE" and 1000 < m.time_boot_ms < 4000)
+        assert m is not None
+        deadline = time.monotonic() + 30.0
+        while not v.prearm_ok and time.monotonic() < deadline:
+            v.pump(0.2)
+        assert v.prearm_ok and fc.poll() is None
+    finally:
+        v.close()
+        for p in (fc, plant):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
