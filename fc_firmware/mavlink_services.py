@@ -173,10 +173,13 @@ class RawFrame:
             return None
 
 
-def split_datagram(mav: mavlink.MAVLink, data: bytes, raw_ids: frozenset = frozenset()) -> list | None:
+def split_datagram(mav: mavlink.MAVLink, data: bytes, raw_ids: frozenset = frozenset(),
+                   lean: dict | None = None) -> list | None:
     """Decode every MAVLink frame of one datagram; None if any part is malformed
     (bad magic, truncated, bad CRC, unknown message id).  MAVLink 2 frames whose id is in
-    ``raw_ids`` are returned undecoded as :class:`RawFrame` (not even CRC-checked: decode on use)."""
+    ``raw_ids`` are returned undecoded as :class:`RawFrame` (not even CRC-checked: decode on use).
+    ``lean`` maps a message id to ``parse(data, i, ln)`` for unsigned MAVLink 2 frames of that id:
+    the message, or None for a bad frame (a faster path than pymavlink's for hot messages)."""
     out = []
     i, n = 0, len(data)
     try:
@@ -186,18 +189,28 @@ def split_datagram(mav: mavlink.MAVLink, data: bytes, raw_ids: frozenset = froze
                 if i + 10 > n:
                     return None
                 ln = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+                if i + ln > n:
+                    return None
+                mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+                if lean is not None and mid in lean and not data[i + 2] & 1:
+                    m = lean[mid](data, i, ln)
+                    if m is None:
+                        return None
+                    out.append(m)
+                    i += ln
+                    continue
+                if mid in raw_ids:
+                    out.append(RawFrame(mid, data[i:i + ln], mav))
+                    i += ln
+                    continue
             elif magic == 0xFE:
                 if i + 6 > n:
                     return None
                 ln = 8 + data[i + 1]
+                if i + ln > n:
+                    return None
             else:
                 return None
-            if i + ln > n:
-                return None
-            if raw_ids and magic == 0xFD and (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in raw_ids:
-                out.append(RawFrame(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16, data[i:i + ln], mav))
-                i += ln
-                continue
             m = mav.decode(bytearray(data[i:i + ln]))
             if isinstance(m, mavlink.MAVLink_unknown):
                 return None

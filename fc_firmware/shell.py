@@ -50,52 +50,25 @@ _SENSOR = mavlink.MAVLink_hil_sensor_message
 _SENSOR_ID, _SENSOR_S, _SENSOR_X = _SENSOR.id, _SENSOR.unpacker, bytes((_SENSOR.crc_extra,))
 
 
+def _lean_sensor(data: bytes, i: int, ln: int):
+    """HIL_SENSOR parsed with struct after its CRC check (None if the CRC is wrong)."""
+    end = i + ln - 2
+    if crc16(data[i + 1:end] + _SENSOR_X) != (data[end] | data[end + 1] << 8):
+        return None
+    pl = data[i + 10:end]
+    k = len(pl)
+    size = _SENSOR_S.size
+    return _SENSOR(*_SENSOR_S.unpack(pl + bytes(size - k) if k < size else pl[:size]))
+
+
+_LEAN_SIM = {_SENSOR_ID: _lean_sensor}
+
+
 def split_sim_datagram(mav, data: bytes, truth_lazy: bool) -> list | None:
-    """``split_datagram`` for the simulator link, HIL_SENSOR parsed lean (CRC, struct) and, with
+    """``split_datagram`` for the simulator link: HIL_SENSOR parsed lean (CRC, struct) and, with
     truth_lazy, HIL_STATE_QUATERNION left undecoded; other frames through pymavlink.  Same
     result and the same rejections (bad magic, truncated, bad CRC, unknown id: None)."""
-    out = []
-    i, n = 0, len(data)
-    size = _SENSOR_S.size
-    try:
-        while i < n:
-            magic = data[i]
-            if magic == 0xFD:
-                if i + 10 > n:
-                    return None
-                ln = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-                if i + ln > n:
-                    return None
-                mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-                if mid == _SENSOR_ID and not data[i + 2] & 1:
-                    end = i + ln - 2
-                    if crc16(data[i + 1:end] + _SENSOR_X) != (data[end] | data[end + 1] << 8):
-                        return None
-                    pl = data[i + 10:end]
-                    k = len(pl)
-                    out.append(_SENSOR(*_SENSOR_S.unpack(pl + bytes(size - k) if k < size else pl[:size])))
-                    i += ln
-                    continue
-                if truth_lazy and mid == _HSQ:
-                    out.append(RawFrame(mid, data[i:i + ln], mav))
-                    i += ln
-                    continue
-            elif magic == 0xFE:
-                if i + 6 > n:
-                    return None
-                ln = 8 + data[i + 1]
-                if i + ln > n:
-                    return None
-            else:
-                return None
-            m = mav.decode(bytearray(data[i:i + ln]))
-            if isinstance(m, mavlink.MAVLink_unknown):
-                return None
-            out.append(m)
-            i += ln
-    except Exception:  # MAVError, struct.error, ValueError, TypeError … never crash on input
-        return None
-    return out
+    return split_datagram(mav, data, _LAZY if truth_lazy else frozenset(), _LEAN_SIM)
 
 
 # ====================================================================== parameter files
