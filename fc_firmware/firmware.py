@@ -100,13 +100,11 @@ class Firmware:
         self.last_imu_us = -1
         self.armed = False
         self.mode = Mode.MANUAL
-        self.crash_count = 0
         self.motor = [0.0, 0.0, 0.0, 0.0]
         self.torque = [0.0, 0.0, 0.0]
         self.collective = 0.0
         self.last_output: mavlink.MAVLink_hil_actuator_controls_message | None = None
         self.ticks = 0
-        self.stale_ticks = 0
         self.sensor_stale = False
         self.blind_descent = False
         self.blind_t = 0.0
@@ -435,8 +433,6 @@ class Firmware:
         if self.armed:
             if landed and not was_landed:
                 self.say(SEV_INFO, "Landing detected")
-                if self.mode in (Mode.AUTO_LAND, Mode.AUTO_LOITER, Mode.OFFBOARD):
-                    pass
             if not landed and was_landed:
                 self.say(SEV_INFO, "Takeoff detected")
             p = self.params
