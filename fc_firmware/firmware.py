@@ -292,8 +292,12 @@ class Firmware:
         if self.sensor_stale:
             return
         self.last_imu_us = -1
+        self._imu_lost(f"Sensor data stale: no frame from the simulator for {quiet_s:.1f} s")
+
+    def _imu_lost(self, why: str) -> None:
+        """The IMU failsafe: disarm on the ground, blind descent in the air."""
         self.sensor_stale = True
-        self.say(SEV_CRITICAL, f"Sensor data stale: no frame from the simulator for {quiet_s:.1f} s")
+        self.say(SEV_CRITICAL, why)
         if self.armed:
             if self.land.status.landed:
                 self._disarm_now("IMU lost on the ground")
@@ -306,15 +310,7 @@ class Firmware:
         age = (self.time_us - self.last_imu_us) * 1e-6 if self.last_imu_us >= 0 else 1e9
         stale = age > self.params["FS_SENS_TO"]
         if stale and not self.sensor_stale:
-            self.sensor_stale = True
-            self.say(SEV_CRITICAL, "Sensor data stale: IMU time-out")
-            if self.armed:
-                if self.land.status.landed:
-                    self._disarm_now("IMU lost on the ground")
-                else:
-                    self.blind_descent = True
-                    self.blind_t = 0.0
-                    self.say(SEV_CRITICAL, "Failsafe: blind descent")
+            self._imu_lost("Sensor data stale: IMU time-out")
         elif not stale and self.sensor_stale:
             self.sensor_stale = False
             self.say(SEV_NOTICE, "Sensor data back")
