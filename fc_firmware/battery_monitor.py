@@ -134,6 +134,16 @@ class LevelState:
     emerg: bool = False
 
 
+def _persist(remaining: float, thr: float, hyst: float, persist_s: float, dt: float, t: float,
+             raised: bool) -> tuple[float, bool]:
+    """One level's timer: (time below thr, raised) after dt s.  Raised once below thr for
+    persist_s; the timer restarts on recovery; cleared only above thr + hyst."""
+    if remaining < thr:
+        t += dt
+        return t, raised or t >= persist_s
+    return 0.0, raised and remaining <= thr + hyst
+
+
 class LevelMonitor:
     """Remaining fraction -> BatteryLevel with persistence and hysteresis (module docstring)."""
 
@@ -154,33 +164,9 @@ class LevelMonitor:
         """Advance the timers by dt (s) with the remaining fraction (0..1)."""
         s = self.state
         h, ps = self.hyst, self.persist_s
-        thr = self.low_thr
-        if remaining < thr:
-            s.t_low += dt
-            if s.t_low >= ps:
-                s.low = True
-        else:
-            s.t_low = 0.0
-            if remaining > thr + h:
-                s.low = False
-        thr = self.crit_thr
-        if remaining < thr:
-            s.t_crit += dt
-            if s.t_crit >= ps:
-                s.crit = True
-        else:
-            s.t_crit = 0.0
-            if remaining > thr + h:
-                s.crit = False
-        thr = self.emergen_thr
-        if remaining < thr:
-            s.t_emerg += dt
-            if s.t_emerg >= ps:
-                s.emerg = True
-        else:
-            s.t_emerg = 0.0
-            if remaining > thr + h:
-                s.emerg = False
+        s.t_low, s.low = _persist(remaining, self.low_thr, h, ps, dt, s.t_low, s.low)
+        s.t_crit, s.crit = _persist(remaining, self.crit_thr, h, ps, dt, s.t_crit, s.crit)
+        s.t_emerg, s.emerg = _persist(remaining, self.emergen_thr, h, ps, dt, s.t_emerg, s.emerg)
         if s.emerg:
             self.level = BatteryLevel.EMERGENCY
         elif s.crit:
