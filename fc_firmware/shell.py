@@ -244,6 +244,8 @@ class FcShell:
         self.resent = 0
         self.last_frame_wall = 0.0
         self.got_frames = False
+        self.plant_heard = False  # any datagram from the plant yet
+        self._for_plant: list = []  # commands held until the plant is there (it may start later)
         self.held = False
         self.rt_offset_us = 0  # real time only: FC clock minus plant clock after a sensor gap
         self.rt_last_plant_us = -1  # real time only: the newest plant time_usec used
@@ -266,6 +268,10 @@ class FcShell:
             self.svc.statustext(SEV_WARNING, "Parameter storage failed")
 
     def _to_plant(self, *msgs) -> None:
+        if not self.plant_heard and msgs[0].get_type() == "COMMAND_LONG":
+            # a clock or fault command before the plant's socket is up would be lost: keep it
+            self._for_plant.extend(msgs)
+            return
         parts = []
         for msg in msgs:
             parts.append(msg.pack(self.sim_mav))
@@ -288,6 +294,11 @@ class FcShell:
     def _sim_datagram(self, data: bytes) -> None:
         st = self.sim_stats
         st.rx += 1
+        if not self.plant_heard:
+            self.plant_heard = True
+            if self._for_plant:
+                pending, self._for_plant = self._for_plant, []
+                self._to_plant(*pending)
         fw = self.fw
         msgs = self.split_sim(data)
         if msgs is None:

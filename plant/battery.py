@@ -11,33 +11,47 @@ left to deliver).  Current above max_current_a sets ``overcurrent`` (reported, n
 """
 from __future__ import annotations
 
-import math
+import numpy as np
 
+from plant import kernel as k
 from plant.airframe import BatteryParams
+from plant.kernel import ocv_cell  # noqa: F401  (per-cell OCV, V; part of this module's API)
 
 
-def ocv_cell(soc: float) -> float:
-    """Open-circuit voltage of one cell (V) at state of charge soc (0..1, clamped)."""
-    s = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
-    return -1.031 * math.exp(-35.0 * s) + 3.685 + s * (0.2156 + s * (-0.1178 + 0.3201 * s))
+def _field(i: int, kind=float, doc: str = ""):
+    def get(self):
+        return kind(self.x[i])
+
+    def set_(self, v):
+        self.x[i] = float(v)
+    return property(get, set_, doc=doc)
 
 
 class Battery:
-    """State: soc (0..1), v_rc (V), current (A, last draw), terminal voltage (V)."""
+    """The pack's state lives in the float64 array ``x`` (layout ``plant.kernel.B_*``), which the
+    plant's compiled substep loop updates in place; the attributes below read and write it."""
 
-    __slots__ = ("p", "ideal_voltage", "soc", "v_rc", "current", "voltage", "overcurrent",
-                 "overcurrent_events", "charge_used_ah", "empty", "_cap_as")
+    __slots__ = ("p", "ideal_voltage", "x", "c")
+
+    soc = _field(k.B_SOC, doc="state of charge, 0..1")
+    v_rc = _field(k.B_VRC, doc="RC-pair voltage (V)")
+    current = _field(k.B_CUR, doc="last current drawn (A)")
+    voltage = _field(k.B_VOLT, doc="terminal voltage after the last step (V)")
+    overcurrent = _field(k.B_OC, bool, "the last draw was above max_current_a")
+    overcurrent_events = _field(k.B_OC_EVENTS, int, "rising edges of overcurrent")
+    charge_used_ah = _field(k.B_USED_AH, doc="charge delivered (Ah)")
+    empty = _field(k.B_EMPTY, bool, "no charge left")
 
     def __init__(self, p: BatteryParams, ideal_voltage: float | None = None) -> None:
         self.p = p
         self.ideal_voltage = ideal_voltage
-        self._cap_as = p.capacity_ah * 3600.0
+        c = np.zeros(7)
+        c[k.BP_CELLS], c[k.BP_RS], c[k.BP_R1], c[k.BP_C1] = p.n_cells, p.r_series_ohm, p.r1_ohm, p.c1_farad
+        c[k.BP_CAP_AS], c[k.BP_IMAX] = p.capacity_ah * 3600.0, p.max_current_a
+        c[k.BP_IDEAL] = float("nan") if ideal_voltage is None else ideal_voltage
+        self.c = c
+        self.x = np.zeros(8)
         self.soc = p.initial_soc
-        self.v_rc = 0.0
-        self.current = 0.0
-        self.overcurrent = False
-        self.overcurrent_events = 0
-        self.charge_used_ah = 0.0
         self.empty = self.soc <= 0.0
         self.voltage = self.terminal_voltage(0.0)
 
@@ -46,34 +60,8 @@ class Battery:
 
     def terminal_voltage(self, current: float) -> float:
         """Voltage at the pack terminals (V) while delivering ``current`` (A)."""
-        if self.ideal_voltage is not None:
-            return self.ideal_voltage
-        if self.empty:
-            return 0.0
-        v = self.open_circuit_voltage() - current * self.p.r_series_ohm - self.v_rc
-        return v if v > 0.0 else 0.0
+        return k.terminal_voltage(self.x, self.c, float(current))
 
     def step(self, current: float, dt: float) -> float:
         """Draw ``current`` (A, ≥ 0) for dt (s); returns the terminal voltage after the step."""
-        if not current > 0.0:  # also catches NaN
-            current = 0.0
-        if self.empty and self.ideal_voltage is None:
-            current = 0.0
-        self.current = current
-        oc = current > self.p.max_current_a
-        if oc and not self.overcurrent:
-            self.overcurrent_events += 1
-        self.overcurrent = oc
-        dq = current * dt
-        self.charge_used_ah += dq / 3600.0
-        self.soc -= dq / self._cap_as
-        if self.soc <= 0.0:
-            self.soc = 0.0
-            self.empty = True
-        p = self.p
-        if p.r1_ohm > 0.0 and p.c1_farad > 0.0:
-            tau = p.r1_ohm * p.c1_farad
-            k = math.exp(-dt / tau)
-            self.v_rc = self.v_rc * k + current * p.r1_ohm * (1.0 - k)
-        self.voltage = self.terminal_voltage(current)
-        return self.voltage
+        return k.battery_step(self.x, self.c, float(current), float(dt))

@@ -9,7 +9,6 @@ figures do).  ``efficiency`` (0..1 per motor) scales thrust and torque: a fault-
 """
 from __future__ import annotations
 
-import math
 
 from plant.airframe import MotorParams
 
@@ -17,14 +16,12 @@ from plant.airframe import MotorParams
 class MotorModel:
     """Per-airframe motor/propeller curves with precomputed constants."""
 
-    __slots__ = ("p", "kt", "d4", "_lag_dt", "_k_up", "_k_down")
+    __slots__ = ("p", "kt", "d4")
 
     def __init__(self, p: MotorParams) -> None:
         self.p = p
         self.kt = p.kt_nm_per_a
         self.d4 = p.prop_diameter_m ** 4
-        self._lag_dt = -1.0
-        self._k_up = self._k_down = 0.0
 
     def rpm_ss(self, v: float) -> float:
         """Steady loaded speed (RPM) at motor voltage v (V), v clamped to 0..v_max."""
@@ -51,14 +48,6 @@ class MotorModel:
     def current(self, rpm: float) -> float:
         """Motor current (A) = Q/K_T."""
         return self.torque(rpm) / self.kt
-
-    def lag_coefficients(self, dt: float) -> tuple[float, float]:
-        """(1 − e^(−dt/τ_up), 1 − e^(−dt/τ_down)), cached for the last dt."""
-        if dt != self._lag_dt:
-            self._lag_dt = dt
-            self._k_up = 1.0 - math.exp(-dt / self.p.tau_up_s)
-            self._k_down = 1.0 - math.exp(-dt / self.p.tau_down_s)
-        return self._k_up, self._k_down
 
     def voltage_for_rpm(self, rpm: float) -> float:
         """Inverse of rpm_ss on 0..v_max (bisection; for trim, not for the hot path)."""

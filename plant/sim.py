@@ -20,7 +20,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from plant.aero import Wind, isa_density, isa_pressure_pa  # noqa: E402
+from plant import kernel  # noqa: E402
+from plant.aero import Wind, isa_pressure_pa  # noqa: E402
 from plant.airframe import Airframe  # noqa: E402
 from plant.battery import Battery  # noqa: E402
 from plant.motor import MotorModel  # noqa: E402
@@ -55,21 +56,25 @@ class Plant:
                               af.aero.area_m2, af.aero.cd if drag else 0.0, gravity)
         self._drag = drag
         self.arm_a = b.arm_a_m
-        self.state = [0.0] * 13
+        self.state = np.zeros(13)  # plant.rigid_body layout
         self.state[6] = 1.0
-        self.rpm = [0.0] * 4
-        self.cmd = [0.0] * 4
-        self.efficiency = [1.0] * 4
-        self.thrust_n = [0.0] * 4
-        self.torque_nm = [0.0] * 4
+        self.rpm = np.zeros(4)
+        self.cmd = np.zeros(4)
+        self.efficiency = np.ones(4)
+        self.thrust_n = np.zeros(4)
+        self.torque_nm = np.zeros(4)
+        self._gs = np.zeros(5)  # plant.kernel.GS_* layout
+        self._gs[kernel.GS_ON_GROUND] = 1.0
+        mp, gp = af.motor, af.ground
+        self._mc = np.array([mp.rpm_v3, mp.rpm_v1, mp.v_max, mp.ct3, mp.ct2, mp.ct1, mp.ct0,
+                             mp.q3, mp.q2, mp.q1, self.motor.d4, self.motor.kt, b.arm_a_m])
+        self._gc = np.array([1.0 if (af.aero.isa_density and drag) else 0.0, af.aero.rho, home[2],
+                             gp.crash_speed_mps, math.cos(math.radians(gp.crash_tilt_deg)),
+                             gp.friction_per_s, b.mass_kg * b.g_mps2, mp.tau_up_s, mp.tau_down_s])
+        self._wind = {}  # substep count -> (n, 3) wind buffer
         self.current_a = 0.0
         self.bad_commands = 0
         self.time_us = 0
-        self.on_ground = True
-        self.crashed = False
-        self.crash_count = 0
-        self.touchdown_speed = 0.0
-        self.max_touchdown_speed = 0.0
         self.accel_world = (0.0, 0.0, 0.0)
         # sensors
         self.noise = NoiseSource(np.random.default_rng(seed), noise)
@@ -143,104 +148,43 @@ class Plant:
         n = max(1, int(round(dt / self.physics_dt)))
         h = dt / n
         s = self.state
-        v0 = (s[3], s[4], s[5])
-        gx = gy = gz = 0.0
-        for _ in range(n):
-            self._substep(h)
-            gx += s[10]
-            gy += s[11]
-            gz += s[12]
+        v0x, v0y, v0z = s[3], s[4], s[5]
+        wind = self._wind.get(n)
+        if wind is None:
+            wind = self._wind[n] = np.zeros((n, 3))
+        if self.wind is not None:
+            t = self.time_us * 1e-6
+            for i in range(n):
+                wind[i] = self.wind.velocity(t, h)
+        bat = self.battery
+        gx, gy, gz, self.current_a = kernel.advance(
+            s, self.rpm, self.cmd, self.efficiency, self.thrust_n, self.torque_nm, bat.x, bat.c,
+            self.body.c, self._mc, self._gc, self._gs, wind, n, h)
         self.time_us += int(round(dt * 1e6))
         # IMU: mean rate and delta-velocity over the frame, as a real IMU integrates them
         g = self.af.body.g_mps2
-        aw = ((s[3] - v0[0]) / dt, (s[4] - v0[1]) / dt, (s[5] - v0[2]) / dt - g)
+        aw = (float(s[3] - v0x) / dt, float(s[4] - v0y) / dt, float(s[5] - v0z) / dt - g)
         self.accel_world = (aw[0], aw[1], aw[2] + g)
         self._sample_sensors(dt, aw, (gx / n, gy / n, gz / n))
 
-    def _substep(self, h: float) -> None:
-        mm = self.motor
-        bat = self.battery
-        k_up, k_down = mm.lag_coefficients(h)
-        vb = bat.voltage
-        s = self.state
-        if self.af.aero.isa_density and self._drag:
-            rho = isa_density(self.home[2] - s[2])
-            self.body.set_density(rho, self.af.aero.area_m2, self.af.aero.cd)
-        else:
-            rho = self.af.aero.rho
-        rpm, F, Q, eff, cmd = self.rpm, self.thrust_n, self.torque_nm, self.efficiency, self.cmd
-        # MotorModel's curves, inlined (this loop runs 4 times per physics step)
-        mp = mm.p
-        v3, v1, vmax = mp.rpm_v3, mp.rpm_v1, mp.v_max
-        c3, c2, c1, c0 = mp.ct3, mp.ct2, mp.ct1, mp.ct0
-        q3, q2, q1 = mp.q3, mp.q2, mp.q1
-        kf = rho * mm.d4 / 3600.0
-        current = 0.0
-        for i in range(4):
-            v = cmd[i] * vb
-            if v > vmax:
-                v = vmax
-            target = (v3 * v * v + v1) * v if v > 0.0 else 0.0
-            w = rpm[i]
-            w += (target - w) * (k_up if target > w else k_down)
-            rpm[i] = w
-            e = eff[i]
-            F[i] = e * (((c3 * w + c2) * w + c1) * w + c0) * kf * w * w
-            q = ((q3 * w + q2) * w + q1) * w
-            Q[i] = e * q
-            current += q
-        current /= mm.kt
-        self.current_a = current
-        bat.step(current, h)
-        a = self.arm_a
-        thrust = F[0] + F[1] + F[2] + F[3]
-        mx = a * ((F[2] + F[3]) - (F[0] + F[1]))
-        my = a * ((F[1] + F[2]) - (F[0] + F[3]))
-        mz = Q[1] + Q[3] - Q[0] - Q[2]
-        if self.wind is not None:
-            t = self.time_us * 1e-6
-            wn, we, wd = self.wind.velocity(t, h)
-        else:
-            wn = we = wd = 0.0
-        self.body.rk4(s, h, thrust, mx, my, mz, wn, we, wd)
-        self._ground(h, thrust)
-
-    def _ground(self, h: float, thrust: float) -> None:
-        s = self.state
-        if s[2] < 0.0:
-            self.on_ground = False
-            return
-        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)  # cos(tilt)
-        if not self.on_ground:
-            self.touchdown_speed = s[5]
-            self.max_touchdown_speed = max(self.max_touchdown_speed, s[5])
-            gp = self.af.ground
-            if s[5] > gp.crash_speed_mps or r22 < math.cos(math.radians(gp.crash_tilt_deg)):
-                if not self.crashed:
-                    self.crash_count += 1
-                self.crashed = True
-        s[2] = 0.0
-        if s[5] > 0.0:
-            s[5] = 0.0
-        weight = self.af.body.mass_kg * self.af.body.g_mps2
-        if thrust * r22 < weight:
-            # resting: level on its legs, yaw kept, no motion
-            self.on_ground = True
-            yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-            s[6], s[7], s[8], s[9] = math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)
-            k = max(0.0, 1.0 - self.af.ground.friction_per_s * h)
-            s[3] *= k
-            s[4] *= k
-            if abs(s[3]) < 1e-3 and abs(s[4]) < 1e-3:
-                s[3] = s[4] = 0.0
-            s[10] = s[11] = s[12] = 0.0
+    # ------------------------------------------------------------------ ground contact
+    on_ground = property(lambda self: bool(self._gs[kernel.GS_ON_GROUND]),
+                         lambda self, v: self._gs.__setitem__(kernel.GS_ON_GROUND, float(bool(v))),
+                         doc="resting on the ground (z = 0, thrust below the weight)")
+    crashed = property(lambda self: bool(self._gs[kernel.GS_CRASHED]),
+                       lambda self, v: self._gs.__setitem__(kernel.GS_CRASHED, float(bool(v))),
+                       doc="a touchdown was faster or more tilted than the ground limits")
+    crash_count = property(lambda self: int(self._gs[kernel.GS_CRASHES]), doc="crashes so far")
+    touchdown_speed = property(lambda self: float(self._gs[kernel.GS_TD_SPEED]),
+                               doc="the last touchdown's vertical speed (m/s, down positive)")
+    max_touchdown_speed = property(lambda self: float(self._gs[kernel.GS_TD_MAX]),
+                                   doc="the fastest touchdown so far (m/s, down positive)")
 
     # ------------------------------------------------------------------ sensors
     def _sample_sensors(self, dt: float, accel_world_minus_g, rates) -> None:
         sp = self.af.sensors
         nz = self.noise.normal
-        s = self.state
+        s = self.state.tolist()
         qw, qx, qy, qz = s[6], s[7], s[8], s[9]
         f = self.faults
         fb = rotate_world_to_body(qw, qx, qy, qz, *accel_world_minus_g)
@@ -289,7 +233,7 @@ class Plant:
     def hil_gps(self) -> mavlink.MAVLink_hil_gps_message:
         sp = self.af.sensors
         nz = self.noise.normal
-        s = self.state
+        s = self.state.tolist()
         lat0, lon0, alt0 = self.home
         # position error: slowly wandering (first-order Gauss–Markov, as GPS errors are) + white
         a = self._gps_a
@@ -329,7 +273,7 @@ class Plant:
 
     def hil_state_quaternion_fields(self) -> tuple:
         """HIL_STATE_QUATERNION's fields in wire order, the quaternion flattened (w, x, y, z)."""
-        s = self.state
+        s = self.state.tolist()
         lat0, lon0, alt0 = self.home
         lat = lat0 + math.degrees(s[0] / EARTH_RADIUS_M)
         lon = lon0 + math.degrees(s[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
@@ -365,13 +309,13 @@ class Plant:
     # ------------------------------------------------------------------ views
     @property
     def euler(self) -> tuple[float, float, float]:
-        s = self.state
+        s = self.state.tolist()
         return quat_to_euler(s[6], s[7], s[8], s[9])
 
     @property
     def altitude_m(self) -> float:
         """Height above the ground (m, up positive)."""
-        return -self.state[2]
+        return -float(self.state[2])
 
 
 def _i16(v: float) -> int:

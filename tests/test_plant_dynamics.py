@@ -92,7 +92,7 @@ def test_at_rest_on_ground_for_60s():
         if i % 10 == 0:
             az.append(pl.accel)
     s = pl.state
-    assert s[0] == 0.0 and s[1] == 0.0 and s[3:6] == [0.0, 0.0, 0.0]
+    assert s[0] == 0.0 and s[1] == 0.0 and list(s[3:6]) == [0.0, 0.0, 0.0]
     n = len(az)
     mean = [sum(a[k] for a in az) / n for k in range(3)]
     sp = pl.af.sensors

@@ -27,7 +27,7 @@ def test_motor_fault_applies_at_its_time_and_yaws_the_vehicle():
     pl.schedule_fault(parse_fault("motor2=0.5@0.5"))
     for _ in range(400):
         pl.advance(0.001)
-    assert pl.efficiency == [1.0, 1.0, 1.0, 1.0]
+    assert pl.efficiency.tolist() == [1.0, 1.0, 1.0, 1.0]
     for _ in range(200):
         pl.advance(0.001)
     assert pl.efficiency[1] == 0.5
