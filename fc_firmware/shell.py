@@ -38,6 +38,7 @@ from fc_firmware.mavlink_services import (SEV_CRITICAL, SEV_WARNING, SIM_CLOCK, 
 from fc_firmware.params import ParamError, ParamRegistry  # noqa: E402
 
 STALL_S = 2.0
+GAP_GIVE_UP_S = 0.5  # pipelined: a missing frame not re-sent by then is skipped (logged as stale)
 PLANT_RESTART_US = 500_000  # lockstep: a frame this much older than the last tick is a new world
 SIM_LOST_S = 0.3  # lockstep, clock running: no frame for this long (wall) means the plant is gone
 # lockstep: busy-poll this long for the next frame before blocking (env QUAD_SITL_SPIN_US)
@@ -245,6 +246,12 @@ class FcShell:
         self.last_frame_wall = 0.0
         self.got_frames = False
         self.plant_heard = False  # any datagram from the plant yet
+        self.pipelined = False  # the plant said its lockstep is pipelined (HEARTBEAT custom_mode)
+        self.spin_s = 0.0 if realtime else SPIN_S
+        self._prev_out = None  # pipelined: (time_usec, output) of the tick before the last
+        self._gap_t = -1  # pipelined: a frame that came after a missing one, held back
+        self._gap_wall = 0.0  # … since this wall time (monotonic s)
+        self._rate = (0.0, 0.0, -1)  # loop rate (Hz), the rate before it, time_usec of the change
         self._for_plant: list = []  # commands held until the plant is there (it may start later)
         self.held = False
         self.rt_offset_us = 0  # real time only: FC clock minus plant clock after a sensor gap
@@ -327,6 +334,21 @@ class FcShell:
                 self.resent += 1
                 self._send_output(fw.last_output)
                 return
+            elif (self.pipelined and fw.last_output is not None
+                  and fw.last_tick_us - PLANT_RESTART_US <= int(sensor.time_usec) < fw.last_tick_us):
+                # pipelined: the plant re-sent the frame before the last one (its answer was lost),
+                # or a frame this FC skipped; answer from the history, else with the newest output
+                self.resent += 1
+                t = int(sensor.time_usec)
+                prev = self._prev_out
+                out = prev[1] if prev is not None and prev[0] == t else fw.last_output
+                if out.time_usec != t:
+                    out = mavlink.MAVLink_hil_actuator_controls_message(t, out.controls, out.mode, out.flags)
+                self._send_output(out)
+                return
+            elif self.pipelined and fw.last_tick_us >= 0 and self._gap(int(sensor.time_usec)):
+                st.rx_stale += 1
+                return
             elif int(sensor.time_usec) < fw.last_tick_us - PLANT_RESTART_US:
                 # the simulated world started again (a restarted plant): so does the firmware
                 self.log(f"fc: simulator time went back from {fw.last_tick_us * 1e-6:.3f} s to "
@@ -349,6 +371,8 @@ class FcShell:
             if not self.got_frames:
                 self.got_frames = True
                 self.log(f"fc: sensor frames from the plant at {self.sim_addr[0]}:{self.sim_addr[1]}")
+            if self.pipelined:
+                self._prev_out = (fw.last_tick_us, fw.last_output)
             out = fw.tick(sensor)
             self._send_output(out)
             self.frames += 1
@@ -375,11 +399,38 @@ class FcShell:
                 self.svc.clock_ack(m)
             elif m.get_type() == "HEARTBEAT":  # the plant answers our hello
                 self.held = m.system_status == mavlink.MAV_STATE_STANDBY
+                from plant.shell import PIPE_SPIN_S, PIPELINED, apply_placement
+                pipelined = bool(m.custom_mode & PIPELINED) and not self.realtime
+                if pipelined != self.pipelined:
+                    self.pipelined = pipelined
+                    self.spin_s = PIPE_SPIN_S if pipelined else SPIN_S
+                    cpu = apply_placement(self.sim_addr[1], self.realtime, pipelined=pipelined, role="fc")
+                    self.log(f"fc: {'pipelined' if pipelined else 'strict'} lockstep"
+                             f"{'' if cpu is None else f' (on CPU {cpu})'}")
+
+    def _gap(self, t: int) -> bool:
+        """Pipelined: True if frame t comes after a missing one and is held back (ticking it now
+        would skip a tick; the plant re-sends the missing frame and this one, in order).  The
+        frame spacing allowed is 1.5 loop periods, at the slower rate for 0.5 s after a loop-rate
+        change; a gap that lasts GAP_GIVE_UP_S of wall time is ticked over."""
+        hz = self.fw.params["SYS_LOOP_HZ"]
+        rate, before, since = self._rate
+        if hz != rate:
+            self._rate = (hz, rate or hz, t)
+            rate, before, since = self._rate
+        slow = min(rate, before) if t - since < 500_000 else rate
+        if t - self.fw.last_tick_us <= 1.5e6 / slow:
+            return False
+        now = time.monotonic()
+        if t != self._gap_t:
+            self._gap_t, self._gap_wall = t, now
+            return True
+        return now - self._gap_wall < GAP_GIVE_UP_S
 
     def split_sim(self, data: bytes) -> list | None:
-        """The messages of one simulator-link datagram (truth left undecoded when unused)."""
-        truth_used = self.fw.est.params.use_truth or self.gcs.intervals[_HSQ] or self.api.intervals[_HSQ]
-        return split_sim_datagram(self.sim_rx_mav, data, not truth_used)
+        """The messages of one simulator-link datagram (truth left undecoded unless the estimator
+        uses it: a HIL_STATE_QUATERNION stream decodes the newest one when it is due)."""
+        return split_sim_datagram(self.sim_rx_mav, data, not self.fw.est.params.use_truth)
 
     def encode_output(self, out) -> bytes:
         """HIL_ACTUATOR_CONTROLS → one MAVLink 2 frame (the next sequence number)."""
@@ -437,13 +488,13 @@ class FcShell:
         last_expire = last_wall
         self.last_frame_wall = last_wall
         loop_dt = 1.0 / fw.params["SYS_LOOP_HZ"]
-        spin_s = 0.0 if self.realtime else SPIN_S
         try:
             while not self.stop:
                 timeout = 0.002 if self.svc.param_queue_active() else 0.05
                 if self.realtime and self.got_frames:
                     timeout = min(timeout, loop_dt)
                 r = ()
+                spin_s = self.spin_s
                 if spin_s > 0.0 and self.got_frames and not self.held:
                     # busy-poll the simulator link briefly (a blocking wake-up costs ~35 µs)
                     end = time.perf_counter() + spin_s
@@ -605,4 +656,6 @@ def main(args) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    from plant.shell import freeze_heap
+    freeze_heap()
     return shell.run()

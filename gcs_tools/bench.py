@@ -202,10 +202,11 @@ def scripted_flight(v, seconds: float = 60.0) -> None:
     v.run_until(seconds)
 
 
-def lockstep_rtf(seconds: float = 60.0, recorder: bool = False) -> dict:
-    """The scripted flight on two processes, lockstep at --speed max, this process the GCS."""
+def lockstep_rtf(seconds: float = 60.0, recorder: bool = False, pipeline: bool = False) -> dict:
+    """The scripted flight on two processes, lockstep at --speed max, this process the GCS;
+    ``pipeline``: pipelined lockstep (``up --pipeline``)."""
     with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-") as d:
-        v = _launch(d, speed="max", hold=True)
+        v = _launch(d, speed="max", hold=True, extra_args=["--pipeline"] if pipeline else [])
         try:
             rec = None
             t0 = time.perf_counter()
@@ -368,6 +369,11 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0)
     out["recorder_write_s"] = lr.get("write_s")
     out["recorder_msgs"] = lr.get("recorded_msgs")
     out["recorder_lost_msgs"] = lr.get("lost_msgs")
+    lp = lockstep_rtf(flight_s, pipeline=True)
+    out["pipelined_rtf"] = lp["rtf"]
+    lpr = lockstep_rtf(flight_s, recorder=True, pipeline=True)
+    out["pipelined_rtf_recorder"] = lpr["rtf"]
+    out["pipelined_recorder_cost_pct"] = 100.0 * (1.0 - lpr["rtf"] / lp["rtf"])
     if realtime_s > 0:
         for k, val in realtime_stats(realtime_s).items():
             out["realtime_" + k] = val
@@ -409,6 +415,8 @@ def main(args) -> int:
           f"(plant while running {f('lockstep_plant_rtf_running', '.1f')}×)")
     print(f"    with the Rerun recorder                {f('lockstep_rtf_recorder')} × real time "
           f"(cost {f('recorder_cost_pct', '.1f')} %, write {f('recorder_write_s', '.2f')} s)")
+    print(f"  two processes, pipelined lockstep        {f('pipelined_rtf')} × real time "
+          f"(with the recorder {f('pipelined_rtf_recorder', '.1f')}×, cost {f('pipelined_recorder_cost_pct', '.1f')} %)")
     print(f"  real time 500 Hz, plant period error     p50 {f('realtime_plant_err_p50_ms', '.3f')} "
           f"p99 {f('realtime_plant_err_p99_ms', '.3f')} max {f('realtime_plant_err_max_ms', '.2f')} ms, "
           f"misses {d.get('realtime_plant_deadline_misses', '-')}")

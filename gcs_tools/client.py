@@ -1251,6 +1251,8 @@ def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, para
         api_port = api_sink.getsockname()[1]
         sim_port = free_udp_port()
         fc_gcs_port, fc_api_port = free_udp_port(), free_udp_port()  # the FC's own (local) link ports
+        # hear only this FC: a just-stopped vehicle may still be sending to a port number reused here
+        v.conn.port.connect(("127.0.0.1", fc_gcs_port))
         if state_dir is None:
             state_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
         if log_path is None:

@@ -49,6 +49,9 @@ def _plant_opts(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     p.add_argument("--airframe", default=None, metavar="FILE", help="plant airframe TOML")
     p.add_argument("--hold", action="store_true", help="start with the simulated clock held (SIM_CLOCK)")
+    p.add_argument("--pipeline", action="store_true",
+                   help="pipelined lockstep: the plant integrates the next frame while the FC ticks, so each "
+                        "actuator command applies one frame later (one loop period of delay); faster on 2+ CPUs")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
     p.add_argument("--link-loss", type=float, default=0.0, metavar="P",
                    help="test-only fault: drop this fraction of the plant's sensor-frame datagrams (seeded)")
@@ -96,7 +99,8 @@ def _record_opts(p: argparse.ArgumentParser) -> None:
 
 
 PLANT_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "speed", "seed", "airframe", "hold",
-              "duration", "link_loss", "loop_hz", "wind", "turbulence", "gust", "fault", "link_delay", "link_reorder")
+              "duration", "link_loss", "loop_hz", "wind", "turbulence", "gust", "fault", "link_delay", "link_reorder",
+              "pipeline")
 FC_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "gcs", "api", "gcs_port", "api_port", "sim_host",
            "params", "wipe", "state_dir", "com_of_loss_t", "signing_key")
 

@@ -14,6 +14,16 @@ is re-sent byte for byte (the FC answers a repeated time_usec with
 its previous output, without ticking), so a lost datagram costs time, never determinism.
 ``--speed N`` sleeps to keep simulated time at N x wall time; ``max`` never sleeps.
 
+Pipelined lockstep (``--pipeline``): the plant sends frame k, then integrates the frame period
+with the answer to frame k-1 while the FC ticks on frame k, so both compute at once (on two
+CPUs, each busy-polling briefly for the other's datagram).  Every actuator command therefore
+applies one frame later than in strict lockstep: one loop period of transport delay, as on a
+flight controller whose outputs go out at the end of its loop.  Still deterministic: a
+missing answer makes the plant re-send frames k-1 and k, and the FC holds back a frame that
+comes after a missing one (it learns the mode from the plant's HEARTBEAT, custom_mode bit 1).
+Hold times are then the last frame whose answer the plant applied, up to two frames behind
+the plant's own time.
+
 The clock (SIM_CLOCK, COMMAND_LONG command 31010, forwarded by the FC):
   param1 = 0 hold now, 1 run until simulated time param2 (s) then hold, 2 run free.
 Holding means: after the exchange in flight completes, no new frame is sent.  On entering the
@@ -30,6 +40,7 @@ acknowledgements are never dropped.
 """
 from __future__ import annotations
 
+import gc
 import hashlib
 import math
 import os
@@ -65,6 +76,10 @@ FC_LOST_S = 1.0  # lockstep: no actuator command for this long (wall) means the 
 RESEND_MIN_S, RESEND_MAX_S = 0.005, 0.05
 # lockstep: busy-poll this long for the answer before blocking (env QUAD_SITL_SPIN_US)
 SPIN_S = float(os.environ.get("QUAD_SITL_SPIN_US", "0")) * 1e-6
+# pipelined lockstep: each side busy-polls this long for the other's datagram before blocking
+# (they run in parallel on two CPUs, and a blocking cross-CPU wake-up costs ~50 µs)
+PIPE_SPIN_S = float(os.environ.get("QUAD_SITL_SPIN_US", "300")) * 1e-6
+PIPELINED = 1  # HEARTBEAT custom_mode bit of the plant's hello answer: lockstep is pipelined
 # real time: sleep until this long before a frame is due, then busy-wait for it (env
 # QUAD_SITL_RT_SPIN_US; 0 = sleep all the way: select's wake-up lateness becomes period jitter)
 RT_SPIN_S = float(os.environ.get("QUAD_SITL_RT_SPIN_US", "0")) * 1e-6
@@ -127,24 +142,40 @@ class PeriodStats:
 CPU_ENV = "QUAD_SITL_CPU"
 
 
-def apply_placement(sim_port: int, realtime: bool, env: dict | None = None) -> int | None:
+_ALLOWED_CPUS: list | None = None
+
+
+def freeze_heap() -> None:
+    """Move every object made so far (modules, pymavlink's tables, numba's compiler) out of the
+    cyclic collector's reach (``gc.freeze``): the loop's later collections then scan only what
+    the loop made, and a full collection no longer stalls a frame for milliseconds."""
+    gc.collect()
+    gc.freeze()
+
+
+def apply_placement(sim_port: int, realtime: bool, env: dict | None = None, pipelined: bool = False,
+                    role: str = "plant") -> int | None:
     """Process placement, $QUAD_SITL_CPU: ``auto`` (default) pins the plant and the FC of one
-    vehicle to the same CPU in lockstep (they never run at the same time, and a same-CPU
+    vehicle to the same CPU in strict lockstep (they never run at the same time, and a same-CPU
     hand-over avoids the cross-core wake-up that dominates an exchange: ~1.4x faster measured),
-    the CPU chosen by the simulator port so that parallel vehicles spread; real time is left to
-    the scheduler.  A CPU number or ``last`` pins there in both modes; ``off`` never pins.
+    the CPU chosen by the simulator port so that parallel vehicles spread; in pipelined lockstep
+    (both sides compute at once) the FC (``role="fc"``) goes to the next CPU; real time is left
+    to the scheduler.  A CPU number or ``last`` pins there in all modes; ``off`` never pins.
     Returns the CPU pinned to (None: not pinned)."""
     v = (os.environ if env is None else env).get(CPU_ENV, "auto").strip().lower() or "auto"
     if v in ("off", "none") or not hasattr(os, "sched_setaffinity"):
         return None
     try:
-        allowed = sorted(os.sched_getaffinity(0))
+        global _ALLOWED_CPUS
+        if _ALLOWED_CPUS is None:  # as the process started: the set before any pinning of ours
+            _ALLOWED_CPUS = sorted(os.sched_getaffinity(0))
+        allowed = _ALLOWED_CPUS
         if len(allowed) < 2:
             return None
         if v == "auto":
             if realtime:
                 return None
-            cpu = allowed[sim_port % len(allowed)]
+            cpu = allowed[(sim_port + (1 if pipelined and role == "fc" else 0)) % len(allowed)]
         elif v == "last":
             cpu = allowed[-1]
         else:
@@ -281,7 +312,7 @@ class PlantShell:
                  realtime: bool = False, frame_hz: float = 500.0, hold: bool = False,
                  duration: float | None = None, link_loss: float = 0.0, seed: int = 0,
                  link_delay_ms: float = 0.0, link_reorder: bool = False,
-                 resend_s: float | None = None, log=None) -> None:
+                 resend_s: float | None = None, pipeline: bool = False, log=None) -> None:
         self.plant = plant
         self.frame_us = int(round(1e6 / frame_hz))
         self.frame_dt = self.frame_us * 1e-6
@@ -301,7 +332,11 @@ class PlantShell:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((bind, port))
         self.sock.setblocking(False)
-        self.spin_s = SPIN_S if not realtime else 0.0
+        self.pipeline = pipeline and not realtime
+        self.spin_s = 0.0 if realtime else (PIPE_SPIN_S if self.pipeline else SPIN_S)
+        self._prev_t: int | None = None  # pipelined: the frame whose answer is still to come
+        self._prev_frame: bytes | None = None
+        self._stash = None  # an answer that came while held (pipelined: consumed on resume)
         self.port = self.sock.getsockname()[1]
         self.mav = mavlink.MAVLink(None, PLANT_SYSID, PLANT_COMPID)
         self.rx_mav = mavlink.MAVLink(None, 0, 0)
@@ -466,7 +501,7 @@ class PlantShell:
             elif t == "HEARTBEAT":  # the FC's hello: answer with our clock state
                 st = mavlink.MAV_STATE_STANDBY if self.held else mavlink.MAV_STATE_ACTIVE
                 hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID,
-                                                       0, 0, st, 3)
+                                                       0, PIPELINED if self.pipeline else 0, st, 3)
                 self._send(self._pack(hb), lossy=False)
         return act
 
@@ -591,24 +626,38 @@ class PlantShell:
         while not self.stop:
             if self.held:
                 t_prev = 0.0
-                self._recv(0.2)
+                a = self._recv(0.2)
+                if a is not None and self.pipeline:
+                    self._stash = a
                 continue
             if self._frame is None:
                 self._frame = self._build_frame()
                 self._frame_t = pl.time_us
                 self._send(self._frame, lossy=True)
                 t_sent = t_wait0 = time.perf_counter()
-            act = self._recv(max(0.0, self.resend_s - (time.perf_counter() - t_sent)))
+            # the answer needed now: to this frame, or (pipelined) to the one before it
+            need = self._prev_t if self.pipeline else self._frame_t
+            st = self._stash
+            if need is None:
+                act = None  # pipelined, first frame: the commands held so far apply
+            elif st is not None and int(st.time_usec) == need:
+                act, self._stash = st, None
+            else:
+                act = self._recv(max(0.0, self.resend_s - (time.perf_counter() - t_sent)))
             now = time.perf_counter()
-            if act is None or int(act.time_usec) != self._frame_t:
+            if need is not None and (act is None or int(act.time_usec) != need):
                 if self.held or self.stop:
                     continue
                 if now - t_sent >= self.resend_s:
+                    if self.pipeline and self._prev_frame is not None:
+                        self._send(self._prev_frame, lossy=True)
                     self._send(self._frame, lossy=True)
                     self.stats.resends += 1
                     t_sent = now
                 if now - t_wait0 > FC_LOST_S and not self.held:
                     self._fall_without_fc(now - t_wait0)
+                    if self.pipeline:  # restart the pipeline: the stashed answer applies from the next frame
+                        self._prev_t = self._prev_frame = None
                     t_sent = t_wait0 = time.perf_counter()
                     t_prev = 0.0
                     continue
@@ -622,13 +671,19 @@ class PlantShell:
                 self.log(f"plant: flight controller answering again after {now - t_wait0:.1f} s")
                 stall_reported = False
             # the exchange for this frame is complete
-            if t_sent == t_wait0 and self.resend_fixed is None:  # not re-sent: a clean round trip
+            if t_sent == t_wait0 and self.resend_fixed is None and act is not None:  # a clean round trip
                 rtt = now - t_sent
                 self.rtt_s = rtt if self.rtt_s == 0.0 else 0.99 * self.rtt_s + 0.01 * min(rtt, 0.05)
                 self.resend_s = min(RESEND_MAX_S, max(RESEND_MIN_S, 20.0 * self.rtt_s))
-            pl.set_commands(act.controls)
+            if act is not None:
+                pl.set_commands(act.controls)
             pl.advance(self.frame_dt)
-            self.last_done_us = self._frame_t
+            if self.pipeline:
+                if need is not None:
+                    self.last_done_us = need
+                self._prev_t, self._prev_frame = self._frame_t, self._frame
+            else:
+                self.last_done_us = self._frame_t
             self._frame = None
             self.frames += 1
             if t_prev:
@@ -670,6 +725,7 @@ class PlantShell:
             act = self._recv(max(0.0, next_t - time.perf_counter()))
             if act is not None and int(act.time_usec) == self._frame_t:
                 self.log(f"plant: the flight controller answers again at t = {pl.time_us * 1e-6:.3f} s; lockstep resumed")
+                self._stash = act
                 return
             if time.perf_counter() < next_t:
                 continue
@@ -795,7 +851,8 @@ def main(args) -> int:
         print("quad-sitl plant: --link-loss must be in [0, 1)", file=sys.stderr)
         return 2
     port = args.sim_port if args.sim_port is not None else 4560 + args.instance
-    apply_placement(port, args.realtime)
+    pipeline = bool(getattr(args, "pipeline", False))
+    apply_placement(port, args.realtime, pipelined=pipeline)
     frame_hz = float(getattr(args, "loop_hz", None) or 500)
     plant = Plant(af, seed=args.seed, home=home, physics_hz=1000.0, wind=wind)
     for f in faults:
@@ -805,7 +862,7 @@ def main(args) -> int:
                            frame_hz=frame_hz, hold=args.hold, duration=args.duration,
                            link_loss=args.link_loss, seed=args.seed,
                            link_delay_ms=getattr(args, "link_delay", 0.0) or 0.0,
-                           link_reorder=bool(getattr(args, "link_reorder", False)))
+                           link_reorder=bool(getattr(args, "link_reorder", False)), pipeline=pipeline)
     except OSError as e:
         print(f"quad-sitl plant: cannot bind UDP {args.bind}:{port}: {e.strerror}", file=sys.stderr)
         return 1
@@ -815,4 +872,5 @@ def main(args) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    freeze_heap()
     return shell.run()

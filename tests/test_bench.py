@@ -11,9 +11,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 KEYS = ("plant_step_us", "firmware_tick_us", "codec_per_frame_us", "encode_frame_us", "decode_frame_us",
         "encode_actuators_us", "decode_actuators_us", "inproc_rtf_500hz", "inproc_rtf_1000hz", "lockstep_rtf",
-        "lockstep_rtf_recorder", "recorder_cost_pct", "recorder_write_s", "realtime_plant_err_p50_ms",
-        "realtime_plant_err_p99_ms", "realtime_plant_err_max_ms", "realtime_plant_deadline_misses",
-        "realtime_fc_err_p99_ms", "realtime_fc_deadline_misses")
+        "lockstep_rtf_recorder", "recorder_cost_pct", "pipelined_rtf", "pipelined_rtf_recorder",
+        "recorder_write_s", "realtime_plant_err_p50_ms", "realtime_plant_err_p99_ms",
+        "realtime_plant_err_max_ms", "realtime_plant_deadline_misses", "realtime_fc_err_p99_ms",
+        "realtime_fc_deadline_misses")
 
 
 def test_bench_json_has_every_measurement(tmp_path):

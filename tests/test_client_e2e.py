@@ -116,6 +116,28 @@ def test_same_seed_same_commands_same_trajectory_with_and_without_link_loss(vehi
         assert hashes[0] == hashes[1] == hashes[2], hashes
 
 
+
+def test_pipelined_lockstep_flies_the_same_with_and_without_link_loss(vehicle_factory):
+    """--pipeline: the plant integrates the next frame while the FC ticks (commands apply one
+    frame later); still deterministic, and a lost frame or answer is re-sent, never skipped."""
+    runs, logs = [], []
+    for extra in ({}, {"link_loss": 0.05}):
+        v = vehicle_factory(seed=7, extra_args=["--pipeline"], **extra)
+        rows: list = []
+        _scripted_flight(v, rows)
+        runs.append(rows)
+        v.shutdown()
+        logs.append(Path(v.process.log_path).read_text())
+    a, c = runs
+    assert "fc: pipelined lockstep" in logs[0], logs[0][-2000:]
+    assert len(a) == 501 and a[-1][0] == 10_000_000
+    assert max(r[2] for r in a) - a[0][2] > 4_000  # climbed more than 4 m (alt in mm)
+    assert a == c, "--link-loss changed the pipelined trajectory"
+    dropped = re.search(r"\((\d+) dropped by --link-loss\)", logs[1])
+    assert dropped and int(dropped.group(1)) > 0, logs[1]
+    hashes = [re.findall(r"state ([0-9a-f]{8,})", log) for log in logs]
+    assert hashes[0] and hashes[0] == hashes[1], hashes
+
 def test_param_round_trip_and_rejection(vehicle):
     v = vehicle
     reg = make_registry()
