@@ -38,6 +38,7 @@ from fc_firmware.mavlink_services import (SEV_CRITICAL, SEV_WARNING, SIM_CLOCK, 
 from fc_firmware.params import ParamError, ParamRegistry  # noqa: E402
 
 STALL_S = 2.0
+FAST_EVERY = 8  # lockstep: ground links and housekeeping once per this many frames at most
 GAP_GIVE_UP_S = 0.5  # pipelined: a missing frame not re-sent by then is skipped (logged as stale)
 PLANT_RESTART_US = 500_000  # lockstep: a frame this much older than the last tick is a new world
 SIM_LOST_S = 0.3  # lockstep, clock running: no frame for this long (wall) means the plant is gone
@@ -249,6 +250,7 @@ class FcShell:
         self.pipelined = False  # the plant said its lockstep is pipelined (HEARTBEAT custom_mode)
         self.spin_s = 0.0 if realtime else SPIN_S
         self._prev_out = None  # pipelined: (time_usec, output) of the tick before the last
+        self._fast = 0  # frames taken on the lockstep fast path
         self._gap_t = -1  # pipelined: a frame that came after a missing one, held back
         self._gap_wall = 0.0  # … since this wall time (monotonic s)
         self._rate = (0.0, 0.0, -1)  # loop rate (Hz), the rate before it, time_usec of the change
@@ -291,6 +293,15 @@ class FcShell:
             self.sim_stats.tx += 1
         except OSError:
             self.sim_stats.tx_errors += 1
+
+    def _try_sim(self) -> bytes | None:
+        """One datagram from the simulator link if one is waiting (non-blocking)."""
+        try:
+            return self.sim.recvfrom(4096)[0]
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:  # the plant is not there (ICMP port unreachable)
+            return None
 
     def _hello(self) -> None:
         hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0,
@@ -494,22 +505,31 @@ class FcShell:
                 if self.realtime and self.got_frames:
                     timeout = min(timeout, loop_dt)
                 r = ()
-                spin_s = self.spin_s
-                if spin_s > 0.0 and self.got_frames and not self.held:
-                    # busy-poll the simulator link briefly (a blocking wake-up costs ~35 µs)
-                    end = time.perf_counter() + spin_s
-                    while time.perf_counter() < end:
-                        try:
-                            r, _, _ = select.select(socks, (), (), 0)
-                        except InterruptedError:
-                            r = ()
-                        if r:
-                            break
-                if not r:
-                    try:
-                        r, _, _ = select.select(socks, (), (), timeout)
-                    except InterruptedError:
-                        r = ()
+                if not self.realtime and self.got_frames and not self.held:
+                    # lockstep fast path: the next frame straight off the socket (busy-polled for
+                    # spin_s: a blocking wake-up costs ~35 µs), the ground links and the
+                    # housekeeping below on every FAST_EVERY-th frame only
+                    data = self._try_sim()
+                    if data is None and self.spin_s > 0.0:
+                        end = time.perf_counter() + self.spin_s
+                        while data is None and time.perf_counter() < end:
+                            data = self._try_sim()
+                    if data is not None:
+                        self._t_rx = time.perf_counter()
+                        self._sim_datagram(data)
+                        self._fast += 1
+                        if self._fast % FAST_EVERY:
+                            continue
+                        timeout = 0.0
+                        socks_now = socks[:2]
+                    else:
+                        socks_now = socks
+                else:
+                    socks_now = socks
+                try:
+                    r, _, _ = select.select(socks_now, (), (), timeout)
+                except InterruptedError:
+                    r = ()
                 now = time.monotonic()
                 if r:
                     if self.gcs.sock in r:
@@ -517,12 +537,7 @@ class FcShell:
                     if self.api.sock in r:
                         self._drain_ground(self.api, now)
                     if self.sim in r:
-                        try:
-                            data, _ = self.sim.recvfrom(4096)
-                        except (BlockingIOError, InterruptedError):
-                            data = None
-                        except OSError:  # the plant is not there (ICMP port unreachable)
-                            data = None
+                        data = self._try_sim()
                         if data is not None:
                             self._t_rx = time.perf_counter()
                             self._sim_datagram(data)
@@ -656,6 +671,8 @@ def main(args) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    from plant.shell import freeze_heap
+    from plant.shell import freeze_heap, realtime_priority
+    if args.realtime:
+        shell.log(f"fc: real time, {realtime_priority()}")
     freeze_heap()
     return shell.run()

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import deque
 import select
 import socket
 import struct
@@ -248,6 +249,7 @@ class Vehicle:
         self._clock_ack_s: float | None = None
         self._keepalive_thread = None
         self._stop = threading.Event()
+        self._rxq: deque = deque()  # parsed messages not yet taken
         try:
             conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
         except (AttributeError, OSError):
@@ -336,19 +338,49 @@ class Vehicle:
     # ------------------------------------------------------------------ receiving
     def _recv_one(self, timeout: float):
         """One parsed message (any source), or None after ``timeout`` wall seconds."""
-        c = self.conn
-        m = c.recv_msg()
-        if m is not None:
-            return m
-        if timeout <= 0:
-            return None
+        q = self._rxq
+        if q:
+            return q.popleft()
+        if self._read_datagram() or timeout <= 0:
+            return q.popleft() if q else None
         try:
-            r, _, _ = select.select([c.port], [], [], timeout)
+            r, _, _ = select.select([self.conn.port], [], [], timeout)
         except (OSError, ValueError):
             return None
-        if not r:
-            return None
-        return c.recv_msg()
+        if r:
+            self._read_datagram()
+        return q.popleft() if q else None
+
+    def _read_datagram(self) -> bool:
+        """Parse one waiting datagram into the receive queue (False: none waiting).
+
+        What ``mavfile.recv_msg`` does for a UDP link, without its per-message bookkeeping
+        (``post_message``: per-system message tables, loss counts, parameter caches), which
+        this client keeps itself; ``message_hooks`` (the tlog writer) are still called."""
+        c = self.conn
+        if not isinstance(c, mavutil.mavudp):  # another kind of link: pymavlink's own path
+            m = c.recv_msg()
+            if m is not None:
+                self._rxq.append(m)
+            return m is not None
+        try:
+            data, addr = c.port.recvfrom(65535)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            return False
+        except OSError:
+            return False
+        if getattr(c, "udp_server", False) and addr not in c.clients:
+            c.clients.add(addr)  # where mavudp.write sends (the FC's link address)
+            c.clients_last_alive[addr] = time.time()
+        msgs = c.mav.parse_buffer(data)
+        if not msgs:
+            return True
+        hooks = c.message_hooks
+        for m in msgs:
+            for h in hooks:
+                h(c, m)
+        self._rxq.extend(msgs)
+        return True
 
     def pump(self, timeout: float = 0.0, until: Callable[[object], bool] | None = None):
         """Process incoming messages for up to ``timeout`` wall seconds (0: what is queued).

@@ -145,6 +145,29 @@ CPU_ENV = "QUAD_SITL_CPU"
 _ALLOWED_CPUS: list | None = None
 
 
+RT_PRIO_ENV = "QUAD_SITL_RT_PRIO"
+
+
+def realtime_priority(env: dict | None = None) -> str:
+    """Real time: run this process under SCHED_FIFO at priority $QUAD_SITL_RT_PRIO (default 10;
+    0 = leave the normal scheduler), so that ordinary processes do not delay a frame.  The
+    loops sleep between frames, so they take little CPU; without the privilege (not root, no
+    CAP_SYS_NICE) the process stays on the normal scheduler.  Returns what happened."""
+    raw = (os.environ if env is None else env).get(RT_PRIO_ENV, "10").strip() or "10"
+    try:
+        prio = int(raw)
+    except ValueError:
+        return f"${RT_PRIO_ENV}={raw!r} is not an integer: normal scheduling"
+    if prio <= 0 or not hasattr(os, "sched_setscheduler"):
+        return "normal scheduling"
+    try:
+        prio = max(os.sched_get_priority_min(os.SCHED_FIFO), min(prio, os.sched_get_priority_max(os.SCHED_FIFO)))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        return f"SCHED_FIFO priority {prio}"
+    except OSError as e:
+        return f"normal scheduling (SCHED_FIFO refused: {e.strerror})"
+
+
 def freeze_heap() -> None:
     """Move every object made so far (modules, pymavlink's tables, numba's compiler) out of the
     cyclic collector's reach (``gc.freeze``): the loop's later collections then scan only what
@@ -872,5 +895,7 @@ def main(args) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    if args.realtime:
+        shell.log(f"plant: real time, {realtime_priority()}")
     freeze_heap()
     return shell.run()

@@ -42,3 +42,36 @@ def test_period_stats_percentiles():
     assert s["n"] == 1000 and s["deadline_misses"] == 1
     assert s["err_p50_ms"] <= 0.01 and 0.09 <= s["err_p99_ms"] <= 0.12
     assert abs(s["err_max_ms"] - 2.0) < 1e-6
+
+
+def _in_child(code: str, **env) -> str:
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT), **env))
+    assert r.returncode == 0, r.stderr[-2000:]
+    return r.stdout.strip()
+
+
+def test_placement_pins_strict_pairs_together_and_pipelined_ones_apart():
+    code = ("import os; from plant.shell import apply_placement as a; "
+            "print(a(4560, False, role='plant'), a(4560, False, role='fc'), a(4560, False, pipelined=True, role='fc'), "
+            "a(4560, True), sorted(os.sched_getaffinity(0)))")
+    plant, fc, fc_pipe, rt, final = _in_child(code, QUAD_SITL_CPU="auto").split(" ", 4)
+    if len(os.sched_getaffinity(0)) < 2:  # one CPU: nothing to place
+        assert plant == fc == fc_pipe == rt == "None"
+    else:
+        assert plant == fc and fc_pipe != plant and rt == "None"
+        assert final == f"[{fc_pipe}]"  # the last call that pinned
+    assert _in_child("from plant.shell import apply_placement as a; print(a(4560, False))", QUAD_SITL_CPU="off") == "None"
+
+
+def test_realtime_priority_is_fifo_when_allowed_and_can_be_turned_off():
+    code = ("import os; from plant.shell import realtime_priority as r; s = r(); "
+            "print(s, '|', os.sched_getscheduler(0) == os.SCHED_FIFO)")
+    what, fifo = _in_child(code).split(" | ")
+    if fifo == "True":
+        assert what == "SCHED_FIFO priority 10"
+    else:
+        assert what.startswith("normal scheduling (SCHED_FIFO refused")
+    what, fifo = _in_child(code, QUAD_SITL_RT_PRIO="0").split(" | ")
+    assert what == "normal scheduling" and fifo == "False"
+    assert "not an integer" in _in_child(code, QUAD_SITL_RT_PRIO="high").split(" | ")[0]
