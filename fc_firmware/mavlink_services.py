@@ -652,8 +652,9 @@ class Services:
             self.statustext(SEV_WARNING, "Sim clock: param1 0/1/2, param2 >= 0 s", link, addr)
             self._ack(link, addr, msg, SIM_CLOCK, mavlink.MAV_RESULT_DENIED)
             return
-        self._ack(link, addr, msg, SIM_CLOCK, mavlink.MAV_RESULT_IN_PROGRESS)
+        # to the plant first: a client that acts on the ack (kills a process, say) finds it sent
         self.forward_clock(mavlink.MAVLink_command_long_message(0, 0, SIM_CLOCK, 0, mode, p[1], 0, 0, 0, 0, 0))
+        self._ack(link, addr, msg, SIM_CLOCK, mavlink.MAV_RESULT_IN_PROGRESS)
 
     def _sim_fault(self, link, addr, msg, p) -> None:
         kind, value, motor, t = p[0], p[1], p[2], p[3]
