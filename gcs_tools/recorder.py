@@ -6,7 +6,7 @@ which the FC forwards as HIL_STATE_QUATERNION) into a :class:`FlightLog` on the 
 Message → entity (time from each message's own time_boot_ms / time_usec):
   HIL_STATE_QUATERNION → /world/vehicle, /attitude/*/true, /altitude/true
   ATTITUDE             → /attitude/*/estimate, /rates/*/measured
-  ATTITUDE_QUATERNION + LOCAL_POSITION_NED → /world/estimate, /altitude/estimate
+  ATTITUDE (or ATTITUDE_QUATERNION) + LOCAL_POSITION_NED → /world/estimate, /altitude/estimate
   ATTITUDE_TARGET      → /rates/*/setpoint, /attitude/*/setpoint
   POSITION_TARGET_LOCAL_NED → /altitude/setpoint
   SERVO_OUTPUT_RAW     → /motors/N/command;  RAW_RPM (index 0..3) → /motors/N/rpm
@@ -26,17 +26,18 @@ from __future__ import annotations
 import math
 
 from gcs_tools.recording import FlightLog
+from plant.rigid_body import euler_to_quat
 
 EARTH_RADIUS_M = 6378137.0
 AXES = ("roll", "pitch", "yaw")
 PID_AXES = {"PIDR": "roll", "PIDP": "pitch", "PIDY": "yaw", "PIDZ": "climb"}
 STREAMS_HZ = {  # what the recorder asks the FC for (simulated-time rates)
-    "ATTITUDE": 50, "ATTITUDE_QUATERNION": 50, "ATTITUDE_TARGET": 50, "LOCAL_POSITION_NED": 50,
+    "ATTITUDE": 50, "ATTITUDE_TARGET": 50, "LOCAL_POSITION_NED": 50,
     "POSITION_TARGET_LOCAL_NED": 20, "SERVO_OUTPUT_RAW": 50, "RAW_RPM": 50, "DEBUG_VECT": 50,
     "NAMED_VALUE_FLOAT": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
 }
 # streams with one message per time stamp: (time field, scale to s)
-_TIMED = {"ATTITUDE": ("time_boot_ms", 1e-3), "ATTITUDE_QUATERNION": ("time_boot_ms", 1e-3),
+_TIMED = {"ATTITUDE": ("time_boot_ms", 1e-3),
           "ATTITUDE_TARGET": ("time_boot_ms", 1e-3), "LOCAL_POSITION_NED": ("time_boot_ms", 1e-3),
           "SERVO_OUTPUT_RAW": ("time_usec", 1e-6), "HIL_STATE_QUATERNION": ("time_usec", 1e-6)}
 _SEV = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO", 7: "DEBUG"}
@@ -146,6 +147,7 @@ class MavlinkRecorder:
 
     def _on_ATTITUDE(self, m) -> None:
         t = self._time_ms(m)
+        self._q_est = euler_to_quat(m.roll, m.pitch, m.yaw)  # (ATTITUDE_QUATERNION is not asked for)
         for k, (a, r) in enumerate(((m.roll, m.rollspeed), (m.pitch, m.pitchspeed), (m.yaw, m.yawspeed))):
             self.log.scalar(f"/attitude/{AXES[k]}/estimate", t, math.degrees(a))
             self.log.scalar(f"/rates/{AXES[k]}/measured", t, math.degrees(r))

@@ -220,3 +220,17 @@ def test_recorder_counts_sequence_gaps_and_missing_stream_samples():
             rec(dec.decode(bytearray(buf)))
     assert rec.received == 97 and rec.lost == 3 and rec.missing == 3
     assert rec.log.count("/rates/roll/measured") == 97
+
+
+def test_recorder_orients_the_estimated_pose_from_attitude():
+    from gcs_tools.client import mavlink
+    from gcs_tools.recorder import MavlinkRecorder
+    from plant.rigid_body import quat_to_euler
+
+    rec = MavlinkRecorder()
+    rec(mavlink.MAVLink_attitude_message(1000, 0.3, -0.2, 1.1, 0, 0, 0))
+    rec(mavlink.MAVLink_local_position_ned_message(1000, 1.0, 2.0, -5.0, 0, 0, 0))
+    ts, ps, qs = rec.log.poses["/world/estimate"]
+    x, y, z, w = qs[-1]
+    assert ts == [1.0] and ps == [(1.0, 2.0, -5.0)]
+    assert quat_to_euler(w, x, y, z) == pytest.approx((0.3, -0.2, 1.1), abs=1e-9)
