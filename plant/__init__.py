@@ -10,6 +10,14 @@ The pure core (everything except ``plant.shell``) reads no clock and opens no so
 advances only through :meth:`plant.sim.Plant.advance`.
 """
 from plant.airframe import Airframe, AirframeError, load_airframe
-from plant.sim import Plant
 
 __all__ = ["Airframe", "AirframeError", "load_airframe", "Plant"]
+
+
+def __getattr__(name: str):
+    # Plant on first use: importing it loads numba, which plant.shell's helpers (used by the
+    # FC shell too) do not need
+    if name == "Plant":
+        from plant.sim import Plant
+        return Plant
+    raise AttributeError(f"module 'plant' has no attribute {name!r}")

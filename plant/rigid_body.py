@@ -16,8 +16,6 @@ import math
 
 import numpy as np
 
-from plant import kernel
-
 # indices into the state list
 PX, PY, PZ, VX, VY, VZ, QW, QX, QY, QZ, WX, WY, WZ = range(13)
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "p", "q", "r")
@@ -35,6 +33,7 @@ class RigidBody:
         self.ixx, self.iyy, self.izz = ixx, iyy, izz
         self.rho = rho
         self.gravity = gravity
+        from plant import kernel  # here, not at import: the frame helpers below need no numba
         c = np.zeros(6)
         c[kernel.BC_M], c[kernel.BC_G], c[kernel.BC_KA] = mass, g if gravity else 0.0, area * cd
         c[kernel.BC_IXX], c[kernel.BC_IYY], c[kernel.BC_IZZ] = ixx, iyy, izz
@@ -43,7 +42,8 @@ class RigidBody:
     @property
     def kdrag(self) -> float:
         """½·ρ·A·Cd (kg/m): drag force = kdrag·|u|·u against the air-relative velocity u."""
-        return 0.5 * self.rho * self.c[kernel.BC_KA]
+        from plant.kernel import BC_KA
+        return 0.5 * self.rho * self.c[BC_KA]
 
     def derivative(self, s, thrust, mx, my, mz, wn, we, wd):
         """ds/dt as a 13-tuple for state s, thrust T (N), body moments (N·m), wind NED (m/s).
@@ -79,6 +79,7 @@ class RigidBody:
     def rk4(self, s, dt: float, thrust, mx, my, mz, wn=0.0, we=0.0, wd=0.0) -> None:
         """Advance s (13 floats, a list or float64 array) in place by dt (s) with the inputs
         held; renormalises the quaternion (``plant.kernel.rk4``)."""
+        from plant import kernel
         x = s if isinstance(s, np.ndarray) else np.array(s, dtype=np.float64)
         kernel.rk4(x, float(dt), float(thrust), float(mx), float(my), float(mz),
                    float(wn), float(we), float(wd), self.c, float(self.rho))

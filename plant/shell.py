@@ -55,7 +55,10 @@ import time
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from plant.sim import DEFAULT_HOME, Plant  # noqa: E402
+from typing import TYPE_CHECKING  # noqa: E402
+
+if TYPE_CHECKING:
+    from plant.sim import Plant
 
 try:  # pymavlink's own CRC backend (x25crc uses it when present)
     from fastcrc.crc16 import mcrf4xx as _crc16  # noqa: E402
@@ -815,6 +818,7 @@ def parse_speed(s: str) -> float:
 
 def parse_home(s: str | None) -> tuple[float, float, float]:
     if not s:
+        from plant.sensors import DEFAULT_HOME
         return DEFAULT_HOME
     parts = [p.strip() for p in s.split(",")]
     if len(parts) != 3:
@@ -877,6 +881,7 @@ def main(args) -> int:
     pipeline = bool(getattr(args, "pipeline", False))
     apply_placement(port, args.realtime, pipelined=pipeline)
     frame_hz = float(getattr(args, "loop_hz", None) or 500)
+    from plant.sim import Plant
     plant = Plant(af, seed=args.seed, home=home, physics_hz=1000.0, wind=wind)
     for f in faults:
         plant.schedule_fault(f)

@@ -26,10 +26,9 @@ from plant.airframe import Airframe  # noqa: E402
 from plant.battery import Battery  # noqa: E402
 from plant.motor import MotorModel  # noqa: E402
 from plant.rigid_body import RigidBody, quat_to_euler, rotate_world_to_body  # noqa: E402
-from plant.sensors import NoiseSource, SensorBiases  # noqa: E402
+from plant.sensors import DEFAULT_HOME, NoiseSource, SensorBiases  # noqa: E402
 
 EARTH_RADIUS_M = 6378137.0
-DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m AMSL
 # HIL_SENSOR.fields_updated bits
 _F_IMU = 0x3F
 _F_MAG = 0x1C0

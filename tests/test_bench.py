@@ -75,3 +75,11 @@ def test_realtime_priority_is_fifo_when_allowed_and_can_be_turned_off():
     what, fifo = _in_child(code, QUAD_SITL_RT_PRIO="0").split(" | ")
     assert what == "normal scheduling" and fifo == "False"
     assert "not an integer" in _in_child(code, QUAD_SITL_RT_PRIO="high").split(" | ")[0]
+
+
+def test_the_fc_side_does_not_load_the_plant_compiler():
+    """The FC process imports plant.shell's helpers; numba (the plant's JIT, ~60 MB) stays out."""
+    code = ("import sys; from gcs_tools.cli import build_parser; build_parser(); import fc_firmware.shell; "
+            "from plant.shell import parse_home, apply_placement, freeze_heap; parse_home(None); "
+            "print('numba' in sys.modules, 'plant.sim' in sys.modules)")
+    assert _in_child(code) == "False False"
