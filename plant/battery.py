@@ -31,7 +31,7 @@ class Battery:
     """The pack's state lives in the float64 array ``x`` (layout ``plant.kernel.B_*``), which the
     plant's compiled substep loop updates in place; the attributes below read and write it."""
 
-    __slots__ = ("p", "ideal_voltage", "x", "c")
+    __slots__ = ("p", "_ideal", "x", "c")
 
     soc = _field(k.B_SOC, doc="state of charge, 0..1")
     v_rc = _field(k.B_VRC, doc="RC-pair voltage (V)")
@@ -44,7 +44,7 @@ class Battery:
 
     def __init__(self, p: BatteryParams, ideal_voltage: float | None = None) -> None:
         self.p = p
-        self.ideal_voltage = ideal_voltage
+        self._ideal = ideal_voltage
         c = np.zeros(7)
         c[k.BP_CELLS], c[k.BP_RS], c[k.BP_R1], c[k.BP_C1] = p.n_cells, p.r_series_ohm, p.r1_ohm, p.c1_farad
         c[k.BP_CAP_AS], c[k.BP_IMAX] = p.capacity_ah * 3600.0, p.max_current_a
@@ -54,6 +54,16 @@ class Battery:
         self.soc = p.initial_soc
         self.empty = self.soc <= 0.0
         self.voltage = self.terminal_voltage(0.0)
+
+    @property
+    def ideal_voltage(self) -> float | None:
+        """An ideal source at this voltage (V), or None for the modelled pack."""
+        return self._ideal
+
+    @ideal_voltage.setter
+    def ideal_voltage(self, v: float | None) -> None:
+        self._ideal = v
+        self.c[k.BP_IDEAL] = float("nan") if v is None else float(v)
 
     def open_circuit_voltage(self) -> float:
         return self.p.n_cells * ocv_cell(self.soc)

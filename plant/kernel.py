@@ -189,7 +189,7 @@ def advance(s, rpm, cmd, eff, thrust_n, torque_nm, b, bp, bc, mc, gc, gs, wind, 
         vb = b[B_VOLT]
         if gc[GC_ISA] != 0.0:
             t = 288.15 - 0.0065 * (gc[GC_HOME_ALT] - s[2])
-            rho = 1.225 * (t / 288.15) ** 4.2558
+            rho = 1.225 * (t / 288.15) ** 4.2558  # plant.aero.isa_density, compiled here
         else:
             rho = gc[GC_RHO]
         kf = rho * mc[MC_D4] / 3600.0
