@@ -298,9 +298,7 @@ class FcShell:
         """One datagram from the simulator link if one is waiting (non-blocking)."""
         try:
             return self.sim.recvfrom(4096)[0]
-        except (BlockingIOError, InterruptedError):
-            return None
-        except OSError:  # the plant is not there (ICMP port unreachable)
+        except OSError:  # nothing waiting (EAGAIN), interrupted, or the plant is not there (ICMP)
             return None
 
     def _hello(self) -> None:

@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import math
 import os
-from collections import deque
 import select
 import socket
 import struct
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
@@ -43,6 +43,7 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink was imported ear
 
 from fc_firmware.modes import (MODE_NAMES, PX4_AUTO_SUB, PX4_MAIN, Mode, mode_from_name, mode_from_px4,
                                px4_custom_mode)  # noqa: E402
+from plant.rigid_body import euler_to_quat  # noqa: E402
 
 mavlink = mavutil.mavlink
 
@@ -160,14 +161,6 @@ def encode_param(value: float, param_type: int) -> float:
     except struct.error:
         raise ParamError(f"{value!r} does not fit the parameter's integer type") from None
     return struct.unpack("<f", raw.ljust(4, b"\0"))[0]
-
-
-def _quat_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 
 
 def _parse_listen(listen: str) -> str:
@@ -365,9 +358,7 @@ class Vehicle:
             return m is not None
         try:
             data, addr = c.port.recvfrom(65535)
-        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-            return False
-        except OSError:
+        except OSError:  # nothing waiting (EAGAIN), interrupted, or ICMP port unreachable
             return False
         if getattr(c, "udp_server", False) and addr not in c.clients:
             c.clients.add(addr)  # where mavudp.write sends (the FC's link address)
@@ -802,7 +793,7 @@ class Vehicle:
         if degrees:
             roll, pitch, yaw = math.radians(roll), math.radians(pitch), math.radians(yaw)
         mask = 7 | (64 if thrust is None else 0)
-        self._set_setpoint("attitude", self._att_target(mask, _quat_from_euler(roll, pitch, yaw), (0, 0, 0), thrust))
+        self._set_setpoint("attitude", self._att_target(mask, list(euler_to_quat(roll, pitch, yaw)), (0, 0, 0), thrust))
 
     def send_attitude_deg(self, roll: float, pitch: float, yaw: float, thrust: float | None = None) -> None:
         self.send_attitude(roll, pitch, yaw, thrust, degrees=True)

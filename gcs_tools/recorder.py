@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 
 from gcs_tools.recording import FlightLog
-from plant.rigid_body import euler_to_quat
+from plant.rigid_body import euler_to_quat, quat_to_euler
 
 EARTH_RADIUS_M = 6378137.0
 AXES = ("roll", "pitch", "yaw")
@@ -41,13 +41,6 @@ _TIMED = {"ATTITUDE": ("time_boot_ms", 1e-3),
           "ATTITUDE_TARGET": ("time_boot_ms", 1e-3), "LOCAL_POSITION_NED": ("time_boot_ms", 1e-3),
           "SERVO_OUTPUT_RAW": ("time_usec", 1e-6), "HIL_STATE_QUATERNION": ("time_usec", 1e-6)}
 _SEV = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO", 7: "DEBUG"}
-
-
-def _euler(w, x, y, z):
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    sp = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, math.asin(sp), yaw
 
 
 class MavlinkRecorder:
@@ -141,7 +134,7 @@ class MavlinkRecorder:
         z = -(alt - alt0)
         q = m.attitude_quaternion
         self.log.pose("/world/vehicle", t, (x, y, z), q)
-        for k, a in enumerate(_euler(*q)):
+        for k, a in enumerate(quat_to_euler(*q)):
             self.log.scalar(f"/attitude/{AXES[k]}/true", t, math.degrees(a))
         self.log.scalar("/altitude/true", t, -z)
 
@@ -164,7 +157,7 @@ class MavlinkRecorder:
         t = self._time_ms(m)
         for k, r in enumerate((m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)):
             self.log.scalar(f"/rates/{AXES[k]}/setpoint", t, math.degrees(r))
-        for k, a in enumerate(_euler(*m.q)):
+        for k, a in enumerate(quat_to_euler(*m.q)):
             self.log.scalar(f"/attitude/{AXES[k]}/setpoint", t, math.degrees(a))
 
     def _on_POSITION_TARGET_LOCAL_NED(self, m) -> None:

@@ -433,14 +433,7 @@ class PlantShell:
         seq = (seq + 1) & 0xFF
         if pl.gps_due or pl.batt_due or pl.esc_due:
             mav.seq = seq
-            extra = []
-            if pl.gps_due:
-                extra.append(pl.hil_gps())
-            if pl.batt_due:
-                extra.append(pl.battery_status())
-            if pl.esc_due:
-                extra += pl.rpm_messages()
-            for m in extra:
+            for m in pl.due_messages():
                 parts.append(self._pack(m))
             seq = mav.seq
         parts.append(mav2_frame(115, _HSQ_X, _HSQ_S.pack(*pl.hil_state_quaternion_fields()), seq, sysid, compid))

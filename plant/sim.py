@@ -294,9 +294,12 @@ class Plant:
         return [mavlink.MAVLink_raw_rpm_message(i, float(w)) for i, w in enumerate(self.rpm)]
 
     def sensor_messages(self) -> list:
-        """The messages of one frame: HIL_SENSOR always; HIL_GPS, BATTERY_STATUS and RAW_RPM
-        when due."""
-        out = [self.hil_sensor()]
+        """The messages of one frame: HIL_SENSOR always, then :meth:`due_messages`."""
+        return [self.hil_sensor()] + self.due_messages()
+
+    def due_messages(self) -> list:
+        """The frame's slower sensors, those that came due: HIL_GPS, BATTERY_STATUS, RAW_RPM."""
+        out = []
         if self.gps_due:
             out.append(self.hil_gps())
         if self.batt_due:

@@ -26,6 +26,16 @@ def _fly(v, alt=15.0):
     v.run_free()
 
 
+def _stop(*procs) -> None:
+    """SIGTERM each process still running; SIGKILL it after 5 s."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
 def test_kill_the_plant_in_flight():
     v = launch(seed=21, speed=4)
     try:
@@ -88,13 +98,7 @@ def test_restarted_fc_resumes_the_lockstep(tmp_path):
         assert plant.poll() is None
     finally:
         v.close()
-        for p in (fc, plant):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        _stop(fc, plant)
 
 
 def test_restarted_plant_reboots_the_firmware(tmp_path):
@@ -126,10 +130,4 @@ def test_restarted_plant_reboots_the_firmware(tmp_path):
         assert v.prearm_ok and fc.poll() is None
     finally:
         v.close()
-        for p in (fc, plant):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        _stop(fc, plant)
