@@ -340,7 +340,9 @@ class Services:
         self.last_sp_wall = time.monotonic()
         self.offboard_run_s = 0.0  # wall time the clock ran since the last setpoint
         self._ticked = False
-        self.extra_errors = 0  # malformed datagrams on the simulator link
+        self.extra_errors = 0  # malformed datagrams on the simulator link, FC side
+        self.plant_errors = 0  # datagrams the plant dropped on the simulator port (it reports them)
+        self.refused_values = 0  # commands DENIED for their values (errors_count1, with the setpoints)
         self._reject_said: dict[str, float] = {}  # sim time (s) a rejection was last reported, per kind
         self._dispatch = {
             "HEARTBEAT": None,
@@ -394,6 +396,13 @@ class Services:
         for sev, text in out:
             self.statustext(sev, text)
         return [t for _, t in out]
+
+    def _bad_value(self, link, addr, reason: str) -> int:
+        """A command refused for its values: counted (SYS_STATUS errors_count1), said to the
+        sender as a STATUSTEXT; returns MAV_RESULT_DENIED for the ack."""
+        self.refused_values += 1
+        self.statustext(SEV_WARNING, reason, link, addr)
+        return mavlink.MAV_RESULT_DENIED
 
     def _refused(self, link, addr, reason: str) -> None:
         """The firmware refused: make sure its reason went out as a STATUSTEXT."""
@@ -516,8 +525,7 @@ class Services:
             elif f in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
                 alt = msg.z
             else:
-                self.statustext(SEV_WARNING, f"Takeoff denied: frame {f} not supported", link, addr)
-                self._ack(link, addr, msg, c, mavlink.MAV_RESULT_DENIED)
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, f"Takeoff denied: frame {f} not supported"))
                 return
             self._ack(link, addr, msg, c, self._takeoff(link, addr, alt))
             return
@@ -545,7 +553,8 @@ class Services:
             elif p[0] == 0.0:
                 ok, why = fw.disarm(force)
             else:
-                ok, why = False, f"Arm/disarm: param1 must be 0 or 1, not {p[0]:g}"
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, f"Arm/disarm: param1 must be 0 or 1, not {p[0]:g}"))
+                return
             if ok:
                 self._flush_fw_messages()
             else:
@@ -559,6 +568,9 @@ class Services:
                 self._refused(link, addr, why)
             self._ack(link, addr, msg, c, A if ok else D)
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
+            if not all(math.isfinite(v) for v in p[:3]):
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, "Set mode: non-finite parameters"))
+                return
             ok, why = self._set_mode(p[0], p[1], p[2])
             if ok:
                 self._flush_fw_messages()
@@ -570,7 +582,7 @@ class Services:
         elif c == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
             if mid not in link.intervals:
-                self._ack(link, addr, msg, c, D)
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, f"Message interval: {mid} not streamable"))
                 return
             self._ack(link, addr, msg, c, A)
             iv = link.intervals[mid]
@@ -584,8 +596,7 @@ class Services:
                 except ParamError:
                     m = None
             if m is None:
-                self.statustext(SEV_WARNING, f"Request message: {mid} not available", link, addr)
-                self._ack(link, addr, msg, c, D)
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, f"Request message: {mid} not available"))
                 return
             self._ack(link, addr, msg, c, A)
             for one in (m if isinstance(m, list) else (m,)):
@@ -601,8 +612,7 @@ class Services:
             self._ack(link, addr, msg, c, mavlink.MAV_RESULT_UNSUPPORTED)
 
     def _set_mode(self, base: float, main: float, sub: float) -> tuple[bool, str]:
-        if not all(math.isfinite(v) for v in (base, main, sub)):
-            return False, "Set mode: non-finite parameters"
+        """DO_SET_MODE's finite param1..3 (base mode, PX4 main and sub mode) to a firmware mode."""
         if not int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return False, "Set mode: only custom (PX4) modes are supported"
         custom = (int(main) & 0xFF) << 16 | (int(sub) & 0xFF) << 24
@@ -624,16 +634,15 @@ class Services:
             self._refused(link, addr, why)
 
     def _set_interval(self, link, addr, mid_f: float, interval: float) -> int:
-        D = mavlink.MAV_RESULT_DENIED
         mid = int(mid_f) if math.isfinite(mid_f) else -1
         if mid not in link.intervals and mid != mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            self.statustext(SEV_WARNING, f"Message interval: {mid} not streamable", link, addr)
-            return D
+            return self._bad_value(link, addr, f"Message interval: {mid} not streamable")
         if not math.isfinite(interval) or (interval < 0 and interval != -1):
-            self.statustext(SEV_WARNING, f"Message interval: bad interval {interval:g}", link, addr)
-            return D
+            return self._bad_value(link, addr, f"Message interval: bad interval {interval:g}")
         if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            return mavlink.MAV_RESULT_ACCEPTED if interval in (0, 1e6) else D
+            if interval in (0, 1e6):
+                return mavlink.MAV_RESULT_ACCEPTED
+            return self._bad_value(link, addr, "Message interval: HEARTBEAT is fixed at 1 Hz")
         if interval == -1:
             link.set_rate(mid, 0.0, self.t_us)
         elif interval == 0:
@@ -649,8 +658,7 @@ class Services:
             return
         mode = p[0]
         if mode not in (0.0, 1.0, 2.0) or (mode == 1.0 and not (math.isfinite(p[1]) and p[1] >= 0.0)):
-            self.statustext(SEV_WARNING, "Sim clock: param1 0/1/2, param2 >= 0 s", link, addr)
-            self._ack(link, addr, msg, SIM_CLOCK, mavlink.MAV_RESULT_DENIED)
+            self._ack(link, addr, msg, SIM_CLOCK, self._bad_value(link, addr, "Sim clock: param1 0/1/2, param2 >= 0 s"))
             return
         # to the plant first: a client that acts on the ack (kills a process, say) finds it sent
         self.forward_clock(mavlink.MAVLink_command_long_message(0, 0, SIM_CLOCK, 0, mode, p[1], 0, 0, 0, 0, 0))
@@ -662,8 +670,8 @@ class Services:
         if ok and kind == 0:
             ok = math.isfinite(value) and 0.0 <= value <= 1.0 and motor in (1.0, 2.0, 3.0, 4.0)
         if not ok:
-            self.statustext(SEV_WARNING, "Sim fault: param1 kind 0..4; motor: param2 0..1, param3 1..4", link, addr)
-            self._ack(link, addr, msg, SIM_FAULT, mavlink.MAV_RESULT_DENIED)
+            self._ack(link, addr, msg, SIM_FAULT,
+                      self._bad_value(link, addr, "Sim fault: param1 kind 0..4; motor: param2 0..1, param3 1..4"))
             return
         at = t if math.isfinite(t) and t >= 0.0 else self.t_us * 1e-6
         self.forward_clock(mavlink.MAVLink_command_long_message(0, 0, SIM_FAULT, 0, kind, value, motor, at, 0, 0, 0))
@@ -850,8 +858,6 @@ class Services:
             return M.MAVLink_autopilot_version_message(
                 CAPABILITIES, (1 << 24) | (15 << 16) | (0 << 8) | 255, 0, 0, 1, [0] * 8, [0] * 8, [0] * 8,
                 0x3185, 0x5153, 0x5153_0000 + self.sysid)
-        if mid == M.MAVLINK_MSG_ID_PROTOCOL_VERSION:
-            return M.MAVLink_protocol_version_message(200, 100, 200, [0] * 8, [0] * 8)
         return None
 
     def _sys_status(self):
@@ -871,10 +877,10 @@ class Services:
             health |= mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
         if not fw.armed and not fw.prearm_failures():
             health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        errors = sum(ln.stats.rx_bad for ln in self.links) + self.extra_errors
+        errors = sum(ln.stats.rx_bad for ln in self.links) + self.extra_errors + self.plant_errors
         present = _SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
-        # errors_count1: setpoints and parameter writes refused for their values
-        refused = fw.rejected_setpoints + fw.params.rejected
+        # errors_count1: setpoints, parameter writes and commands refused for their values
+        refused = fw.rejected_setpoints + fw.params.rejected + self.refused_values
         unsigned = sum(ln.stats.rx_unsigned for ln in self.links)  # errors_count2
         return mavlink.MAVLink_sys_status_message(
             present, present, health, 0,

@@ -377,6 +377,8 @@ class FcShell:
                     fw.handle_sim_message(m)
                 elif t == "RAW_RPM" and 0 <= m.index < 4:
                     self.svc.rpm[m.index] = m
+                elif t == "SYS_STATUS":  # the plant's dropped datagrams on the simulator port
+                    self.svc.plant_errors = m.errors_comm
             if not self.got_frames:
                 self.got_frames = True
                 self.log(f"fc: sensor frames from the plant at {self.sim_addr[0]}:{self.sim_addr[1]}")

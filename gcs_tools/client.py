@@ -1249,14 +1249,37 @@ def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, para
            link_loss: float | None = None, extra_args: list[str] | tuple = (), state_dir: str | None = None,
            wipe: bool = True, log_path: str | None = None, startup_timeout: float = 60.0,
            python: str | None = None, env: dict | None = None, signing_key_file: str | None = None,
-           **client_kw) -> Vehicle:
+           bind_tries: int = 3, **client_kw) -> Vehicle:
     """Start ``python -m gcs_tools.cli up`` on free ports and return a connected :class:`Vehicle`.
 
     The vehicle's ``process`` attribute is the :class:`SitlProcess`; ``vehicle.shutdown()``
     closes the connection and stops the processes.  With ``hold`` the simulation starts held
     at t = 0 (the client owns the clock).  ``params`` ({name: value}) are written to a
     'NAME VALUE' file passed as ``--params`` (applied before the first tick), as is ``params_file``.
+    A port found free can be taken by another program before the plant or the FC binds it: then
+    ``up`` says "cannot bind" and exits, and this starts it again on new ports, up to
+    ``bind_tries`` times in all.
     """
+    for attempt in range(max(1, bind_tries)):
+        try:
+            return _launch_once(seed=seed, speed=speed, hold=hold, params=params, params_file=params_file,
+                                airframe=airframe, home=home, link_loss=link_loss, extra_args=extra_args,
+                                state_dir=state_dir, wipe=wipe, log_path=log_path,
+                                startup_timeout=startup_timeout, python=python, env=env,
+                                signing_key_file=signing_key_file, **client_kw)
+        except _PortTaken:
+            if attempt + 1 >= max(1, bind_tries):
+                raise
+    raise AssertionError("unreachable")
+
+
+class _PortTaken(VehicleError):
+    """``up`` exited before a heartbeat because a port it was given was taken."""
+
+
+def _launch_once(*, seed, speed, hold, params, params_file, airframe, home, link_loss, extra_args, state_dir,
+                 wipe, log_path, startup_timeout, python, env, signing_key_file, **client_kw) -> Vehicle:
+    """One try of :func:`launch`."""
     import subprocess
     import sys
     import tempfile
@@ -1329,16 +1352,20 @@ def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, para
         deadline = time.monotonic() + startup_timeout
         while True:
             if not sp.alive:
-                raise VehicleError(f"quad-sitl up exited with code {sp.proc.returncode} before a heartbeat; "
-                                   f"log {log_path}:\n{sp.log_tail()}")
+                tail = sp.log_tail()
+                cls = _PortTaken if "cannot bind" in tail else VehicleError
+                raise cls(f"quad-sitl up exited with code {sp.proc.returncode} before a heartbeat; "
+                          f"log {log_path}:\n{tail}")
             if time.monotonic() > deadline:
                 raise LinkTimeout(f"no heartbeat from quad-sitl up within {startup_timeout:g} s; "
                                   f"log {log_path}:\n{sp.log_tail()}")
             try:
                 v.wait_heartbeat(0.5)
-                break
             except LinkTimeout:
                 continue
+            if "plant: simulator link on" in sp.log_tail():  # the FC is up, and the plant has bound its port
+                break
+            time.sleep(0.01)
         if hold:
             v.hold()
     except BaseException:

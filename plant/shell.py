@@ -356,7 +356,7 @@ class PlantShell:
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.bind((bind, port))
+        self.sock.bind(("0.0.0.0", port))
         self.sock.setblocking(False)
         self.pipeline = pipeline and not realtime
         self.spin_s = 0.0 if realtime else (PIPE_SPIN_S if self.pipeline else SPIN_S)
@@ -368,6 +368,7 @@ class PlantShell:
         self.rx_mav = mavlink.MAVLink(None, 0, 0)
         self.fc_addr: tuple | None = None
         self.stats = LinkStats()
+        self._dropped_said = 0  # dropped datagrams last reported to the FC (SYS_STATUS errors_comm)
         self.held = hold
         self.run_until_us: int | None = None
         self.hold_requested = False
@@ -438,6 +439,13 @@ class PlantShell:
             seq = mav.seq
         parts.append(mav2_frame(115, _HSQ_X, _HSQ_S.pack(*pl.hil_state_quaternion_fields()), seq, sysid, compid))
         mav.seq = (seq + 1) & 0xFF
+        dropped = self.stats.rx_bad + self.stats.rx_foreign
+        if dropped != self._dropped_said:
+            # the simulator port's dropped datagrams (malformed, or not from the FC), for the FC to
+            # publish in its own SYS_STATUS errors_comm: only in a frame after the count changed
+            self._dropped_said = dropped
+            parts.append(self._pack(mavlink.MAVLink_sys_status_message(0, 0, 0, 0, 0, -1, -1, 0, min(dropped, 65535),
+                                                                        0, 0, 0, 0)))
         return b"".join(parts)
 
     def _ack_clock(self, progress: int) -> None:

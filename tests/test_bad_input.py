@@ -92,24 +92,45 @@ def test_position_target_nan_and_wrong_frame_refused(hovering):
 
 
 @pytest.mark.parametrize("alt", [-5.0, 10000.0, float("inf")])
-def test_takeoff_to_absurd_altitude_denied(hovering, alt):
+def test_takeoff_to_absurd_altitude_denied_and_counted(hovering, alt):
     v = hovering
+    before = _refused(v)
     with pytest.raises(CommandDenied) as e:
         v.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt, what="takeoff")
     assert "Takeoff denied" in str(e.value)
+    assert _refused(v) == before + 1
     assert _finite_flight(v)
 
 
-def test_message_interval_negative_denied(hovering):
+@pytest.mark.parametrize("command,params,said", [
+    (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mavlink.MAVLINK_MSG_ID_ATTITUDE, -7), "bad interval"),
+    (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mavlink.MAVLINK_MSG_ID_ATTITUDE, NAN), "bad interval"),
+    (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (9999, 100_000), "not streamable"),
+    (mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, (9999,), "not streamable"),
+    (mavlink.MAV_CMD_REQUEST_MESSAGE, (NAN,), "not available"),
+    (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.5,), "param1 must be 0 or 1"),
+    (mavlink.MAV_CMD_DO_SET_MODE, (NAN, 6, 0), "non-finite"),
+    (31010, (7,), "Sim clock"),   # SIM_CLOCK
+    (31011, (0, 1.5, 2), "Sim fault"),   # SIM_FAULT: motor efficiency above 1
+])
+def test_command_with_bad_values_denied_said_and_counted(hovering, command, params, said):
     v = hovering
+    before = _refused(v)
+    since = len(v.statustexts)
     with pytest.raises(CommandDenied):
-        v.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, -7, what="interval")
+        v.command_long(command, *params, what="bad values")
+    v.run_for(0.1)
+    assert _refused(v) == before + 1
+    assert any(said in t for t in v.texts(since)), v.texts(since)
+    assert v.mode_name == "OFFBOARD" and _finite_flight(v)
 
 
-def test_param_set_nan_keeps_old_value(hovering):
+def test_param_set_nan_keeps_old_value_and_is_counted(hovering):
     v = hovering
     old = v.get_param("ALT_P")
+    before = _refused(v)
     from gcs_tools.client import ParamRejected
     with pytest.raises(ParamRejected):
         v.set_param("ALT_P", NAN)
     assert v.get_param("ALT_P") == pytest.approx(old)
+    assert _refused(v) == before + 1

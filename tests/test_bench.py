@@ -1,11 +1,15 @@
-"""`quad-sitl bench --json` on a tiny run: every measurement is there (values are not judged)."""
+"""`quad-sitl bench --json` on a tiny run: every measurement is there, finite, of the right sign,
+and consistent with the others (speed itself is not judged: these machines differ 2-4x)."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,7 +29,28 @@ def test_bench_json_has_every_measurement(tmp_path):
     d = json.loads(r.stdout.strip().splitlines()[-1])
     missing = [k for k in KEYS if not isinstance(d.get(k), (int, float))]
     assert not missing, (missing, d)
-    assert d["realtime_plant_n"] > 0 and d["lockstep_rtf"] > 0
+    assert all(math.isfinite(d[k]) for k in KEYS), d
+    positive = [k for k in KEYS if not k.endswith(("_cost_pct", "_misses", "_p50_ms")) and not d[k] > 0]
+    assert not positive, (positive, d)
+    assert all(d[k] >= 0 for k in KEYS if k.endswith(("_misses", "_p50_ms"))), d
+    # the parts add up: the codec per frame is its four halves; percentiles are ordered
+    halves = ("encode_frame_us", "decode_frame_us", "encode_actuators_us", "decode_actuators_us")
+    assert d["codec_per_frame_us"] == pytest.approx(sum(d[k] for k in halves), rel=1e-9)
+    assert 100 < d["frame_bytes"] < 300  # HIL_SENSOR + truth (+ GPS, battery, RPM when due)
+    for side in ("plant", "fc"):
+        assert d[f"realtime_{side}_n"] > 0
+    assert d["realtime_plant_err_p50_ms"] <= d["realtime_plant_err_p99_ms"] <= d["realtime_plant_err_max_ms"]
+    assert d["realtime_fc_err_p99_ms"] <= d["realtime_fc_err_max_ms"]
+    # the costs are what the rates say
+    assert d["recorder_cost_pct"] == pytest.approx(100 * (1 - d["lockstep_rtf_recorder"] / d["lockstep_rtf"]))
+    assert d["pipelined_recorder_cost_pct"] == pytest.approx(
+        100 * (1 - d["pipelined_rtf_recorder"] / d["pipelined_rtf"]))
+    # one machine, one run: the pipelined pair is not below half the strict one, the 1 kHz loop
+    # (twice the ticks per simulated second) not faster than the 500 Hz one by more than noise,
+    # and two processes over UDP not faster than both cores stepped in one process
+    assert d["pipelined_rtf"] >= 0.5 * d["lockstep_rtf"], d
+    assert d["inproc_rtf_1000hz"] <= 1.2 * d["inproc_rtf_500hz"], d
+    assert d["lockstep_rtf"] <= 1.2 * d["inproc_rtf_500hz"], d
 
 
 def test_period_stats_percentiles():

@@ -275,3 +275,32 @@ def test_fixtures_work_from_a_test_file_outside_tests(tmp_path):
         assert (out / name).exists(), report
         for pid in _pids_from(out / name):
             assert not _alive(pid), f"process {pid} of test {name} still running"
+
+
+def test_launch_starts_again_when_a_port_is_taken_before_the_process_binds_it(monkeypatch, tmp_path):
+    """The free-port race: the first simulator port handed out is taken by the time the plant
+    binds it; launch() sees "cannot bind" and starts again on new ports."""
+    import socket
+
+    import gcs_tools.client as client
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    real = client.free_udp_port
+    handed = []
+
+    def racy(host="127.0.0.1"):
+        port = taken.getsockname()[1] if not handed else real(host)
+        handed.append(port)
+        return port
+
+    monkeypatch.setattr(client, "free_udp_port", racy)
+    log = tmp_path / "up.log"
+    v = client.launch(seed=1, log_path=str(log))
+    try:
+        assert v.process.ports["sim"] != taken.getsockname()[1]
+        v.run_for(0.5)
+        assert v.sim_time_s == pytest.approx(0.5)
+        assert "cannot bind" in log.read_text()
+    finally:
+        v.shutdown()
+        taken.close()

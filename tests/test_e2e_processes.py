@@ -1,9 +1,11 @@
 """The two-process vehicle end to end: ``quad-sitl up`` started as a real process, the plant and
 the FC as its children, real UDP on loopback, pymavlink's mavutil as the ground station.
 
-Every test picks free ports (bind port 0, close), passes them explicitly, uses --speed max, and
-kills what it started in the fixture's teardown.  Timeouts are hang guards only: conditions are
-checked on simulated time (time_boot_ms) or on the vehicle's state, never on wall-clock speed.
+Every test picks free ports (bind port 0, close), passes them explicitly and starts again on new
+ports if one was taken in between (the process says "cannot bind"); it uses --speed max unless it
+tests pacing, and kills what it started in the fixture's teardown.  Timeouts are hang guards
+only: conditions are checked on simulated time (time_boot_ms) or on the vehicle's state, never on
+wall-clock speed.
 """
 from __future__ import annotations
 
@@ -188,14 +190,50 @@ class Vehicle:
         return self.proc.returncode
 
 
+BIND_TRIES = 3  # a port picked free can be taken before the process binds it: start again
+
+
+def _bound(v: Vehicle, timeout: float = 60.0) -> bool:
+    """Wait until both children have bound their ports (True), or `up` exited because a port was
+    taken (False); any other early exit fails the test."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        out = v.output()
+        if "plant: simulator link on" in out and "fc: system" in out:
+            return True
+        if v.proc.poll() is not None:
+            if "cannot bind" in out:
+                return False
+            return True  # exited for another reason: the test's own checks say why
+        time.sleep(0.02)
+    raise AssertionError(f"quad-sitl up did not bind its ports within {timeout} s:\n{v.output()}")
+
+
+def run_up(tmp_path: Path, *extra: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    """``quad-sitl up`` on free ports to completion; again on new ports if one was taken."""
+    for _ in range(BIND_TRIES):
+        r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "up", "--sim-port", str(free_port()),
+                            "--gcs-port", str(free_port()), "--api-port", str(free_port()),
+                            "--gcs", f"127.0.0.1:{free_port()}", "--api", f"127.0.0.1:{free_port()}",
+                            "--state-dir", str(tmp_path), *extra], cwd=ROOT, capture_output=True, text=True,
+                           timeout=timeout, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+        if "cannot bind" not in r.stderr:
+            break
+    return r
+
+
 @pytest.fixture
 def vehicle(tmp_path):
     """vehicle(*extra_args, state_dir=None) starts one; all are stopped at teardown."""
     started: list[Vehicle] = []
 
     def start(*extra: str, state_dir: Path | None = None) -> Vehicle:
-        v = Vehicle(tmp_path / f"up-{len(started)}.log", state_dir or (tmp_path / "state"), *extra)
-        started.append(v)
+        for _ in range(BIND_TRIES):
+            v = Vehicle(tmp_path / f"up-{len(started)}.log", state_dir or (tmp_path / "state"), *extra)
+            started.append(v)
+            if _bound(v):
+                break
+            v.close()
         return v
 
     yield start
@@ -327,9 +365,14 @@ def test_unknown_command_is_unsupported_and_bad_input_is_survived(vehicle):
     i = v.mark()
     v.conn.mav.mission_request_list_send(1, 1)
     assert v.wait("MISSION_COUNT", since=i).count == 0
+    # TIMESYNC: answered with the simulated time in ns (the firmware's clock); an answer is not
+    v.clock(1, 1.5)
     i = v.mark()
     v.conn.mav.timesync_send(0, 12345)
-    assert v.wait("TIMESYNC", lambda m: m.ts1 == 12345, since=i).tc1 >= 0
+    assert v.wait("TIMESYNC", lambda m: m.ts1 == 12345, since=i).tc1 == 1_500_000_000
+    v.conn.mav.timesync_send(777, 54321)
+    v.pump(0.3)
+    assert not [m for m in v.msgs[i:] if m.get_type() == "TIMESYNC" and m.ts1 == 54321]
     assert v.proc.poll() is None
 
 
@@ -480,11 +523,7 @@ def test_same_seed_and_commands_give_the_same_flight_even_with_link_loss(vehicle
 
 
 def test_duration_ends_up_by_itself(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "up", "--duration", "5", "--speed", "max",
-                        "--sim-port", str(free_port()), "--gcs-port", str(free_port()), "--api-port",
-                        str(free_port()), "--gcs", f"127.0.0.1:{free_port()}", "--api", f"127.0.0.1:{free_port()}",
-                        "--state-dir", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=120,
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    r = run_up(tmp_path, "--duration", "5", "--speed", "max")
     assert r.returncode == 0, r.stderr
     assert "--duration" in r.stderr and "t = 5.000 s" in r.stderr
 
@@ -551,27 +590,43 @@ def test_offboard_setpoint_loss_is_timed_on_the_running_wall_clock(vehicle):
     v.wait("STATUSTEXT", lambda s: "Offboard setpoints lost" in s.text, since=i)
 
 
+def _sim_over_wall(v: Vehicle, wall_s: float) -> float:
+    """Simulated seconds per wall second over ``wall_s`` of wall time, from ATTITUDE time_boot_ms
+    (sampled when each datagram arrived)."""
+    a = v.wait("ATTITUDE", since=v.mark())
+    t0 = time.monotonic()
+    last = a
+    while time.monotonic() - t0 < wall_s:
+        v.pump(0.01)
+        for m in reversed(v.msgs):
+            if m.get_type() == "ATTITUDE":
+                last = m
+                break
+    wall = time.monotonic() - t0
+    return (last.time_boot_ms - a.time_boot_ms) / 1000.0 / wall
+
+
 def test_realtime_mode_runs_on_the_wall_clock_and_denies_the_clock(vehicle):
     v = vehicle("--realtime")
     v.heartbeat()
-    a = v.wait("ATTITUDE")
+    v.wait("ATTITUDE")
     i = v.mark()
     v.conn.mav.command_long_send(1, 1, SIM_CLOCK, 0, 1, 100.0, 0, 0, 0, 0, 0)
     ack = v.wait("COMMAND_ACK", lambda m: m.command == SIM_CLOCK, since=i)
     assert ack.result == M.MAV_RESULT_DENIED
-    b = v.wait("ATTITUDE", lambda m: m.time_boot_ms > a.time_boot_ms + 300, since=i)
-    assert b.time_boot_ms > a.time_boot_ms
+    # simulated time is wall time: 1.0 within what a loaded VM's scheduling can shift in 3 s
+    assert 0.8 <= _sim_over_wall(v, 3.0) <= 1.1
 
 
-def test_speed_paces_the_lockstep_clock(tmp_path):
-    t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "up", "--duration", "1", "--speed", "2",
-                        "--sim-port", str(free_port()), "--gcs-port", str(free_port()), "--api-port",
-                        str(free_port()), "--gcs", f"127.0.0.1:{free_port()}", "--api", f"127.0.0.1:{free_port()}",
-                        "--state-dir", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=120,
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    assert r.returncode == 0, r.stderr
-    assert time.monotonic() - t0 >= 0.5  # 1 s simulated at 2x takes at least 0.5 s of wall time
+@pytest.mark.parametrize("speed", [2, 5])
+def test_speed_paces_the_lockstep_clock(vehicle, speed):
+    v = vehicle("--speed", str(speed))  # replaces the fixture's --speed max (the last one counts)
+    v.heartbeat()
+    v.wait_sim(0.5)
+    ratio = _sim_over_wall(v, 3.0)
+    # paced: never faster than asked (a free-running pair here goes ≥ 10×); slower only by what a
+    # loaded machine loses
+    assert 0.5 * speed <= ratio <= 1.1 * speed, ratio
 
 
 def test_any_peer_on_the_gcs_and_api_links_is_served(vehicle):

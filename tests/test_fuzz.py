@@ -1,11 +1,12 @@
-"""Fuzz every UDP port of a hovering vehicle with 100,000 random and mutated datagrams: no
-process dies or stalls, the vehicle keeps its altitude, a valid peer is still served, and the
-discarded datagrams are counted (SYS_STATUS errors_comm)."""
+"""Fuzz every UDP port of a hovering vehicle with 100,000 random and mutated datagrams, one port
+after the other: no process dies or stalls, the vehicle keeps its altitude, a valid peer is still
+served, and each port's discarded datagrams are counted in the FC's SYS_STATUS errors_comm."""
 import math
 import os
 import random
 import socket
 import threading
+import time
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -45,34 +46,58 @@ def _valid_templates(rng: random.Random):
 
 
 def _datagrams(rng: random.Random, templates):
+    """(datagram, malformed) pairs: random bytes, bit flips, truncations, a wrong length field and
+    unknown ids are malformed; valid frames with random payloads (alone or glued) are not."""
     while True:
         kind = rng.randrange(6)
         t = rng.choice(templates)
         if kind == 0:  # random bytes
-            yield bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+            yield bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), True
         elif kind == 1:  # bit flips (bad CRC)
             b = bytearray(t)
             for _ in range(rng.randrange(1, 4)):
                 b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
-            yield bytes(b)
+            yield bytes(b), True
         elif kind == 2:  # truncated
-            yield t[:rng.randrange(1, len(t))]
+            yield t[:rng.randrange(1, len(t))], True
         elif kind == 3:  # wrong length field
             b = bytearray(t)
-            b[1] = rng.randrange(256)
-            yield bytes(b)
+            b[1] = rng.choice([x for x in range(256) if x != t[1]])
+            yield bytes(b), True
         elif kind == 4:  # unknown message id
             b = bytearray(t)
             b[7:10] = rng.randrange(20000, 2 ** 24).to_bytes(3, "little")
-            yield bytes(b)
+            yield bytes(b), True
         else:  # a valid frame with random payload, or several glued together
-            yield b"".join(rng.choice(templates) for _ in range(rng.randrange(1, 4)))
+            yield b"".join(rng.choice(templates) for _ in range(rng.randrange(1, 4))), False
 
 
-def test_fuzz_all_ports_during_hover():
+def _udp_drops(port: int) -> int:
+    """Datagrams the kernel dropped (receive buffer full) for the UDP socket bound to ``port``."""
+    total = 0
+    with open("/proc/net/udp") as f:
+        next(f)
+        for line in f:
+            cols = line.split()
+            if int(cols[1].split(":")[1], 16) == port:
+                total += int(cols[-1])
+    return total
+
+
+def _errors_comm(v) -> int:
+    v.request_message("SYS_STATUS")
+    return v.messages["SYS_STATUS"].errors_comm
+
+
+PER_PORT = 15_000  # each port alone, checked exactly: 3 × 15,000 × ~5/6 malformed stays under 65,535
+
+
+def test_fuzz_each_port_during_hover():
+    """15,000 datagrams to each port in turn, then the remaining 55,000 to all three: each port's
+    garbage is counted in the FC's SYS_STATUS errors_comm (the plant reports what its simulator
+    port dropped), so a port whose errors are not counted fails its own phase; the uint16 counter
+    then saturates at 65,535 (it does not wrap)."""
     v = launch(seed=5)
-    stop = threading.Event()
-    sent = [0]
     try:
         v.run_until(10.0)
         v.arm_when_ready()
@@ -80,46 +105,67 @@ def test_fuzz_all_ports_during_hover():
         v.wait_altitude(10.0, 0.3, sim_timeout_s=30.0)
         v.wait_mode("AUTO.LOITER", sim_timeout_s=10.0)
         ports = v.process.ports
-        targets = [("127.0.0.1", ports[k]) for k in ("fc_gcs", "fc_api", "sim")]
         rng = random.Random(1234)
         templates = _valid_templates(rng)
         assert len(templates) > 100
         gen = _datagrams(rng, templates)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-
-        def fuzz():
-            import time
-            while sent[0] < N_DATAGRAMS and not stop.is_set():
-                for _ in range(200):
-                    try:
-                        sock.sendto(next(gen), targets[sent[0] % 3])
-                    except OSError:
-                        pass
-                    sent[0] += 1
-                time.sleep(0.002)  # let the vehicle read: a flood the kernel drops tests nothing
-
-        th = threading.Thread(target=fuzz, daemon=True)
-        th.start()
         alts = []
-        while th.is_alive():
-            v.run_for(0.5)
-            alts.append(v.altitude)
-            assert v.process.alive, v.process.log_tail()
-        th.join()
-        v.run_for(2.0)
-        assert sent[0] >= N_DATAGRAMS
+        sent_total = malformed_total = 0
+        phases = [(("fc_gcs",), PER_PORT), (("fc_api",), PER_PORT), (("sim",), PER_PORT),
+                  (("fc_gcs", "fc_api", "sim"), N_DATAGRAMS - 3 * PER_PORT)]
+        for keys, n in phases:
+            targets = [("127.0.0.1", ports[k]) for k in keys]
+            before = _errors_comm(v)
+            drops_before = sum(_udp_drops(ports[k]) for k in keys)
+            stop = threading.Event()
+            counts = [0, 0]
+
+            def fuzz():
+                while counts[0] < n and not stop.is_set():
+                    for _ in range(100):
+                        data, bad = next(gen)
+                        try:
+                            sock.sendto(data, targets[counts[0] % len(targets)])
+                        except OSError:
+                            continue
+                        counts[0] += 1
+                        counts[1] += bad
+                    time.sleep(0.002)  # let the vehicle read: a flood the kernel drops tests nothing
+
+            th = threading.Thread(target=fuzz, daemon=True)
+            th.start()
+            try:
+                while th.is_alive():
+                    v.run_for(0.5)
+                    alts.append(v.altitude)
+                    assert v.process.alive, v.process.log_tail()
+            finally:
+                stop.set()
+                th.join()
+            v.run_for(1.0)
+            sent, malformed = counts
+            sent_total += sent
+            malformed_total += malformed
+            counted = _errors_comm(v) - before
+            if len(keys) > 1:
+                assert _errors_comm(v) == 65535  # saturated, not wrapped
+                continue
+            dropped = _udp_drops(ports[keys[0]]) - drops_before
+            # the simulator port drops every datagram not from the FC (valid frames included);
+            # the ground ports count the malformed ones and serve the valid ones
+            expected = sent if keys == ("sim",) else malformed
+            assert expected - dropped - 0.01 * sent <= counted <= expected, (keys, sent, malformed, dropped, counted)
+        sock.close()
+        assert sent_total >= N_DATAGRAMS
         assert v.process.alive, v.process.log_tail()
         assert v.armed and v.mode_name == "AUTO.LOITER"
         assert all(abs(a - 10.0) < 0.5 for a in alts), (min(alts), max(alts))
         # a valid peer is still served
         assert v.get_param("ALT_P") > 0
-        v.request_message("SYS_STATUS")
-        errors = v.messages["SYS_STATUS"].errors_comm
-        assert errors > 10_000, errors  # most garbage arrives and is counted (kernel drops are not seen)
         m = v.messages["ATTITUDE"]
         assert all(math.isfinite(x) for x in (m.roll, m.pitch, m.yaw))
         v.land()
         v.wait_disarmed(sim_timeout_s=40.0)
     finally:
-        stop.set()
         v.shutdown()

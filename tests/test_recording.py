@@ -26,7 +26,31 @@ def test_flightlog_round_trip(tmp_path):
     log.write(str(f))
     rows = _rows(f)
     assert rows["/altitude/true"] == 500 and log.dropped == 1
-    assert rows["/world/vehicle"] == 500 and rows["/events"] == 1 and rows["/world/trail"] > 0
+    assert rows["/world/vehicle"] == 500 and rows["/events"] == 1
+    assert rows["/world/trail"] == 500  # every pose while there are at most ~2000 of them
+
+
+def test_trail_thins_long_flights_and_flushes_every_tenth_pose(tmp_path):
+    import rerun as rr
+    log = FlightLog()
+    for i in range(5000):
+        log.pose("/world/vehicle", i * 0.01, (0, 0, -i * 0.01), (1, 0, 0, 0))
+    f = tmp_path / "long.rrd"
+    log.write(str(f))
+    assert _rows(f)["/world/trail"] == 2500  # every 2nd of 5000: at most ~2000-4000 points
+    # live: three flushes of 25 poses each; the trail takes poses 0, 10, ..., 70 of the flight
+    live = FlightLog()
+    g = tmp_path / "live.rrd"
+    rec = rr.RecordingStream("quad-sitl-test")
+    rec.save(str(g))
+    for k in range(3):
+        for i in range(25 * k, 25 * (k + 1)):
+            live.pose("/world/vehicle", i * 0.01, (0, 0, -i * 0.01), (1, 0, 0, 0))
+        live.flush(rec)
+    rec.flush()
+    rec.disconnect()
+    rows = _rows(g)
+    assert rows["/world/vehicle"] == 75 and rows["/world/trail"] == 8
 
 
 def test_demo_writes_recording_and_png(tmp_path):
