@@ -263,12 +263,12 @@ class Link:
 
     def enable_signing(self, key: bytes, link_id: int) -> None:
         """MAVLink 2 signing: sign what is sent, accept only messages signed with ``key``."""
-        from fc_firmware import signing
+        from simlink import signing
         signing.enable(self.mav, self.rx_mav, key, link_id)
         self.signing = True
 
     def signature_rejections(self) -> int:
-        from fc_firmware import signing
+        from simlink import signing
         return signing.rejected(self.rx_mav)
 
     def pack(self, msg) -> bytes:

@@ -657,7 +657,7 @@ def main(args) -> int:
               file=sys.stderr)
         return 1
     if getattr(args, "signing_key", None):
-        from fc_firmware.signing import SigningKeyError, load_signing_key
+        from simlink.signing import SigningKeyError, load_signing_key
         try:
             key = load_signing_key(args.signing_key)
         except SigningKeyError as e:

@@ -174,6 +174,27 @@ def _parse_listen(listen: str) -> str:
     return f"udpin:{host or '127.0.0.1'}:{port}"
 
 
+class TextJoiner:
+    """STATUSTEXT messages → whole texts: a MAVLink 2 long text comes in 50-character chunks with
+    one id (chunk_seq 0, 1, …), and a chunk shorter than 50 characters ends it."""
+
+    def __init__(self) -> None:
+        self._chunks: dict[int, list[str]] = {}
+
+    def add(self, m) -> str | None:
+        """The whole text once ``m`` completes one, else None."""
+        text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
+        text = text.rstrip("\0")
+        tid = getattr(m, "id", 0)
+        if not tid:
+            return text
+        parts = self._chunks.setdefault(tid, [])
+        parts.append(text)
+        if len(text) >= 50 and len(parts) < 20:
+            return None
+        return "".join(self._chunks.pop(tid))
+
+
 @dataclass
 class StatusText:
     sim_time_s: float
@@ -231,7 +252,7 @@ class Vehicle:
         self.truth = None  # last HIL_STATE_QUATERNION
         self.home = None  # last HOME_POSITION
         self.statustexts: list[StatusText] = []
-        self._text_chunks: dict[int, list[str]] = {}
+        self._texts = TextJoiner()
         self.messages: dict[str, object] = {}  # last message of each type
         self.param_types: dict[str, int] = {}
         self.param_cache: dict[str, float | int] = {}
@@ -261,14 +282,14 @@ class Vehicle:
 
         With ``wait=False`` it returns at once (call :meth:`wait_heartbeat` later).  A URL with
         port 0 binds an ephemeral port; :attr:`local_port` tells which.  ``signing_key`` (32
-        bytes, or a key file's path: see fc_firmware.signing) signs everything sent and accepts
+        bytes, or a key file's path: see simlink.signing) signs everything sent and accepts
         only messages signed with it.
         """
         url = _parse_listen(listen)
         conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
                                           autoreconnect=False)
         if signing_key is not None:
-            from fc_firmware.signing import load_signing_key, signing_timestamp
+            from simlink.signing import load_signing_key, signing_timestamp
 
             key = signing_key if isinstance(signing_key, bytes) else load_signing_key(signing_key)
             # a link id of its own: the receiver keeps one timestamp per (link id, system, component),
@@ -461,16 +482,9 @@ class Vehicle:
         self.landed_state = m.landed_state
 
     def _on_STATUSTEXT(self, m) -> None:
-        text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
-        text = text.rstrip("\0")
-        tid = getattr(m, "id", 0)
-        if tid:  # MAVLink 2 long text in 50-character chunks: a shorter chunk ends it
-            parts = self._text_chunks.setdefault(tid, [])
-            parts.append(text)
-            if len(text) >= 50 and len(parts) < 20:
-                return
-            text = "".join(self._text_chunks.pop(tid))
-        self.statustexts.append(StatusText(self.sim_time_s, m.severity, text))
+        text = self._texts.add(m)
+        if text is not None:
+            self.statustexts.append(StatusText(self.sim_time_s, m.severity, text))
 
     def _on_HIL_STATE_QUATERNION(self, m) -> None:
         self.truth = m
@@ -1159,6 +1173,7 @@ __all__ = [
     "CommandUnsupported", "ParamError", "ParamRejected", "ParamNotFound", "StatusText", "decode_param",
     "encode_param", "MAV_CMD_SIM_CLOCK", "HIL_STATE_QUATERNION_ID", "FORCE_MAGIC", "launch", "SitlProcess",
     "free_udp_port",
+    "free_udp_ports",
 ]
 
 
@@ -1166,12 +1181,23 @@ __all__ = [
 # ---------------------------------------------------------------------- launching `quad-sitl up`
 def free_udp_port(host: str = "127.0.0.1") -> int:
     """A UDP port that was free a moment ago (bind port 0, read it, close)."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    return free_udp_ports(1, host)[0]
+
+
+def free_udp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    """``n`` distinct UDP ports that were free a moment ago: all bound at once (so the kernel
+    cannot hand out one twice), read, then closed.  Another program may still take one before it
+    is used: :func:`launch` starts again on new ports when that happens."""
+    socks = []
     try:
-        s.bind((host, 0))
-        return s.getsockname()[1]
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind((host, 0))
+        return [s.getsockname()[1] for s in socks]
     finally:
-        s.close()
+        for s in socks:
+            s.close()
 
 
 class SitlProcess:
@@ -1295,8 +1321,9 @@ def _launch_once(*, seed, speed, hold, params, params_file, airframe, home, link
         api_sink.bind(("127.0.0.1", 0))
         sinks.append(api_sink)
         api_port = api_sink.getsockname()[1]
-        sim_port = free_udp_port()
-        fc_gcs_port, fc_api_port = free_udp_port(), free_udp_port()  # the FC's own (local) link ports
+        # the simulator port and the FC's own (local) link ports, none of them the client's
+        # (the client's two sockets are still bound here, so the kernel hands out neither of those)
+        sim_port, fc_gcs_port, fc_api_port = free_udp_ports(3)
         # hear only this FC: a just-stopped vehicle may still be sending to a port number reused here
         v.conn.port.connect(("127.0.0.1", fc_gcs_port))
         if state_dir is None:

@@ -55,7 +55,7 @@ def link_url(args) -> tuple[str, str]:
 
 
 def open_vehicle(args):
-    from fc_firmware.signing import SigningKeyError, load_signing_key
+    from simlink.signing import SigningKeyError, load_signing_key
     from gcs_tools.client import LinkTimeout, Vehicle
 
     url, desc = link_url(args)

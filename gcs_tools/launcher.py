@@ -188,6 +188,10 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if problem:
         print(f"quad-sitl up: {problem}", file=sys.stderr)
         return 2
+    if args.sim_host == "127.0.0.1" and args.bind not in ("127.0.0.1", "0.0.0.0", ""):
+        # the plant started here binds --bind, so the FC must look for it there (and bind its
+        # own end of the simulator link there too), not on the default 127.0.0.1
+        args.sim_host = args.bind
     base = [sys.executable, "-m", "gcs_tools.cli"]
     env = dict(os.environ)
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 
+from gcs_tools.client import TextJoiner
 from gcs_tools.recording import FlightLog
 from plant.rigid_body import euler_to_quat, quat_to_euler
 
@@ -57,6 +58,7 @@ class MavlinkRecorder:
         self._origin = None  # (lat_deg, lon_deg, alt_m) of the first truth sample
         self._q_est = (1.0, 0.0, 0.0, 0.0)
         self._hb = None
+        self._texts = TextJoiner()
 
     def request_streams(self, vehicle, wall_timeout: float = 2.0) -> None:
         """Ask the FC for the telemetry this recorder needs (SET_MESSAGE_INTERVAL).
@@ -83,6 +85,10 @@ class MavlinkRecorder:
             self._stream_t = {}
             return
         self._stream_t = {}
+        if not acks:  # nothing answered (signing on without our key, or no FC): record what comes
+            self.log.event(self._t, "recorder: no answer to any stream request: recording the default streams",
+                           "WARN")
+            return
         for name, hz in STREAMS_HZ.items():
             try:
                 vehicle.set_message_interval(name, hz)
@@ -213,5 +219,6 @@ class MavlinkRecorder:
             self.log.event(self._t, f"mode {MODE_NAMES[mode] if mode is not None else m.custom_mode}")
 
     def _on_STATUSTEXT(self, m) -> None:
-        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-        self.log.event(self._t, text.rstrip("\x00"), _SEV.get(m.severity, "INFO"))
+        text = self._texts.add(m)  # a long text is one event, not one per 50-character chunk
+        if text is not None:
+            self.log.event(self._t, text, _SEV.get(m.severity, "INFO"))

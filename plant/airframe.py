@@ -25,6 +25,19 @@ class AirframeError(ValueError):
     """A bad airframe file or value; the message names the file and the key."""
 
 
+def _require(obj, section: str, positive: tuple = (), nonnegative: tuple = ()) -> None:
+    """Physical values out of their domain (a zero mass, a negative resistance) are errors
+    naming the key, not a division by zero later in the plant."""
+    for key in positive:
+        v = getattr(obj, key)
+        if not (math.isfinite(v) and v > 0.0):
+            raise AirframeError(f"[{section}].{key}: {v!r} must be > 0")
+    for key in nonnegative:
+        v = getattr(obj, key)
+        if not (math.isfinite(v) and v >= 0.0):
+            raise AirframeError(f"[{section}].{key}: {v!r} must be >= 0")
+
+
 @dataclass(frozen=True)
 class BodyParams:
     """Mass, geometry and inertia.  Inertia left at 0 is derived from mass and geometry as
@@ -38,6 +51,7 @@ class BodyParams:
     izz: float = 0.0
 
     def __post_init__(self) -> None:
+        _require(self, "body", positive=("mass_kg", "g_mps2", "diag_m"), nonnegative=("ixx", "iyy", "izz"))
         side = self.diag_m / math.sqrt(2.0)
         if self.ixx == 0.0:
             object.__setattr__(self, "ixx", self.mass_kg / 3.0 * (side / 2.0) ** 2)
@@ -80,8 +94,8 @@ class MotorParams:
     def __post_init__(self) -> None:
         if self.kt_mode not in ("consistent", "report"):
             raise AirframeError(f"[motor].kt_mode: {self.kt_mode!r} is not 'consistent' or 'report'")
-        if self.tau_up_s <= 0 or self.tau_down_s <= 0:
-            raise AirframeError("[motor].tau_up_s / tau_down_s must be > 0")
+        _require(self, "motor", positive=("rpm_v1", "prop_diameter_m", "kv_rpm_per_v", "tau_up_s", "tau_down_s",
+                                          "v_max"))
 
     @property
     def kt_nm_per_a(self) -> float:
@@ -107,8 +121,10 @@ class BatteryParams:
     def __post_init__(self) -> None:
         if not 0.0 <= self.initial_soc <= 1.0:
             raise AirframeError(f"[battery].initial_soc: {self.initial_soc} outside 0..1")
-        if self.n_cells < 1 or self.capacity_ah <= 0:
-            raise AirframeError("[battery].n_cells and capacity_ah must be positive")
+        if self.n_cells < 1:
+            raise AirframeError(f"[battery].n_cells: {self.n_cells} must be >= 1")
+        _require(self, "battery", positive=("capacity_ah", "max_current_a", "c1_farad", "nominal_cell_v"),
+                 nonnegative=("r_series_ohm", "r1_ohm"))
 
 
 @dataclass(frozen=True)
@@ -121,6 +137,9 @@ class AeroParams:
     cd: float = 1.0
     isa_density: bool = False
 
+    def __post_init__(self) -> None:
+        _require(self, "aero", positive=("rho",), nonnegative=("area_m2", "cd"))
+
 
 @dataclass(frozen=True)
 class GroundParams:
@@ -130,6 +149,9 @@ class GroundParams:
     crash_speed_mps: float = 3.0
     crash_tilt_deg: float = 60.0
     friction_per_s: float = 8.0
+
+    def __post_init__(self) -> None:
+        _require(self, "ground", positive=("crash_speed_mps", "crash_tilt_deg"), nonnegative=("friction_per_s",))
 
 
 @dataclass(frozen=True)
@@ -155,6 +177,10 @@ class SensorParams:
     curr_noise_a: float = 0.05
 
     def __post_init__(self) -> None:
+        _require(self, "sensors", positive=("baro_rate_hz", "mag_rate_hz", "battery_rate_hz", "gps_noise_tau_s"),
+                 nonnegative=("gyro_noise", "gyro_bias", "accel_noise", "accel_bias", "mag_noise", "baro_noise_hpa",
+                              "gps_pos_noise_m", "gps_pos_white_m", "gps_vel_noise_mps", "volt_noise_v",
+                              "curr_noise_a"))
         if not 5.0 <= self.gps_rate_hz <= 10.0:
             raise AirframeError(f"[sensors].gps_rate_hz: {self.gps_rate_hz} outside 5..10 Hz")
         if len(self.mag_field_ned) != 3:
@@ -235,6 +261,8 @@ def load_airframe(path: str | Path) -> Airframe:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
         raise AirframeError(f"{p}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise AirframeError(f"{p}: not UTF-8 text, so not a TOML airframe ({e.reason} at byte {e.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -356,7 +356,7 @@ class PlantShell:
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.bind(("0.0.0.0", port))
+        self.sock.bind((bind, port))
         self.sock.setblocking(False)
         self.pipeline = pipeline and not realtime
         self.spin_s = 0.0 if realtime else (PIPE_SPIN_S if self.pipeline else SPIN_S)

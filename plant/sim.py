@@ -151,10 +151,10 @@ class Plant:
         wind = self._wind.get(n)
         if wind is None:
             wind = self._wind[n] = np.zeros((n, 3))
-        if self.wind is not None:
+        if self.wind is not None:  # at each substep's own time: turbulence advances once per substep
             t = self.time_us * 1e-6
             for i in range(n):
-                wind[i] = self.wind.velocity(t, h)
+                wind[i] = self.wind.velocity(t + i * h, h)
         bat = self.battery
         gx, gy, gz, self.current_a = kernel.advance(
             s, self.rpm, self.cmd, self.efficiency, self.thrust_n, self.torque_nm, bat.x, bat.c,

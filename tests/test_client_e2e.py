@@ -109,7 +109,7 @@ def test_same_seed_same_commands_same_trajectory_with_and_without_link_loss(vehi
     assert max(r[2] for r in a) - a[0][2] > 4_000  # climbed more than 4 m (alt in mm)
     assert a == b
     assert a == c, "--link-loss changed the trajectory"
-    dropped = re.search(r"\((\d+) dropped by --link-loss\)", logs[2])
+    dropped = re.search(r"(\d+) dropped by --link-loss", logs[2])
     assert dropped and int(dropped.group(1)) > 0, logs[2]
     hashes = [re.findall(r"state ([0-9a-f]{8,})", log) for log in logs]
     if all(hashes):  # the plant reports a hash of its final state
@@ -133,7 +133,7 @@ def test_pipelined_lockstep_flies_the_same_with_and_without_link_loss(vehicle_fa
     assert len(a) == 501 and a[-1][0] == 10_000_000
     assert max(r[2] for r in a) - a[0][2] > 4_000  # climbed more than 4 m (alt in mm)
     assert a == c, "--link-loss changed the pipelined trajectory"
-    dropped = re.search(r"\((\d+) dropped by --link-loss\)", logs[1])
+    dropped = re.search(r"(\d+) dropped by --link-loss", logs[1])
     assert dropped and int(dropped.group(1)) > 0, logs[1]
     hashes = [re.findall(r"state ([0-9a-f]{8,})", log) for log in logs]
     assert hashes[0] and hashes[0] == hashes[1], hashes
@@ -285,15 +285,17 @@ def test_launch_starts_again_when_a_port_is_taken_before_the_process_binds_it(mo
     import gcs_tools.client as client
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind(("127.0.0.1", 0))
-    real = client.free_udp_port
+    real = client.free_udp_ports
     handed = []
 
-    def racy(host="127.0.0.1"):
-        port = taken.getsockname()[1] if not handed else real(host)
-        handed.append(port)
-        return port
+    def racy(n, host="127.0.0.1"):
+        ports = real(n, host)
+        if not handed:
+            ports[0] = taken.getsockname()[1]
+        handed.append(ports)
+        return ports
 
-    monkeypatch.setattr(client, "free_udp_port", racy)
+    monkeypatch.setattr(client, "free_udp_ports", racy)
     log = tmp_path / "up.log"
     v = client.launch(seed=1, log_path=str(log))
     try:

@@ -1,4 +1,12 @@
-"""Closed loop: plant core + firmware core in one process, sensor noise on (issue 3 list)."""
+"""Closed loop: plant core + firmware core in one process, sensor noise on (issue 3 list).
+
+Bounds are the README's figures (its "Scenarios" table: climb to 20 m overshoot 0.08 %, settled
+7.2 s after the climb starts (report-6.1), rates tracked to 0.3 / 0.3 / 1.2 (roll; pitch 0.6, yaw 0.3) deg/s RMS
+in 6.2a / 6.2b / 6.3, ground contact 8 / 10.5 / 2.5 s after the rates start) with the margin
+written at each assert: 1.5–2× for bounds on noise-driven figures, ±10 % for two-sided ones.
+Figures the README does not state (the ACRO step, the zero-rate hold on the true rates) are
+bounded at 1.5–2× what these runs give (measured values in the comments).
+"""
 import math
 
 import pytest
@@ -34,11 +42,15 @@ def test_takeoff_to_20m_and_hold(loop_hz):
     s.run_for(40.0, lambda s: rec.append((s.t, s.altitude_m)))
     t_climb = next(t for t, a in rec if a > 0.05)
     peak = max(a for _, a in rec)
-    assert peak <= 20.0 * 1.05, f"overshoot {peak:.2f} m"
-    after = [a for t, a in rec if t >= t_climb + 10.0]
-    assert all(abs(a - 20.0) <= 0.4 for a in after), f"not within ±2 % 10 s after climb start: {min(after):.2f}..{max(after):.2f}"
+    # README: overshoot 0.08 %; bound 2× (these runs: 0.11 / 0.05 / 0.00 % at 250 / 500 / 1000 Hz)
+    assert peak <= 20.0 * (1 + 2 * 0.0008), f"overshoot {(peak / 20.0 - 1) * 100:.3f} %"
+    # README: settled (±2 %) 7.2 s after the climb starts; bound +10 % (these runs: 7.04–7.19 s)
+    after = [a for t, a in rec if t >= t_climb + 7.2 * 1.1]
+    assert all(abs(a - 20.0) <= 0.4 for a in after), f"not within ±2 % 7.9 s after climb start: {min(after):.2f}..{max(after):.2f}"
+    # mean |error| over the last 10 s: the estimator's altitude error (baro noise and bias), not the
+    # controller's; these runs 0.010 / 0.017 / 0.036 m: bound 0.06 m (1.7×)
     last = [a for t, a in rec if t >= rec[-1][0] - 10.0]
-    assert sum(abs(a - 20.0) for a in last) / len(last) <= 0.1
+    assert sum(abs(a - 20.0) for a in last) / len(last) <= 0.06
 
 
 @pytest.mark.parametrize("loop_hz", [250, 500, 1000])
@@ -55,13 +67,18 @@ def test_zero_rate_hold_at_20m(loop_hz):
     assert s.run_until(lambda s: abs(s.altitude_m - 20.0) < 0.2, 30.0)
     s.run_for(5.0)
     rates, angles = [], []
-    s.run_for(30.0, lambda s: (rates.append(s.plant.state[10:13]), angles.append(s.plant.euler)))
+    # (a copy: state[10:13] is a view of the state the plant updates in place)
+    s.run_for(30.0, lambda s: (rates.append(s.plant.state[10:13].copy()), angles.append(s.plant.euler)))
+    # true body rates (the README's 0.3 deg/s RMS is the gyro's, with its noise): these runs give
+    # 0.03–0.085 deg/s RMS per axis; bound 0.15 deg/s (1.8×)
     for k in range(3):
         rms = math.degrees(math.sqrt(sum(r[k] ** 2 for r in rates) / len(rates)))
-        assert rms <= 2.0, f"axis {k}: {rms:.2f} deg/s RMS"
-    assert max(abs(a[0]) for a in angles) <= math.radians(1.0)
-    assert max(abs(a[1]) for a in angles) <= math.radians(1.0)
-    assert abs(s.altitude_m - 20.0) < 0.3
+        assert rms <= 0.15, f"axis {k}: {rms:.3f} deg/s RMS"
+    # README (report-6.1): roll within 0.25°, pitch within 0.08°; these runs: roll 0.18–0.25°,
+    # pitch 0.05–0.13°: bound 0.4° (1.6× the roll figure) on both
+    assert max(abs(a[0]) for a in angles) <= math.radians(0.4)
+    assert max(abs(a[1]) for a in angles) <= math.radians(0.4)
+    assert abs(s.altitude_m - 20.0) < 0.04  # these runs: 6–20 mm (estimator noise); 2×
 
 
 @pytest.mark.parametrize("loop_hz", [250, 500, 1000])
@@ -78,28 +95,38 @@ def test_acro_roll_rate_step_90dps(loop_hz):
     s.run_for(0.6, lambda s: rec.append((s.t - t0, *(math.degrees(v) for v in s.plant.state[10:13]))))
     t10 = next(t for t, p, q, r in rec if p >= 0.1 * target)
     t90 = next(t for t, p, q, r in rec if p >= 0.9 * target)
-    assert t90 - t10 <= 0.1
-    assert max(p for _, p, _, _ in rec) <= target * 1.15
-    assert max(max(abs(q), abs(r)) for _, _, q, r in rec) <= 10.0
+    # rise 0.060 / 0.064 / 0.065 s at 250 / 500 / 1000 Hz (step-response scenario: 0.06 s): the
+    # range 0.060–0.065 s ±10 %
+    assert 0.060 * 0.9 <= t90 - t10 <= 0.065 * 1.1, f"rise {t90 - t10:.4f} s"
+    # overshoot 10.4 / 10.1 / 10.0 % (scenario: 9.7 %): 10 % ±10 % of it
+    overshoot = max(p for _, p, _, _ in rec) / target - 1.0
+    assert 0.09 <= overshoot <= 0.11, f"overshoot {overshoot * 100:.2f} %"
+    # cross-axis rates 0.39 / 0.16 / 0.14 deg/s: bound 0.8 deg/s (2×)
+    assert max(max(abs(q), abs(r)) for _, _, q, r in rec) <= 0.8
 
 
 @pytest.mark.parametrize("case", [
-    ("6.2 case 1", (10, 10, 0), 20.0),
-    ("6.2 case 2 (the Simulink crash)", (2, 10, 0), 20.0),
-    ("6.3", (70, 30, 0), 10.0),
+    # name, rates (deg/s), altitude, README RMS per axis (deg/s), README ground contact (s)
+    ("6.2 case 1", (10, 10, 0), 20.0, (0.3, 0.3, 0.3), 8.0),
+    ("6.2 case 2 (the Simulink crash)", (2, 10, 0), 20.0, (0.3, 0.3, 0.3), 10.5),
+    ("6.3", (70, 30, 0), 10.0, (1.2, 0.6, 0.3), 2.5),
 ])
 def test_report_rate_cases(case):
     """OFFBOARD body rates with altitude hold, 20 s.  A vehicle rolling continuously spends part
     of each turn inverted, where thrust only pushes it down (the altitude controller then gives
     minimum collective), so it loses its altitude and hits the ground: the test asserts the
-    physics — finite state, commands in 0..1, tracking while airborne, honest saturation flags."""
-    _, rates, alt = case
+    physics — finite state, commands in 0..1, tracking while airborne, honest saturation flags —
+    and the README's figures: RMS tracking (bound 1.5× the README's, which is the gyro's, noise
+    included; the true rates here give 0.12 / 0.09 / 0.20, 0.08 / 0.12 / 0.27 and 1.15 / 0.47 /
+    0.12 deg/s) and the ground contact time (±10 %; here 8.09, 10.51, 2.48 s)."""
+    _, rates, alt, readme_rms, readme_contact = case
     s = hover_at(alt)
     s.run_for(2.0)
     offboard_rates(s, *rates)
     fw = s.fw
     t0 = s.t
     err, n_air = [], 0
+    contact = []
     spin = fw.mixer.params.spin_min
 
     def rec(s):
@@ -109,6 +136,8 @@ def test_report_rate_cases(case):
         at_limit = any(u >= 1.0 - 1e-9 for u in fw.motor) or any(u <= spin + 1e-9 for u in fw.motor) and fw.collective > fw.mixer.t_idle + 0.05
         ms = fw.mixer.status
         if s.plant.on_ground or s.plant.crashed:
+            if not contact:
+                contact.append(s.t - t0)
             return
         n_air += 1
         if at_limit and fw.collective < 0.9:
@@ -120,7 +149,9 @@ def test_report_rate_cases(case):
     assert n_air > 500 and len(err) > 500
     for k in range(3):
         rms = math.sqrt(sum(e[k] ** 2 for e in err) / len(err))
-        assert rms <= 5.0, f"axis {k}: {rms:.2f} deg/s RMS"
+        assert rms <= 1.5 * readme_rms[k], f"axis {k}: {rms:.3f} deg/s RMS (README {readme_rms[k]})"
+    assert contact, "never came down"
+    assert contact[0] == pytest.approx(readme_contact, rel=0.1)
     assert all(math.isfinite(v) for v in (fw.est.status.qw, fw.collective, *fw.torque))
 
 
@@ -190,6 +221,15 @@ def test_sensor_data_stops_mid_air_blind_descent_then_disarm():
     assert any("Sensor data stale" in t for t in s.texts())
     m = fw.motor
     assert m[0] == m[1] == m[2] == m[3] > 0.0
+    # README: "a blind descent at FS_SENS_THR × hover thrust"; the firmware's hover thrust is
+    # ALT_THR_HOVER (thrust space, 1.822 N / 8.53 N per motor) and the mixer's thrust model maps
+    # it to the command
+    hover = fw.params["ALT_THR_HOVER"]
+    assert fw.mixer.command_to_thrust(m[0]) == pytest.approx(fw.params["FS_SENS_THR"] * hover, rel=1e-9)
+    # and on the plant, after the motor lag: FS_SENS_THR × the weight within 5 % (0.83 × here: the
+    # mixer's thrust model (THR_MDL_FAC) against the plant's thrust curve, and the battery's voltage)
+    weight = s.plant.af.body.mass_kg * s.plant.af.body.g_mps2
+    assert float(s.plant.thrust_n.sum()) == pytest.approx(fw.params["FS_SENS_THR"] * weight, rel=0.05)
     z0 = s.altitude_m
     s.run_for(2.0)
     assert s.altitude_m < z0

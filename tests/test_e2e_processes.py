@@ -32,12 +32,10 @@ PX4_LOITER = (4 << 16) | (3 << 24)
 PX4_LAND = (4 << 16) | (6 << 24)
 
 
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
+def free_ports(n: int) -> list[int]:
+    """n distinct ports that were free a moment ago (all bound at once, then closed)."""
+    from gcs_tools.client import free_udp_ports
+    return free_udp_ports(n)
 
 
 def f_to_i(v: float) -> int:
@@ -52,11 +50,7 @@ class Vehicle:
     """One ``quad-sitl up`` process and a mavutil GCS connection to it."""
 
     def __init__(self, log_path: Path, state_dir: Path, *extra: str) -> None:
-        self.gcs_port = free_port()
-        self.sim_port = free_port()
-        self.fc_gcs_port = free_port()
-        self.fc_api_port = free_port()
-        self.api_dst = free_port()
+        self.gcs_port, self.sim_port, self.fc_gcs_port, self.fc_api_port, self.api_dst = free_ports(5)
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.gcs_port}", source_system=255,
                                                source_component=190)
         self.log_path = log_path
@@ -212,9 +206,10 @@ def _bound(v: Vehicle, timeout: float = 60.0) -> bool:
 def run_up(tmp_path: Path, *extra: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     """``quad-sitl up`` on free ports to completion; again on new ports if one was taken."""
     for _ in range(BIND_TRIES):
-        r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "up", "--sim-port", str(free_port()),
-                            "--gcs-port", str(free_port()), "--api-port", str(free_port()),
-                            "--gcs", f"127.0.0.1:{free_port()}", "--api", f"127.0.0.1:{free_port()}",
+        sim, fc_gcs, fc_api, gcs, api = free_ports(5)
+        r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "up", "--sim-port", str(sim),
+                            "--gcs-port", str(fc_gcs), "--api-port", str(fc_api),
+                            "--gcs", f"127.0.0.1:{gcs}", "--api", f"127.0.0.1:{api}",
                             "--state-dir", str(tmp_path), *extra], cwd=ROOT, capture_output=True, text=True,
                            timeout=timeout, env=dict(os.environ, PYTHONPATH=str(ROOT)))
         if "cannot bind" not in r.stderr:

@@ -22,13 +22,12 @@ import signal
 import struct
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 
 import pytest
 
-from gcs_tools.client import free_udp_port
+from gcs_tools.client import free_udp_ports
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SPEED = "3"  # times real time; lockstep simply runs slower on a loaded machine
@@ -48,13 +47,13 @@ class Sitl:
     """``quad-sitl up`` on free ports, in its own process group; ``stop()`` always kills it."""
 
     def __init__(self, tmp: str) -> None:
-        self.api, self.gcs = free_udp_port(), free_udp_port()
+        self.api, self.gcs, fc_gcs, fc_api, sim = free_udp_ports(5)
         self.log_path = os.path.join(tmp, "up.log")
         args = [sys.executable, "-m", "gcs_tools.cli", "up", "--speed", SPEED, "--seed", "1",
                 "--home", ",".join(str(x) for x in HOME),
                 "--api", f"127.0.0.1:{self.api}", "--gcs", f"127.0.0.1:{self.gcs}",
-                "--gcs-port", str(free_udp_port()), "--api-port", str(free_udp_port()),
-                "--sim-port", str(free_udp_port()), "--state-dir", tmp, "--wipe"]
+                "--gcs-port", str(fc_gcs), "--api-port", str(fc_api),
+                "--sim-port", str(sim), "--state-dir", tmp, "--wipe"]
         env = dict(os.environ, PYTHONUNBUFFERED="1", MAVLINK20="1")
         env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         with open(self.log_path, "wb") as log:

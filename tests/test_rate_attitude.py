@@ -165,13 +165,27 @@ def test_rate_feed_forward_and_world_yaw_rate_added_and_limits_applied():
 
 
 def test_tilt_is_corrected_before_yaw():
+    """PX4's reduced attitude: the tilt part of the command is the shortest rotation of the thrust
+    axis onto the setpoint's, and only ATT_YAW_W of the yaw error is mixed in after it.
+
+    Setpoint: roll 0.3 rad and yaw 2 rad from level (vehicle level, yaw 0).  The design's error is
+    qe = q_red ⊗ q_z(w·ψ) (w = ATT_YAW_W = 0.4, ψ = 2 rad the yaw left after the tilt), so
+    2·vec(qe) has a roll/pitch part of length 2·sin(0.3/2) exactly (a yaw rotation after the tilt
+    only turns it) pointing w·ψ/2 = 0.4 rad away from the shortest tilt axis e_z × e_z,sp.
+    A naive full-error controller (no tilt priority) turns it by ψ/2 = 1.0 rad, and one using the
+    angle of the full error (α·axis instead of 2·sin(α/2)·axis) makes it 1.19× as long: both fail.
+    """
     ac = AttitudeController()
-    # 0.3 rad roll error plus 2 rad yaw error: the roll part of the command barely changes
     r_tilt = ac.update(Q.from_euler(0.3, 0, 0), Q.IDENTITY)
     r_both = ac.update(Q.from_euler(0.3, 0, 2.0), Q.IDENTITY)
     tilt_mag = math.hypot(r_tilt[0], r_tilt[1])
     both_mag = math.hypot(r_both[0], r_both[1])
-    assert both_mag == pytest.approx(tilt_mag, rel=0.25)
+    assert both_mag == pytest.approx(tilt_mag, rel=1e-3)  # the design gives 1.000 (naive angle form 1.19)
+    assert tilt_mag == pytest.approx(6.0 * 2 * math.sin(0.15), rel=1e-9)  # ATT_RLL_P·2·sin(θ/2)
+    ezd = Q.dcm_z(Q.from_euler(0.3, 0, 2.0))  # setpoint thrust axis (world = body: vehicle level)
+    axis = math.atan2(ezd[0], -ezd[1])  # direction of e_z × e_z,sp (roll, pitch)
+    turned = math.remainder(math.atan2(r_both[1], r_both[0]) - axis, 2 * math.pi)
+    assert turned == pytest.approx(-0.4 * 2.0 / 2, abs=0.01)  # ATT_YAW_W·ψ/2 (naive: ψ/2 = 1.0 rad)
 
 
 def test_ideal_rate_tracking_converges_from_random_attitudes():

@@ -11,14 +11,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
 import rerun.chunk as rc
 
-from gcs_tools.client import free_udp_port, launch
+from gcs_tools.client import free_udp_port, free_udp_ports, launch
 
 ROOT = Path(__file__).resolve().parents[1]
 ENTITIES_50HZ = ["/world/vehicle", "/rates/roll/measured", "/altitude/true", "/motors/1/command", "/motors/1/rpm"]
@@ -37,8 +36,9 @@ def _cli(*args) -> list[str]:
 
 def _ports(tmp_path) -> list[str]:
     """`up` options that keep this vehicle off every default port."""
-    return ["--gcs", f"127.0.0.1:{free_udp_port()}", "--api", f"127.0.0.1:{free_udp_port()}",
-            "--sim-port", free_udp_port(), "--gcs-port", free_udp_port(), "--api-port", free_udp_port(),
+    gcs, api, sim, fc_gcs, fc_api = free_udp_ports(5)
+    return ["--gcs", f"127.0.0.1:{gcs}", "--api", f"127.0.0.1:{api}",
+            "--sim-port", sim, "--gcs-port", fc_gcs, "--api-port", fc_api,
             "--state-dir", tmp_path / "state", "--wipe"]
 
 
@@ -234,3 +234,19 @@ def test_recorder_orients_the_estimated_pose_from_attitude():
     x, y, z, w = qs[-1]
     assert ts == [1.0] and ps == [(1.0, 2.0, -5.0)]
     assert quat_to_euler(w, x, y, z) == pytest.approx((0.3, -0.2, 1.1), abs=1e-9)
+
+
+def test_recorder_joins_a_long_statustext_into_one_event():
+    """A STATUSTEXT longer than 50 characters comes in chunks with one id: one event, whole."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from gcs_tools.recorder import MavlinkRecorder
+    rec = MavlinkRecorder()
+    mav = mavlink.MAVLink(None, 1, 1)
+    text = "Unsigned or wrongly signed message refused (signing is on)"
+    chunks = [text[:50].encode(), text[50:].encode()]
+    for seq, c in enumerate(chunks):
+        buf = mavlink.MAVLink_statustext_message(4, c, 7, seq).pack(mav)
+        rec(mav.parse_char(buf))
+    rec(mav.parse_char(mavlink.MAVLink_statustext_message(6, b"short one", 0, 0).pack(mav)))
+    assert [e[1] for e in rec.log.events] == [text, "short one"]

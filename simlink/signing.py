@@ -1,4 +1,4 @@
-"""MAVLink 2 message signing for the ground links.
+"""MAVLink 2 message signing for the FC's ground links and the ground tools.
 
 Key file (``--signing-key FILE``): 32 raw bytes, or 64 hexadecimal characters, or any other
 text, taken as a passphrase and hashed with SHA-256 to the 32-byte key (the way MAVProxy's
@@ -18,8 +18,7 @@ import time
 import types
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from simlink import mavlink
 
 ALLOWED_UNSIGNED = frozenset((mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_RADIO_STATUS))
 _EPOCH_2015 = 1420070400.0
