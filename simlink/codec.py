@@ -1,0 +1,216 @@
+"""The lean MAVLink 2 codec of both processes: the frames of every exchange are packed and parsed
+with ``struct`` directly instead of through pymavlink's generic code (a third of the time), byte
+for byte what pymavlink makes (tests/test_perf_codec.py checks it); anything else goes through
+pymavlink.  Also the wire encodings of values: float32 rounding and PX4's bytewise INT32.
+"""
+from __future__ import annotations
+
+import math
+import struct
+
+from simlink import mavlink
+
+try:  # pymavlink's own CRC backend (its x25crc uses it when present)
+    from fastcrc.crc16 import mcrf4xx as crc16
+except ImportError:  # pragma: no cover
+    from pymavlink.generator.mavcrc import x25crc as _x25
+
+    def crc16(b: bytes) -> int:
+        return _x25(b).crc
+
+_HDR8 = struct.Struct("<BBBBBBHB")  # MAVLink 2 header after the magic: len, flags, seq, sys, comp, id
+_U16 = struct.Struct("<H")
+_F32 = struct.Struct("<f")
+_I32 = struct.Struct("<i")
+
+
+def mav2_frame(msg_id: int, crc_extra: bytes, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
+    """One unsigned MAVLink 2 frame, byte for byte what pymavlink's ``pack`` makes (trailing
+    zero bytes of the payload cut, at least one kept)."""
+    p = payload.rstrip(b"\0") or payload[:1]
+    body = _HDR8.pack(len(p), 0, 0, seq, sysid, compid, msg_id & 0xFFFF, msg_id >> 16) + p
+    return b"\xfd" + body + _U16.pack(crc16(body + crc_extra))
+
+
+class Lean:
+    """A pymavlink message class's wire layout for the lean path: ``pack(*fields)`` the payload
+    in wire order, ``crc_extra`` as one byte, the message id."""
+
+    __slots__ = ("cls", "id", "struct", "crc_extra")
+
+    def __init__(self, cls) -> None:
+        self.cls = cls
+        self.id = cls.id
+        self.struct = cls.unpacker
+        self.crc_extra = bytes((cls.crc_extra,))
+
+    def frame(self, fields, seq: int, sysid: int, compid: int) -> bytes:
+        """The frame of this message with ``fields`` in wire order."""
+        return mav2_frame(self.id, self.crc_extra, self.struct.pack(*fields), seq, sysid, compid)
+
+    def payload(self, data: bytes, i: int, ln: int):
+        """The fields (wire order) of the unsigned frame data[i:i+ln] after its CRC check, or None."""
+        end = i + ln - 2
+        if crc16(data[i + 1:end] + self.crc_extra) != (data[end] | data[end + 1] << 8):
+            return None
+        pl = data[i + 10:end]
+        k = len(pl)
+        size = self.struct.size
+        return self.struct.unpack(pl + bytes(size - k) if k < size else pl[:size])
+
+
+HIL_SENSOR = Lean(mavlink.MAVLink_hil_sensor_message)
+HIL_STATE_QUATERNION = Lean(mavlink.MAVLink_hil_state_quaternion_message)
+HIL_ACTUATOR_CONTROLS = Lean(mavlink.MAVLink_hil_actuator_controls_message)
+
+_ENCODERS: dict = {}
+
+
+def _encoder(cls):
+    """A function msg → payload bytes for a pymavlink message class: its fields in wire order
+    read straight off the object (what the class's generated ``pack`` feeds its Struct)."""
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    parts = []
+    for name, alen in zip(cls.ordered_fieldnames, cls.array_lengths):
+        if types.get(name) == "char":
+            parts.append(f"m._{name}_raw")
+        elif alen:
+            parts += [f"m.{name}[{i}]" for i in range(alen)]
+        else:
+            parts.append(f"m.{name}")
+    pack = cls.unpacker.pack
+    fn = eval(f"lambda m: pack({', '.join(parts)})", {"pack": pack})  # noqa: S307 (generated from pymavlink)
+    return fn, bytes((cls.crc_extra,))
+
+
+def encode(msg, mav) -> bytes:
+    """``msg.pack(mav)`` with the lean packer (and mav.seq advanced): same bytes, a third of the
+    time.  Falls back to pymavlink when the link signs."""
+    cls = type(msg)
+    enc = _ENCODERS.get(cls)
+    if enc is None:
+        enc = _ENCODERS[cls] = _encoder(cls)
+    seq = mav.seq
+    mav.seq = (seq + 1) & 0xFF
+    if mav.signing.sign_outgoing:
+        mav.seq = seq
+        buf = msg.pack(mav)
+        mav.seq = (seq + 1) & 0xFF
+        return buf
+    return mav2_frame(cls.id, enc[1], enc[0](msg), seq, mav.srcSystem, mav.srcComponent)
+
+
+class RawFrame:
+    """A frame left undecoded (see ``split_datagram(raw_ids=...)``); ``decode()`` when needed."""
+
+    __slots__ = ("msg_id", "data", "mav")
+
+    def __init__(self, msg_id: int, data: bytes, mav) -> None:
+        self.msg_id, self.data, self.mav = msg_id, data, mav
+
+    def get_type(self) -> str:
+        return "RAW"
+
+    def decode(self):
+        try:
+            return self.mav.decode(bytearray(self.data))
+        except Exception:
+            return None
+
+
+def split_datagram(mav, data: bytes, raw_ids: frozenset = frozenset(), lean: dict | None = None) -> list | None:
+    """Decode every MAVLink frame of one datagram; None if any part is malformed
+    (bad magic, truncated, bad CRC, unknown message id).  MAVLink 2 frames whose id is in
+    ``raw_ids`` are returned undecoded as :class:`RawFrame` (not even CRC-checked: decode on use).
+    ``lean`` maps a message id to ``parse(data, i, ln)`` for unsigned MAVLink 2 frames of that id:
+    the message, or None for a bad frame (a faster path than pymavlink's for hot messages)."""
+    out = []
+    i, n = 0, len(data)
+    try:
+        while i < n:
+            magic = data[i]
+            if magic == 0xFD:
+                if i + 10 > n:
+                    return None
+                ln = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+                if i + ln > n:
+                    return None
+                mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+                if lean is not None and mid in lean and not data[i + 2] & 1:
+                    m = lean[mid](data, i, ln)
+                    if m is None:
+                        return None
+                    out.append(m)
+                    i += ln
+                    continue
+                if mid in raw_ids:
+                    out.append(RawFrame(mid, data[i:i + ln], mav))
+                    i += ln
+                    continue
+            elif magic == 0xFE:
+                if i + 6 > n:
+                    return None
+                ln = 8 + data[i + 1]
+                if i + ln > n:
+                    return None
+            else:
+                return None
+            m = mav.decode(bytearray(data[i:i + ln]))
+            if isinstance(m, mavlink.MAVLink_unknown) or m.get_type() == "BAD_DATA":
+                return None
+            out.append(m)
+            i += ln
+    except Exception:  # MAVError, struct.error, ValueError, TypeError … never crash on input
+        return None
+    return out
+
+
+def lean_hil_sensor(data: bytes, i: int, ln: int):
+    """HIL_SENSOR (a pymavlink message object) parsed with struct after its CRC check (None if
+    the CRC is wrong): a ``split_datagram`` lean parser."""
+    f = HIL_SENSOR.payload(data, i, ln)
+    return None if f is None else HIL_SENSOR.cls(*f)
+
+
+class Actuators:
+    """HIL_ACTUATOR_CONTROLS as the plant uses it (from the lean parser)."""
+
+    __slots__ = ("time_usec", "controls", "mode", "flags")
+
+    def __init__(self, time_usec: int, controls, mode: int, flags: int) -> None:
+        self.time_usec, self.controls, self.mode, self.flags = time_usec, controls, mode, flags
+
+    def get_type(self) -> str:
+        return "HIL_ACTUATOR_CONTROLS"
+
+
+def parse_actuators(data: bytes) -> Actuators | None:
+    """A datagram that is exactly one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS with a good CRC →
+    its content; None for anything else (the generic parser takes it)."""
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] or (data[7] | data[8] << 8 | data[9] << 16) != HIL_ACTUATOR_CONTROLS.id:
+        return None
+    if 12 + data[1] != n:
+        return None
+    f = HIL_ACTUATOR_CONTROLS.payload(data, 0, n)
+    if f is None:
+        return None
+    return Actuators(f[0], list(f[2:18]), f[18], f[1])
+
+
+def f32(v: float) -> float:
+    """v rounded to float32 (what travels in a MAVLink float field); ±inf if out of range."""
+    try:
+        return _F32.unpack(_F32.pack(v))[0]
+    except OverflowError:
+        return math.copysign(math.inf, v)
+
+
+def int_to_wire(v: int) -> float:
+    """PX4's bytewise INT32 parameter encoding: the int's four bytes read as a float32."""
+    return _F32.unpack(_I32.pack(int(v)))[0]
+
+
+def wire_to_int(v: float) -> int:
+    """The inverse of :func:`int_to_wire`."""
+    return _I32.unpack(_F32.pack(v))[0]

@@ -1,0 +1,64 @@
+"""What the two processes and their ground peers agree on: ports, ids, the simulator-clock and
+fault-injection commands, and the defaults both sides start from.
+
+Ports follow PX4's SITL scheme for instance I (0, 1, …): the plant binds the simulator link
+4560+I; the FC binds its GCS link 18570+I and its API link 14580+I, and sends GCS telemetry to
+14550 and API telemetry to 14540+I.  System id 1+I, component MAV_COMP_ID_AUTOPILOT1.
+"""
+from __future__ import annotations
+
+from simlink import mavlink
+
+SIM_PORT_BASE = 4560       # the plant binds 4560+I
+GCS_BIND_BASE = 18570      # the FC's GCS link binds 18570+I
+API_BIND_BASE = 14580      # the FC's API link binds 14580+I
+API_PEER_BASE = 14540      # … and sends to 14540+I (MAVSDK, offboard scripts)
+GCS_PEER_PORT = 14550      # GCS telemetry goes to 127.0.0.1:14550 (QGroundControl, MAVProxy)
+LOOPBACK = "127.0.0.1"
+
+
+def sim_port(instance: int) -> int:
+    return SIM_PORT_BASE + instance
+
+
+def gcs_bind_port(instance: int) -> int:
+    return GCS_BIND_BASE + instance
+
+
+def api_bind_port(instance: int) -> int:
+    return API_BIND_BASE + instance
+
+
+def api_peer_port(instance: int) -> int:
+    return API_PEER_BASE + instance
+
+
+def system_id(instance: int) -> int:
+    return 1 + instance
+
+
+FC_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
+PLANT_SYSID = 1
+PLANT_COMPID = 220  # a simulator component; the FC does not check it
+
+# SIM_CLOCK (COMMAND_LONG 31010, MAV_CMD_USER_1): param1 0 hold now, 1 run until simulated time
+# param2 (s) then hold, 2 run free.  The FC acks IN_PROGRESS and forwards it to the plant, whose
+# ACCEPTED (progress 100, result_param2 = simulated ms) comes when the hold is reached.
+SIM_CLOCK = 31010
+CLOCK_HOLD, CLOCK_RUN_UNTIL, CLOCK_RUN = 0, 1, 2
+
+# SIM_FAULT (COMMAND_LONG 31011, MAV_CMD_USER_2): param1 kind, param2 motor efficiency 0..1,
+# param3 motor 1..4, param4 simulated time (s) to apply it at (NaN or < 0: now).  The FC checks
+# it and forwards it to the plant.
+SIM_FAULT = 31011
+FAULT_MOTOR, FAULT_GYRO_STUCK, FAULT_BARO_FROZEN, FAULT_GPS_LOST, FAULT_CLEAR = range(5)
+FAULT_KINDS = ("motor", "gyro_stuck", "baro_frozen", "gps_lost", "clear")  # index = SIM_FAULT param1
+
+# the plant's answer to the FC's hello is a HEARTBEAT whose custom_mode carries this bit when its
+# lockstep is pipelined (system_status STANDBY while its clock is held, ACTIVE otherwise)
+PIPELINED = 1
+
+# PX4's "force" magic for ARM_DISARM param2: arm/disarm despite failed checks
+FORCE_MAGIC = 21196
+
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m AMSL (PX4's Zurich default)

@@ -1,0 +1,48 @@
+"""UDP link helpers of both processes: the socket set-up and one set of link statistics."""
+from __future__ import annotations
+
+import socket
+
+RCVBUF = 1 << 20  # bytes: a burst from a ground peer (a parameter upload, a fuzzer) is not dropped
+
+
+def udp_socket(bind: tuple[str, int], rcvbuf: int = RCVBUF) -> socket.socket:
+    """A non-blocking UDP socket bound to ``bind`` (host, port; port 0 = any free port).
+    Raises OSError (EADDRINUSE, EADDRNOTAVAIL, …) if it cannot bind."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+        s.bind(bind)
+    except OSError:
+        s.close()
+        raise
+    s.setblocking(False)
+    return s
+
+
+class LinkStats:
+    """Counters of one link (datagrams unless said).
+
+    rx, tx: received / sent; rx_bad: malformed (bad CRC, truncated, unknown id); rx_foreign: valid
+    but from a sender this link does not serve; rx_ignored: messages addressed to another system;
+    rx_unsigned: refused for a missing or wrong signature; rx_stale: frames overtaken on the way
+    or held back; tx_errors: sends the kernel refused; tx_dropped: dropped on purpose by
+    --link-loss; resends: frames sent again because their answer did not come."""
+
+    __slots__ = ("rx", "rx_msgs", "rx_bad", "rx_foreign", "rx_ignored", "rx_unsigned", "rx_stale",
+                 "tx", "tx_errors", "tx_dropped", "resends")
+
+    def __init__(self) -> None:
+        for k in self.__slots__:
+            setattr(self, k, 0)
+
+    @property
+    def dropped(self) -> int:
+        """Received datagrams this link threw away: malformed, or from a sender it does not serve."""
+        return self.rx_bad + self.rx_foreign
+
+    def __str__(self) -> str:
+        return (f"rx {self.rx} datagrams ({self.rx_bad} malformed, {self.rx_foreign} not from a served peer, "
+                f"{self.rx_unsigned} refused unsigned or wrongly signed, {self.rx_ignored} messages for others), "
+                f"tx {self.tx} ({self.tx_errors} send errors, {self.tx_dropped} dropped by --link-loss), "
+                f"{self.resends} frames re-sent")
