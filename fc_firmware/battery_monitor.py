@@ -40,7 +40,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-from fc_firmware.params import ParamDef, ParamRegistry, reset_to_defaults
+from fc_firmware.params import ParamDef, ParamFields, ParamRegistry, RegistryParams, flag, reset_to_defaults
 
 R_MIN = 0.0005          # Ohm, pack: bounds on the resistance estimate
 R_MAX = 0.5
@@ -84,42 +84,34 @@ PARAMS: tuple[ParamDef, ...] = (
 )
 
 
+_P = ParamFields(PARAMS)
+
+
 @dataclass(frozen=True, slots=True)
-class BatteryParams:
+class BatteryParams(RegistryParams):
     """Battery monitor parameters (see PARAMS for units and meaning)."""
 
-    n_cells: int = 3
-    capacity_mah: float = 3830.0
-    v_empty: float = 3.5
-    v_charged: float = 4.05
-    v_nominal: float = 3.8
-    r_internal: float = 0.02
-    r_di_min: float = 2.0
-    v_filt_hz: float = 1.0
-    i_filt_hz: float = 1.0
-    low_thr: float = 0.15
-    crit_thr: float = 0.07
-    emergen_thr: float = 0.05
-    hyst: float = 0.02
-    persist_s: float = 2.0
-    soc_blend: float = 0.0
-    v_scale_en: bool = False
-    scale_max: float = 1.3
-    arm_v: float = 3.6
+    n_cells: int = _P("BAT_N_CELLS", int)
+    capacity_mah: float = _P("BAT_CAPACITY")
+    v_empty: float = _P("BAT_V_EMPTY")
+    v_charged: float = _P("BAT_V_CHARGED")
+    v_nominal: float = _P("BAT_V_NOMINAL")
+    r_internal: float = _P("BAT_R_INTERNAL")
+    r_di_min: float = _P("BAT_R_DI_MIN")
+    v_filt_hz: float = _P("BAT_V_FILT_HZ")
+    i_filt_hz: float = _P("BAT_I_FILT_HZ")
+    low_thr: float = _P("BAT_LOW_THR")
+    crit_thr: float = _P("BAT_CRIT_THR")
+    emergen_thr: float = _P("BAT_EMERGEN_THR")
+    hyst: float = _P("BAT_HYST")
+    persist_s: float = _P("BAT_PERSIST_S")
+    soc_blend: float = _P("BAT_SOC_BLEND")
+    v_scale_en: bool = _P("BAT_V_SCALE_EN", flag)
+    scale_max: float = _P("BAT_SCALE_MAX")
+    arm_v: float = _P("BAT_ARM_V")
 
-    @classmethod
-    def from_registry(cls, reg: ParamRegistry) -> "BatteryParams":
-        return cls(
-            n_cells=int(reg["BAT_N_CELLS"]), capacity_mah=reg["BAT_CAPACITY"],
-            v_empty=reg["BAT_V_EMPTY"], v_charged=reg["BAT_V_CHARGED"],
-            v_nominal=reg["BAT_V_NOMINAL"], r_internal=reg["BAT_R_INTERNAL"],
-            r_di_min=reg["BAT_R_DI_MIN"], v_filt_hz=reg["BAT_V_FILT_HZ"],
-            i_filt_hz=reg["BAT_I_FILT_HZ"], low_thr=reg["BAT_LOW_THR"],
-            crit_thr=reg["BAT_CRIT_THR"], emergen_thr=reg["BAT_EMERGEN_THR"],
-            hyst=reg["BAT_HYST"], persist_s=reg["BAT_PERSIST_S"], soc_blend=reg["BAT_SOC_BLEND"],
-            v_scale_en=reg["BAT_V_SCALE_EN"] >= 0.5, scale_max=reg["BAT_SCALE_MAX"],
-            arm_v=reg["BAT_ARM_V"],
-        )
+
+_DEFAULT = BatteryParams()
 
 
 @dataclass(slots=True)
@@ -147,8 +139,9 @@ def _persist(remaining: float, thr: float, hyst: float, persist_s: float, dt: fl
 class LevelMonitor:
     """Remaining fraction -> BatteryLevel with persistence and hysteresis (module docstring)."""
 
-    def __init__(self, low_thr: float = 0.15, crit_thr: float = 0.07, emergen_thr: float = 0.05,
-                 hyst: float = 0.02, persist_s: float = 2.0) -> None:
+    def __init__(self, low_thr: float = _DEFAULT.low_thr, crit_thr: float = _DEFAULT.crit_thr,
+                 emergen_thr: float = _DEFAULT.emergen_thr, hyst: float = _DEFAULT.hyst,
+                 persist_s: float = _DEFAULT.persist_s) -> None:
         self.low_thr, self.crit_thr, self.emergen_thr = low_thr, crit_thr, emergen_thr
         self.hyst, self.persist_s = hyst, persist_s
         self.state = LevelState()
@@ -193,7 +186,7 @@ class BatteryState:
     blend: float = 0.0          # correction added by the voltage blend
     r_sxx: float = 0.0          # RLS sums for -dV = R*dI
     r_sxy: float = 0.0
-    r_est: float = 0.02
+    r_est: float = 0.0          # Ohm, pack; BAT_R_INTERNAL on reset
     cached_dt: float = -1.0
     a_v: float = 0.0
     a_i: float = 0.0
@@ -207,7 +200,7 @@ class BatteryStatus:
     current_filt: float = 0.0   # A
     cell_v: float = 0.0         # V, filtered per cell
     mah_used: float = 0.0
-    r_est: float = 0.02         # Ohm, pack
+    r_est: float = 0.0          # Ohm, pack; BAT_R_INTERNAL on reset
     v_comp: float = 0.0         # V, sag-compensated pack voltage
     remaining: float = 1.0      # 0..1
     initial_soc: float = 1.0    # 0..1, from the first sample's voltage

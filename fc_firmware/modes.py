@@ -9,9 +9,9 @@ and MAVSDK decode the heartbeat as they do for PX4.
 | STABILIZED   | MANUAL_CONTROL x/y → roll/pitch angles, r → yaw rate | z direct            |
 | ALTCTL       | as STABILIZED; z stick → climb rate, centred holds altitude | altitude controller |
 | OFFBOARD     | SET_ATTITUDE_TARGET (rates and/or attitude) or SET_POSITION_TARGET_LOCAL_NED | from the message, or the altitude controller when the thrust field is ignored |
-| AUTO_TAKEOFF | climb to the takeoff altitude, level, then AUTO_LOITER | altitude controller |
+| AUTO_TAKEOFF | climb to the takeoff altitude (at most MPC_TKO_SPEED), level, then AUTO_LOITER | altitude controller |
 | AUTO_LOITER  | hold altitude and position                      | altitude controller      |
-| AUTO_LAND    | descend at LND_SPEED, level, disarm when landed | altitude controller      |
+| AUTO_LAND    | descend at ALT_VEL_DN (LND_SPEED below LND_ALT_SLOW), level, disarm when landed | altitude controller |
 """
 from __future__ import annotations
 
@@ -33,9 +33,12 @@ class Mode(IntEnum):
 PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}
 PX4_AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
 
-_ENCODE = {
-    Mode.MANUAL: (1, 0), Mode.ALTCTL: (2, 0), Mode.ACRO: (5, 0), Mode.OFFBOARD: (6, 0),
-    Mode.STABILIZED: (7, 0), Mode.AUTO_TAKEOFF: (4, 2), Mode.AUTO_LOITER: (4, 3), Mode.AUTO_LAND: (4, 6),
+_M, _A = PX4_MAIN, PX4_AUTO_SUB
+_ENCODE = {  # Mode -> (main mode, sub mode)
+    Mode.MANUAL: (_M["MANUAL"], 0), Mode.ALTCTL: (_M["ALTCTL"], 0), Mode.ACRO: (_M["ACRO"], 0),
+    Mode.OFFBOARD: (_M["OFFBOARD"], 0), Mode.STABILIZED: (_M["STABILIZED"], 0),
+    Mode.AUTO_TAKEOFF: (_M["AUTO"], _A["TAKEOFF"]), Mode.AUTO_LOITER: (_M["AUTO"], _A["LOITER"]),
+    Mode.AUTO_LAND: (_M["AUTO"], _A["LAND"]),
 }
 _DECODE = {v: k for k, v in _ENCODE.items()}
 
@@ -56,7 +59,7 @@ def mode_from_px4(custom_mode: int) -> Mode | None:
     """Decode a PX4 custom_mode; None if this firmware does not provide that mode."""
     main = (int(custom_mode) >> 16) & 0xFF
     sub = (int(custom_mode) >> 24) & 0xFF
-    if main != 4:
+    if main != PX4_MAIN["AUTO"]:
         sub = 0
     return _DECODE.get((main, sub))
 

@@ -5,12 +5,19 @@ Each block declares its parameters beside its code as a tuple of :class:`ParamDe
 registry collects them, validates every value on load and on set (rejects, never clamps),
 and notifies subscribers when a value changes so that derived coefficients are recomputed
 then, never inside the tick.
+
+Each default is written once, in the block's table.  The block's frozen params dataclass
+(SI units, rad) declares each field with :class:`ParamFields`: a reader ``reg -> value``
+whose result on the table's defaults is the field's default and whose result on a registry is
+what :meth:`RegistryParams.from_registry` builds, so ``XParams() ==
+XParams.from_registry(ParamRegistry(PARAMS))`` by construction.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, Self
 
 PARAM_NAME_MAX = 16
 
@@ -186,6 +193,56 @@ class ParamRegistry:
         for keys, cb in self._subs:
             if keys is None or not keys.isdisjoint(changed):
                 cb(self)
+
+
+_READ = "read"  # field metadata key: the field's reader, reg -> value
+
+
+def flag(value: float) -> bool:
+    """An int 0/1 parameter as a bool."""
+    return value >= 0.5
+
+
+class ParamFields:
+    """Field declarations for a block's params dataclass, bound to its ParamDef table::
+
+        _P = ParamFields(PARAMS)
+        kp: float = _P("ATT_KP")                        # the value as it is
+        max_rp: float = _P("RATE_MAX_RP", math.radians)  # converted (deg -> rad)
+        roll: PidParams = _P.read(lambda reg: PidParams.from_registry(reg, "RATE_RLL"))
+
+    A field's default is its reader applied to the table's defaults (as floats, as the registry
+    stores them), so it is the same value ``from_registry`` gives on a fresh registry.
+    """
+
+    __slots__ = ("defaults",)
+
+    def __init__(self, defs: Iterable[ParamDef]) -> None:
+        self.defaults: dict[str, float] = {d.name: float(d.default) for d in defs}
+
+    def __call__(self, name: str, conv: Callable[[float], Any] | None = None) -> Any:
+        """A field holding parameter ``name`` (``conv`` applied, if given)."""
+        if name not in self.defaults:
+            raise ParamError(f"parameter {name!r} is not in this table")
+        if conv is None:
+            return self.read(lambda reg: reg[name])
+        return self.read(lambda reg: conv(reg[name]))
+
+    def read(self, read: Callable[[Mapping[str, float]], Any]) -> Any:
+        """A field built by ``read(reg)`` from any parameters of the table."""
+        return field(default=read(self.defaults), metadata={_READ: read})
+
+
+class RegistryParams:
+    """Base of a block's frozen params dataclass whose every field is declared with
+    :class:`ParamFields`."""
+
+    __slots__ = ()
+
+    @classmethod
+    def from_registry(cls, reg: ParamRegistry | Mapping[str, float]) -> Self:
+        """The params the registry's current values give (each field's reader applied)."""
+        return cls(**{f.name: f.metadata[_READ](reg) for f in fields(cls)})
 
 
 def reset_to_defaults(obj) -> None:

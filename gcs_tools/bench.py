@@ -81,8 +81,8 @@ def codec_us(n: int = 3000) -> dict:
     split on the FC side (truth left undecoded, as the FC does when nobody uses it), and
     HIL_ACTUATOR_CONTROLS encoded by the FC and decoded by the plant."""
     from fc_firmware.firmware import Firmware
-    from fc_firmware.shell import FcShell
-    from plant.shell import PlantShell
+    from fc_firmware.shell.loop import FcShell
+    from plant.shell.loop import PlantShell
     from plant.sim import Plant
 
     pl = Plant(seed=1)
@@ -272,7 +272,7 @@ def soak(minutes: float = 30.0, sample_s: float = 60.0, setpoint_hz: float = 50.
     import tempfile
     import threading
 
-    from plant.shell import rss_kb
+    from simlink.runtime import rss_kb
 
     tmp = tempfile.mkdtemp(prefix="quad-sitl-soak-")
     af = os.path.join(tmp, "big.toml")
@@ -299,7 +299,7 @@ def soak(minutes: float = 30.0, sample_s: float = 60.0, setpoint_hz: float = 50.
 
         def stream():
             ts, tc = v.target_system, v.target_component
-            from pymavlink.dialects.v20 import common as mavlink
+            from simlink import mavlink
             k = 0
             while not stop.wait(1.0 / setpoint_hz):
                 k += 1

@@ -12,7 +12,7 @@ def _cmd_trim(args: argparse.Namespace) -> int:
 
     try:
         af = load_airframe(args.airframe) if args.airframe else Airframe()
-        d = linearise(af, args.voltage)
+        d = linearise(af) if args.voltage is None else linearise(af, args.voltage)
     except (AirframeError, ValueError) as e:
         print(f"quad-sitl trim: {e}", file=sys.stderr)
         return 2
@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("trim", help="hover trim, linearisation and eigenvalues")
     t.add_argument("--json", action="store_true", help="print one JSON object")
-    t.add_argument("--voltage", type=float, default=11.4, help="battery terminal voltage (V), default 11.4")
+    t.add_argument("--voltage", type=float, default=None,
+                   help="battery terminal voltage (V); default plant.trim's nominal 3S voltage")
     t.add_argument("--airframe", help="airframe TOML file")
     t.set_defaults(func=_cmd_trim)
     from gcs_tools.launcher import add_subcommands  # plant, fc, up

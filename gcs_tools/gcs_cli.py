@@ -29,7 +29,10 @@ import math
 import sys
 import time
 
-DEFAULT_LISTEN = "127.0.0.1:14550"
+from simlink import options
+from simlink.protocol import GCS_BIND_BASE, LOOPBACK
+
+from gcs_tools.client.vehicle import DEFAULT_LISTEN
 
 
 class GcsError(RuntimeError):
@@ -41,24 +44,33 @@ class GcsError(RuntimeError):
 
 
 # ---------------------------------------------------------------------- connection
-def link_url(args) -> tuple[str, str]:
-    """(mavutil URL, description) from --listen / --connect."""
-    if getattr(args, "connect", None):
-        host, _, port = args.connect.rpartition(":")
-        if not port.isdigit():
-            raise GcsError(f"--connect: {args.connect!r} is not HOST:PORT", 2)
-        host = host or "127.0.0.1"
+def link_url(listen: str | None, connect: str | None) -> tuple[str, str]:
+    """(mavutil URL, description) of the link to a vehicle: ``connect`` HOST:PORT (or :PORT on
+    127.0.0.1) writes to the FC's GCS port; else bind ``listen`` (default 127.0.0.1:14550).
+    Raises ValueError naming the option."""
+    if connect:
+        s = connect.strip()
+        host, port = options.host_port(LOOPBACK + s if s.startswith(":") else s, "--connect", resolve=False)
         return f"udpout:{host}:{port}", f"{host}:{port}"
-    from gcs_tools.client import _parse_listen
-    listen = getattr(args, "listen", None) or DEFAULT_LISTEN
-    return _parse_listen(listen), f"{listen} (listening)"
+    listen = listen or DEFAULT_LISTEN
+    try:
+        return options.listen_url(listen), f"{listen} (listening)"
+    except ValueError as e:
+        raise ValueError(f"--listen {e}") from None
+
+
+def _link(args) -> tuple[str, str]:
+    try:
+        return link_url(getattr(args, "listen", None), getattr(args, "connect", None))
+    except ValueError as e:
+        raise GcsError(str(e), 2) from None
 
 
 def open_vehicle(args):
     from simlink.signing import SigningKeyError, load_signing_key
     from gcs_tools.client import LinkTimeout, Vehicle
 
-    url, desc = link_url(args)
+    url, desc = _link(args)
     key = None
     if getattr(args, "signing_key", None):
         try:
@@ -314,10 +326,11 @@ def _conn_opts(p: argparse.ArgumentParser, suppress: bool) -> None:
     g.add_argument("--listen", default=d(None), metavar="HOST:PORT",
                    help=f"bind here and wait for the FC's telemetry (default {DEFAULT_LISTEN})")
     g.add_argument("--connect", default=d(None), metavar="HOST:PORT",
-                   help="write to the FC's GCS port (18570+I) and become its peer")
+                   help=f"write to the FC's GCS port ({GCS_BIND_BASE}+I) and become its peer")
     p.add_argument("--timeout", type=float, default=d(10.0), metavar="S",
                    help="wall seconds to wait for the vehicle's heartbeat (default 10)")
-    p.add_argument("--signing-key", default=d(None), metavar="FILE", help="MAVLink 2 signing key file (32 bytes, hex, or a passphrase)")
+    p.add_argument("--signing-key", default=d(None), metavar="FILE",
+                   help="MAVLink 2 signing key file (32 bytes, hex, or a passphrase)")
 
 
 def add_subcommand(sub) -> None:
@@ -375,7 +388,7 @@ def run(args: argparse.Namespace) -> int:
     name = "quad-sitl gcs " + args.gcs_cmd + (f" {args.param_cmd}" if args.gcs_cmd == "param" else "")
     v = None
     try:
-        _, desc = link_url(args)
+        _, desc = _link(args)
         v = open_vehicle(args)
         return args.gcs_fn(v, args, desc)
     except GcsError as e:

@@ -6,12 +6,12 @@ both on Ctrl-C, SIGTERM, or when either exits: it says which side exited with wh
 exits non-zero — except when the plant ends by itself because ``--duration`` was reached, which
 is a normal end (exit 0).  Children get SIGTERM if ``up`` itself dies (Linux PDEATHSIG).
 
-Ports for instance I: simulator link 4560+I (plant binds), GCS link bound at 18570+I sending to
---gcs (default 127.0.0.1:14550), API link bound at 14580+I sending to --api (default
-127.0.0.1:14540+I); system id 1+I.
+Ports for instance I (simlink.protocol): simulator link 4560+I (plant binds), GCS link bound at
+18570+I sending to --gcs (default 127.0.0.1:14550), API link bound at 14580+I sending to --api
+(default 127.0.0.1:14540+I); system id 1+I.
 
 Recording (``--rerun FILE.rrd``, ``--rerun-spawn``, ``--rerun-connect [URL]``, ``--tlog FILE``):
-``up`` starts a third child first, ``python -m gcs_tools.cli record --listen 127.0.0.1:0 …``,
+``up`` starts a third child first, ``python -m gcs_tools.cli record --listen udpin:127.0.0.1:0 …``,
 which binds an ephemeral port and reports it through a pipe; that address is added to the
 FC's --gcs list (after the default 127.0.0.1:14550 or the --gcs given).  Unless --hold was
 given (then the clock is the client's and the recorder never touches it) the plant starts
@@ -29,19 +29,74 @@ import subprocess
 import sys
 import time
 
+from simlink import options
+from simlink.protocol import (API_BIND_BASE, API_PEER_BASE, DEFAULT_GCS, DEFAULT_HOME, GCS_BIND_BASE, LOOPBACK,
+                              SIM_PORT_BASE)
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the directory that holds gcs_tools/
 
 FC_DEATH_GRACE_S = 5.0  # the plant notices in 1 s and the vehicle falls; then both are stopped
 PLANT_DEATH_GRACE_S = 1.0  # the FC reports the sensor time-out before it is stopped
+STOP_GRACE_S = 3.0  # plant and FC: SIGTERM, then SIGKILL after this
+RECORDER_STOP_GRACE_S = 10.0  # the recorder drains its socket and writes its files
+
+
+# ---------------------------------------------------------------------- child processes
+def child_env(base: dict | None = None) -> dict:
+    """``base`` (default os.environ) with this checkout first on PYTHONPATH, so that a child
+    ``python -m gcs_tools.cli`` runs this code."""
+    env = dict(os.environ if base is None else base)
+    env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def stop_processes(procs, grace_s: float) -> None:
+    """SIGTERM each of ``procs`` (subprocess.Popen) still running, give them ``grace_s`` wall
+    seconds together, then SIGKILL and reap each one left."""
+    for p in procs:
+        if p.poll() is None:
+            try:
+                p.send_signal(signal.SIGTERM)
+            except OSError:
+                pass
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(max(0.05, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def end_process_group(pgid: int, grace_s: float = 2.0) -> None:
+    """Whatever is left of process group ``pgid``: SIGTERM, and SIGKILL what is still there
+    after ``grace_s`` wall seconds (then waits up to ``grace_s`` again for it to go)."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(pgid, 0)
+            os.killpg(pgid, sig)
+        except (ProcessLookupError, PermissionError):
+            return
+        end = time.monotonic() + grace_s
+        while time.monotonic() < end:
+            try:
+                os.killpg(pgid, 0)
+            except (ProcessLookupError, PermissionError):
+                break
+            time.sleep(0.05)
+
 
 # ---------------------------------------------------------------------- options
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--instance", type=int, default=0, metavar="I",
-                   help="vehicle instance: sim port 4560+I, system id 1+I, API 14540+I (default 0)")
-    p.add_argument("--sim-port", type=int, default=None, metavar="P", help="simulator-link UDP port (default 4560+I)")
+                   help=f"vehicle instance: sim port {SIM_PORT_BASE}+I, system id 1+I, API {API_PEER_BASE}+I "
+                        "(default 0)")
+    p.add_argument("--sim-port", type=int, default=None, metavar="P",
+                   help=f"simulator-link UDP port (default {SIM_PORT_BASE}+I)")
     p.add_argument("--realtime", action="store_true", help="both sides on the wall clock instead of lockstep")
     p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
-                   help="home position (deg, deg, m AMSL); default 47.397742,8.545594,488")
-    p.add_argument("--bind", default="127.0.0.1", metavar="ADDR", help="address to bind (default 127.0.0.1)")
+                   help="home position (deg, deg, m AMSL); default " + ",".join(f"{x:.10g}" for x in DEFAULT_HOME))
+    p.add_argument("--bind", default=LOOPBACK, metavar="ADDR", help=f"address to bind (default {LOOPBACK})")
 
 
 def _plant_opts(p: argparse.ArgumentParser) -> None:
@@ -73,12 +128,14 @@ def _fc_opts(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing on the GCS/API links: key file (32 bytes, 64 hex digits, or a passphrase)")
     p.add_argument("--gcs", action="append", default=None, metavar="HOST:PORT",
-                   help="send GCS telemetry here (repeatable; default 127.0.0.1:14550)")
+                   help=f"send GCS telemetry here (repeatable; default {DEFAULT_GCS})")
     p.add_argument("--api", action="append", default=None, metavar="HOST:PORT",
-                   help="send API telemetry here (repeatable; default 127.0.0.1:14540+I)")
-    p.add_argument("--gcs-port", type=int, default=None, metavar="P", help="local GCS-link port (default 18570+I)")
-    p.add_argument("--api-port", type=int, default=None, metavar="P", help="local API-link port (default 14580+I)")
-    p.add_argument("--sim-host", default="127.0.0.1", metavar="HOST", help="where the plant is (default 127.0.0.1)")
+                   help=f"send API telemetry here (repeatable; default {LOOPBACK}:{API_PEER_BASE}+I)")
+    p.add_argument("--gcs-port", type=int, default=None, metavar="P",
+                   help=f"local GCS-link port (default {GCS_BIND_BASE}+I)")
+    p.add_argument("--api-port", type=int, default=None, metavar="P",
+                   help=f"local API-link port (default {API_BIND_BASE}+I)")
+    p.add_argument("--sim-host", default=LOOPBACK, metavar="HOST", help=f"where the plant is (default {LOOPBACK})")
     p.add_argument("--params", default=None, metavar="FILE",
                    help="parameter overrides: TOML or 'NAME VALUE' lines, applied after the stored ones")
     p.add_argument("--wipe", action="store_true", help="forget the stored parameters of this instance")
@@ -124,12 +181,12 @@ def _argv(args: argparse.Namespace, keys) -> list[str]:
 
 # ---------------------------------------------------------------------- commands
 def _cmd_plant(args: argparse.Namespace) -> int:
-    from plant.shell import main
+    from plant.shell.main import main
     return main(args)
 
 
 def _cmd_fc(args: argparse.Namespace) -> int:
-    from fc_firmware.shell import main
+    from fc_firmware.shell.main import main
     return main(args)
 
 
@@ -143,10 +200,12 @@ def _pdeathsig() -> None:  # runs in the child before exec
 
 def _validate(args: argparse.Namespace) -> str | None:
     """Check the options both children would reject, so that ``up`` fails fast and clearly."""
-    from plant.shell import parse_home, parse_speed
     try:
-        parse_speed(args.speed)
-        parse_home(args.home)
+        options.speed(args.speed)
+        options.home(args.home)
+        for what in ("gcs", "api"):
+            for s in getattr(args, what) or ():
+                options.host_port(s, f"--{what}")
     except ValueError as e:
         return str(e)
     if not 0.0 <= args.link_loss < 1.0:
@@ -173,7 +232,7 @@ def _validate(args: argparse.Namespace) -> str | None:
         if f and not os.path.isdir(os.path.dirname(os.path.abspath(f))):
             return f"--{opt}: directory {os.path.dirname(os.path.abspath(f))} does not exist"
     if args.params:
-        from fc_firmware.shell import ParamFileError, load_param_file
+        from fc_firmware.shell.param_store import ParamFileError, load_param_file
         try:
             vals = load_param_file(args.params)
         except ParamFileError as e:
@@ -188,14 +247,12 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if problem:
         print(f"quad-sitl up: {problem}", file=sys.stderr)
         return 2
-    if args.sim_host == "127.0.0.1" and args.bind not in ("127.0.0.1", "0.0.0.0", ""):
+    if args.sim_host == LOOPBACK and args.bind not in (LOOPBACK, "0.0.0.0", ""):
         # the plant started here binds --bind, so the FC must look for it there (and bind its
         # own end of the simulator link there too), not on the default 127.0.0.1
         args.sim_host = args.bind
     base = [sys.executable, "-m", "gcs_tools.cli"]
-    env = dict(os.environ)
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env = child_env()
     stopping = {"why": None}
 
     def _on_signal(signum, frame):
@@ -214,8 +271,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
             if port is None:
                 return 1
             if not args.gcs:
-                fc_argv += ["--gcs", "127.0.0.1:14550"]  # the default stays
-            fc_argv += ["--gcs", f"127.0.0.1:{port}"]
+                fc_argv += ["--gcs", DEFAULT_GCS]  # the default stays
+            fc_argv += ["--gcs", f"{LOOPBACK}:{port}"]
             if not args.hold and not args.realtime:
                 plant_argv.append("--hold")  # the recorder lets it run once its streams are set
         procs["plant"] = subprocess.Popen(base + ["plant"] + plant_argv, **kw)
@@ -261,32 +318,18 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
 
 def _stop_all(procs: dict) -> None:
-    """SIGTERM the plant and the FC, then (once they are gone) the recorder, so that it has
-    everything the FC sent; SIGKILL whatever does not end in time."""
-    groups = [([p for n, p in procs.items() if n != "recorder"], 3.0)]
+    """Stop the plant and the FC, then (once they are gone) the recorder, so that it has
+    everything the FC sent."""
+    stop_processes([p for n, p in procs.items() if n != "recorder"], STOP_GRACE_S)
     if "recorder" in procs:
-        groups.append(([procs["recorder"]], 10.0))
-    for group, grace in groups:
-        for p in group:
-            if p.poll() is None:
-                try:
-                    p.send_signal(signal.SIGTERM)
-                except OSError:
-                    pass
-        deadline = time.monotonic() + grace
-        for p in group:
-            try:
-                p.wait(max(0.05, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes([procs["recorder"]], RECORDER_STOP_GRACE_S)
 
 
 def _start_recorder(args, base, kw, procs, stopping, timeout: float = 20.0) -> int | None:
-    """Start ``record --listen 127.0.0.1:0`` and return the port it bound (None on failure)."""
+    """Start ``record --listen udpin:127.0.0.1:0`` and return the port it bound (None on failure)."""
     import select
     r, w = os.pipe()
-    cmd = base + ["record", "--listen", "127.0.0.1:0", "--ready-fd", str(w), "--idle-timeout", "0",
+    cmd = base + ["record", "--listen", f"udpin:{LOOPBACK}:0", "--ready-fd", str(w), "--idle-timeout", "0",
                   "--timeout", "120"]
     if args.rerun:
         cmd += ["--out", args.rerun]

@@ -31,6 +31,11 @@ import sys
 import time
 from urllib.parse import urlparse
 
+from simlink.protocol import GCS_BIND_BASE
+
+from gcs_tools.client.vehicle import DEFAULT_LISTEN
+from gcs_tools.gcs_cli import link_url
+
 DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
 _PREFIX = "quad-sitl record"
 
@@ -144,18 +149,6 @@ class Tlog:
 
 
 # ---------------------------------------------------------------------- the command
-def _url(args) -> tuple[str, str]:
-    """(mavutil URL, description) of the link to the vehicle."""
-    if args.connect:
-        host, _, port = args.connect.rpartition(":")
-        if not port.isdigit():
-            raise RecordError(f"--connect: {args.connect!r} is not HOST:PORT")
-        return f"udpout:{host or '127.0.0.1'}:{port}", f"{host or '127.0.0.1'}:{port}"
-    from gcs_tools.client import _parse_listen
-    listen = args.listen or "127.0.0.1:14550"
-    return _parse_listen(listen), f"{listen} (listening)"
-
-
 def wait_for_vehicle(v, timeout: float, stop: dict) -> bool:
     """Wait for the autopilot's heartbeat in short steps so that a signal can interrupt it."""
     from gcs_tools.client import LinkTimeout
@@ -193,9 +186,9 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     try:
-        url, desc = _url(args)
+        url, desc = link_url(args.listen, args.connect)
         rec = open_stream(args.out, args.rerun_spawn, args.rerun_connect)
-    except RecordError as e:
+    except (RecordError, ValueError) as e:
         print(f"{_PREFIX}: {e}", file=sys.stderr)
         return 2
     try:
@@ -283,9 +276,9 @@ def run(args: argparse.Namespace) -> int:
 def add_options(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--listen", default=None, metavar="HOST:PORT",
-                   help="bind here and wait for the FC's telemetry (default 127.0.0.1:14550)")
+                   help=f"bind here and wait for the FC's telemetry (default {DEFAULT_LISTEN})")
     g.add_argument("--connect", default=None, metavar="HOST:PORT",
-                   help="write to the FC's GCS port (18570+I) and become its peer")
+                   help=f"write to the FC's GCS port ({GCS_BIND_BASE}+I) and become its peer")
     p.add_argument("--out", default=None, metavar="FILE.rrd", help="write a Rerun recording")
     p.add_argument("--rerun-spawn", action="store_true", help="open a Rerun viewer and stream to it live")
     p.add_argument("--rerun-connect", nargs="?", const=DEFAULT_VIEWER_URL, default=None, metavar="URL",

@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import math
 
+from plant.rigid_body import euler_to_quat, quat_to_euler
+from simlink import mavlink
+from simlink.geo import latlon_to_ned
+
 from gcs_tools.client import TextJoiner
 from gcs_tools.recording import FlightLog
-from plant.rigid_body import euler_to_quat, quat_to_euler
 
-EARTH_RADIUS_M = 6378137.0
 AXES = ("roll", "pitch", "yaw")
 PID_AXES = {"PIDR": "roll", "PIDP": "pitch", "PIDY": "yaw", "PIDZ": "climb"}
 STREAMS_HZ = {  # what the recorder asks the FC for (simulated-time rates)
@@ -41,7 +43,12 @@ STREAMS_HZ = {  # what the recorder asks the FC for (simulated-time rates)
 _TIMED = {"ATTITUDE": ("time_boot_ms", 1e-3),
           "ATTITUDE_TARGET": ("time_boot_ms", 1e-3), "LOCAL_POSITION_NED": ("time_boot_ms", 1e-3),
           "SERVO_OUTPUT_RAW": ("time_usec", 1e-6), "HIL_STATE_QUATERNION": ("time_usec", 1e-6)}
-_SEV = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO", 7: "DEBUG"}
+_SEV = {  # MAV_SEVERITY → Rerun text-log level
+    mavlink.MAV_SEVERITY_EMERGENCY: "CRITICAL", mavlink.MAV_SEVERITY_ALERT: "CRITICAL",
+    mavlink.MAV_SEVERITY_CRITICAL: "CRITICAL", mavlink.MAV_SEVERITY_ERROR: "ERROR",
+    mavlink.MAV_SEVERITY_WARNING: "WARN", mavlink.MAV_SEVERITY_NOTICE: "INFO", mavlink.MAV_SEVERITY_INFO: "INFO",
+    mavlink.MAV_SEVERITY_DEBUG: "DEBUG",
+}
 
 
 class MavlinkRecorder:
@@ -66,8 +73,6 @@ class MavlinkRecorder:
         All requests go out at once (one round trip, so that little telemetry passes at the
         default rates); if not every one is ACCEPTED within ``wall_timeout`` they are asked
         again one by one, which tells which stream was refused (logged as an event)."""
-        from gcs_tools.client import mavlink
-
         ts, tc = vehicle._tgt()
         cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
         acks = []
@@ -135,8 +140,7 @@ class MavlinkRecorder:
         if self._origin is None:
             self._origin = (lat, lon, alt + 0.0)
         lat0, lon0, alt0 = self._origin
-        x = math.radians(lat - lat0) * EARTH_RADIUS_M
-        y = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        x, y = latlon_to_ned(lat, lon, lat0, lon0)
         z = -(alt - alt0)
         q = m.attitude_quaternion
         self.log.pose("/world/vehicle", t, (x, y, z), q)
@@ -205,11 +209,11 @@ class MavlinkRecorder:
             self.log.scalar("/battery/soc", t, m.battery_remaining / 100.0)
 
     def _on_HEARTBEAT(self, m) -> None:
-        if m.autopilot == 8:  # MAV_AUTOPILOT_INVALID: a GCS, not the vehicle
+        if m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:  # a GCS, not the vehicle
             return
         from fc_firmware.modes import MODE_NAMES, mode_from_px4
 
-        armed = bool(m.base_mode & 128)
+        armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         prev = self._hb
         self._hb = (armed, m.custom_mode)
         if prev is None or prev[0] != armed:

@@ -8,7 +8,6 @@ writes DIR/NAME.rrd (Rerun), DIR/NAME.png (figures like the report's) and DIR/NA
 from __future__ import annotations
 
 import json
-import math
 import sys
 import tempfile
 import time

@@ -12,8 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-KINDS = ("motor", "gyro_stuck", "baro_frozen", "gps_lost", "clear")
-KIND_CODE = {k: i for i, k in enumerate(KINDS)}  # SIM_FAULT param1
+from simlink.protocol import FAULT_KINDS as KINDS  # index = SIM_FAULT param1
 
 
 class FaultError(ValueError):

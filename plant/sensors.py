@@ -13,7 +13,6 @@ import numpy as np
 
 from plant.airframe import SensorParams
 
-DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # the GPS datum at power-on: lat deg, lon deg, alt m AMSL
 
 
 class NoiseSource:

@@ -14,11 +14,9 @@ the vehicle is held level with zero velocity and rates; a touchdown faster than
 from __future__ import annotations
 
 import math
-import os
 
-os.environ.setdefault("MAVLINK20", "1")
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+import numpy as np
+from simlink import mavlink
 
 from plant import kernel  # noqa: E402
 from plant.aero import Wind, isa_pressure_pa  # noqa: E402
@@ -26,13 +24,15 @@ from plant.airframe import Airframe  # noqa: E402
 from plant.battery import Battery  # noqa: E402
 from plant.motor import MotorModel  # noqa: E402
 from plant.rigid_body import RigidBody, quat_to_euler, rotate_world_to_body  # noqa: E402
-from plant.sensors import DEFAULT_HOME, NoiseSource, SensorBiases  # noqa: E402
+from plant.sensors import NoiseSource, SensorBiases  # noqa: E402
+from simlink.geo import ned_to_latlon  # noqa: E402
+from simlink.protocol import DEFAULT_HOME  # noqa: E402
 
-EARTH_RADIUS_M = 6378137.0
-# HIL_SENSOR.fields_updated bits
-_F_IMU = 0x3F
-_F_MAG = 0x1C0
-_F_BARO = 0x200 | 0x800 | 0x1000
+_M = mavlink
+_F_IMU = (_M.HIL_SENSOR_UPDATED_XACC | _M.HIL_SENSOR_UPDATED_YACC | _M.HIL_SENSOR_UPDATED_ZACC
+          | _M.HIL_SENSOR_UPDATED_XGYRO | _M.HIL_SENSOR_UPDATED_YGYRO | _M.HIL_SENSOR_UPDATED_ZGYRO)
+_F_MAG = _M.HIL_SENSOR_UPDATED_XMAG | _M.HIL_SENSOR_UPDATED_YMAG | _M.HIL_SENSOR_UPDATED_ZMAG
+_F_BARO = _M.HIL_SENSOR_UPDATED_ABS_PRESSURE | _M.HIL_SENSOR_UPDATED_PRESSURE_ALT | _M.HIL_SENSOR_UPDATED_TEMPERATURE
 ESC_PERIOD_US = 20_000  # ESC telemetry (RAW_RPM: rotor speeds) at 50 Hz
 
 
@@ -243,8 +243,7 @@ class Plant:
         e[2] = a * e[2] + b * nz(1.5 * sp.gps_pos_noise_m)
         x = s[0] + e[0] + nz(sp.gps_pos_white_m)
         y = s[1] + e[1] + nz(sp.gps_pos_white_m)
-        lat = lat0 + math.degrees(x / EARTH_RADIUS_M)
-        lon = lon0 + math.degrees(y / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        lat, lon = ned_to_latlon(x, y, lat0, lon0)
         alt = alt0 - s[2] + e[2] + nz(1.5 * sp.gps_pos_white_m)
         vn = s[3] + nz(sp.gps_vel_noise_mps)
         ve = s[4] + nz(sp.gps_vel_noise_mps)
@@ -274,8 +273,7 @@ class Plant:
         """HIL_STATE_QUATERNION's fields in wire order, the quaternion flattened (w, x, y, z)."""
         s = self.state.tolist()
         lat0, lon0, alt0 = self.home
-        lat = lat0 + math.degrees(s[0] / EARTH_RADIUS_M)
-        lon = lon0 + math.degrees(s[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        lat, lon = ned_to_latlon(s[0], s[1], lat0, lon0)
         g = self.af.body.g_mps2
         aw = self.accel_world
         fb = rotate_world_to_body(s[6], s[7], s[8], s[9], aw[0], aw[1], aw[2] - g)

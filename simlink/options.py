@@ -32,14 +32,14 @@ def host_port(s: str, what: str = "address", resolve: bool = True) -> tuple[str,
 
 def listen_url(s: str) -> str:
     """A place to listen for a vehicle: 'HOST:PORT', ':PORT', 'PORT' or a mavutil URL → a mavutil
-    URL ('udpin:HOST:PORT'; the host defaults to 127.0.0.1)."""
+    URL ('udpin:HOST:PORT'; the host defaults to 127.0.0.1; port 0 is any free port)."""
     s = str(s).strip()
     if ":" in s and s.split(":", 1)[0] in _URL_SCHEMES:
         return s
     if s.isdigit():
         return f"udpin:{LOOPBACK}:{s}"
     host, _, port = s.rpartition(":")
-    if not port.isdigit() or not 0 < int(port) < 65536:
+    if not port.isdigit() or not 0 <= int(port) < 65536:  # 0: any free port
         raise ValueError(f"{s!r}: expected HOST:PORT, :PORT, PORT or a mavutil URL")
     return f"udpin:{host or LOOPBACK}:{port}"
 

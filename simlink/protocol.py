@@ -15,6 +15,7 @@ API_BIND_BASE = 14580      # the FC's API link binds 14580+I
 API_PEER_BASE = 14540      # … and sends to 14540+I (MAVSDK, offboard scripts)
 GCS_PEER_PORT = 14550      # GCS telemetry goes to 127.0.0.1:14550 (QGroundControl, MAVProxy)
 LOOPBACK = "127.0.0.1"
+DEFAULT_GCS = f"{LOOPBACK}:{GCS_PEER_PORT}"  # where GCS telemetry goes unless --gcs says otherwise
 
 
 def sim_port(instance: int) -> int:

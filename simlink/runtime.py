@@ -171,10 +171,16 @@ def write_stats(role: str, data: dict) -> None:
         pass
 
 
-def on_stop_signals(stop) -> None:
-    """Call ``stop()`` on SIGTERM and SIGINT (the loop then ends at its next turn and says why)."""
+def run_process_loop(shell, role: str, realtime: bool) -> int:
+    """Run a process shell's loop (``shell.run()``, its exit code): SIGTERM and SIGINT set
+    ``shell.stop`` (the loop ends at its next turn and says why), real time asks for
+    SCHED_FIFO (said in ``shell.log``), and the start-up heap is frozen first."""
     def _handler(signum, frame):
-        stop()
+        shell.stop = True
 
     signal.signal(signal.SIGTERM, _handler)
     signal.signal(signal.SIGINT, _handler)
+    if realtime:
+        shell.log(f"{role}: real time, {realtime_priority()}")
+    freeze_heap()
+    return shell.run()

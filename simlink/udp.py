@@ -42,7 +42,14 @@ class LinkStats:
         return self.rx_bad + self.rx_foreign
 
     def __str__(self) -> str:
-        return (f"rx {self.rx} datagrams ({self.rx_bad} malformed, {self.rx_foreign} not from a served peer, "
-                f"{self.rx_unsigned} refused unsigned or wrongly signed, {self.rx_ignored} messages for others), "
-                f"tx {self.tx} ({self.tx_errors} send errors, {self.tx_dropped} dropped by --link-loss), "
-                f"{self.resends} frames re-sent")
+        """rx, malformed and tx always; the other counters where they are not zero."""
+        rx = [f"{self.rx_bad} malformed"]
+        for n, what in ((self.rx_foreign, "not from a served peer"),
+                        (self.rx_unsigned, "refused unsigned or wrongly signed"),
+                        (self.rx_ignored, "messages for others"), (self.rx_stale, "stale")):
+            if n:
+                rx.append(f"{n} {what}")
+        tx = [f"{n} {what}" for n, what in ((self.tx_errors, "send errors"), (self.tx_dropped, "dropped by --link-loss"))
+              if n]
+        out = f"rx {self.rx} datagrams ({', '.join(rx)}), tx {self.tx}" + (f" ({', '.join(tx)})" if tx else "")
+        return out + (f", {self.resends} frames re-sent" if self.resends else "")

@@ -102,10 +102,6 @@ def test_single_pid_mode_uses_report_gains_scaled_by_full_thrust():
     assert ac.status.mode == 1
 
 
-def test_params_from_registry_match_defaults():
-    assert AltitudeParams.from_registry(ParamRegistry(PARAMS)) == AltitudeParams()
-
-
 def _fly(ac, z_sp, t_end, z0=0.0, thr_err=1.0, dt=DT, tau=0.035, vz_sp=None):
     """Vertical point mass (NED) with first-order thrust lag; hover thrust scaled by thr_err."""
     z, vz, a_t = z0, 0.0, 0.214 * ACC_PER_UNIT

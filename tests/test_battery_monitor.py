@@ -25,10 +25,8 @@ class Pack:
         return v
 
 
-def test_params_register_with_short_names_and_defaults_match_dataclass():
+def test_bind_follows_registry_and_reads_int_flag_as_bool():
     reg = ParamRegistry(PARAMS)
-    assert all(len(d.name) <= 16 for d in PARAMS)
-    assert BatteryParams.from_registry(reg) == BatteryParams()
     mon = BatteryMonitor()
     mon.bind(reg)
     reg.set("BAT_V_SCALE_EN", 1)

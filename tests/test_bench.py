@@ -54,7 +54,7 @@ def test_bench_json_has_every_measurement(tmp_path):
 
 
 def test_period_stats_percentiles():
-    from plant.shell import PeriodStats
+    from simlink.runtime import PeriodStats
 
     p = PeriodStats()
     t = 1.0
@@ -77,7 +77,7 @@ def _in_child(code: str, **env) -> str:
 
 
 def test_placement_pins_strict_pairs_together_and_pipelined_ones_apart():
-    code = ("import os; from plant.shell import apply_placement as a; "
+    code = ("import os; from simlink.runtime import apply_placement as a; "
             "print(a(4560, False, role='plant'), a(4560, False, role='fc'), a(4560, False, pipelined=True, role='fc'), "
             "a(4560, True), sorted(os.sched_getaffinity(0)))")
     plant, fc, fc_pipe, rt, final = _in_child(code, QUAD_SITL_CPU="auto").split(" ", 4)
@@ -86,11 +86,11 @@ def test_placement_pins_strict_pairs_together_and_pipelined_ones_apart():
     else:
         assert plant == fc and fc_pipe != plant and rt == "None"
         assert final == f"[{fc_pipe}]"  # the last call that pinned
-    assert _in_child("from plant.shell import apply_placement as a; print(a(4560, False))", QUAD_SITL_CPU="off") == "None"
+    assert _in_child("from simlink.runtime import apply_placement as a; print(a(4560, False))", QUAD_SITL_CPU="off") == "None"
 
 
 def test_realtime_priority_is_fifo_when_allowed_and_can_be_turned_off():
-    code = ("import os; from plant.shell import realtime_priority as r; s = r(); "
+    code = ("import os; from simlink.runtime import realtime_priority as r; s = r(); "
             "print(s, '|', os.sched_getscheduler(0) == os.SCHED_FIFO)")
     what, fifo = _in_child(code).split(" | ")
     if fifo == "True":
@@ -102,9 +102,12 @@ def test_realtime_priority_is_fifo_when_allowed_and_can_be_turned_off():
     assert "not an integer" in _in_child(code, QUAD_SITL_RT_PRIO="high").split(" | ")[0]
 
 
-def test_the_fc_side_does_not_load_the_plant_compiler():
-    """The FC process imports plant.shell's helpers; numba (the plant's JIT, ~60 MB) stays out."""
-    code = ("import sys; from gcs_tools.cli import build_parser; build_parser(); import fc_firmware.shell; "
-            "from plant.shell import parse_home, apply_placement, freeze_heap; parse_home(None); "
-            "print('numba' in sys.modules, 'plant.sim' in sys.modules)")
-    assert _in_child(code) == "False False"
+def test_the_fc_side_does_not_load_the_plant_or_its_compiler():
+    """The FC process (``python -m gcs_tools.cli fc``) never loads numba (the plant's JIT, ~60 MB),
+    and the firmware's process code imports no plant or ground-side module."""
+    code = ("import sys; from gcs_tools.cli import build_parser; build_parser(); import fc_firmware.shell.main; "
+            "print('numba' in sys.modules)")
+    assert _in_child(code) == "False"
+    code = ("import sys; import fc_firmware.shell.main; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('plant', 'gcs_tools', 'numba')))")
+    assert _in_child(code) == "[]"

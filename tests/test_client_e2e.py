@@ -283,9 +283,10 @@ def test_launch_starts_again_when_a_port_is_taken_before_the_process_binds_it(mo
     import socket
 
     import gcs_tools.client as client
+    from gcs_tools.client import processes  # where launch() looks free_udp_ports up
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind(("127.0.0.1", 0))
-    real = client.free_udp_ports
+    real = processes.free_udp_ports
     handed = []
 
     def racy(n, host="127.0.0.1"):
@@ -295,7 +296,7 @@ def test_launch_starts_again_when_a_port_is_taken_before_the_process_binds_it(mo
         handed.append(ports)
         return ports
 
-    monkeypatch.setattr(client, "free_udp_ports", racy)
+    monkeypatch.setattr(processes, "free_udp_ports", racy)
     log = tmp_path / "up.log"
     v = client.launch(seed=1, log_path=str(log))
     try:

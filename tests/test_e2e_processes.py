@@ -23,6 +23,8 @@ os.environ["MAVLINK20"] = "1"
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from gcs_tools.launcher import stop_processes  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 M = mavutil.mavlink
 SIM_CLOCK = 31010
@@ -171,13 +173,7 @@ class Vehicle:
 
     def close(self) -> int | None:
         try:
-            if self.proc.poll() is None:
-                self.proc.send_signal(signal.SIGTERM)
-                try:
-                    self.proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    self.proc.kill()
-                    self.proc.wait()
+            stop_processes([self.proc], 10.0)
         finally:
             self.conn.close()
             self.log.close()

@@ -96,10 +96,9 @@ def run_rest(est, sens, q_true, seconds, dt, check=None):
 
 
 # --- parameters -----------------------------------------------------------------------------
-def test_params_register_with_short_names_and_defaults_match_dataclass():
+def test_use_truth_int_parameter_reads_as_bool():
     reg = ParamRegistry(PARAMS)
-    assert all(len(d.name) <= 16 for d in PARAMS)
-    assert EstimatorParams.from_registry(reg) == EstimatorParams()
+    assert EstimatorParams.from_registry(reg).use_truth is False
     reg.set("EKF_USE_TRUTH", 1)
     assert EstimatorParams.from_registry(reg).use_truth is True
 

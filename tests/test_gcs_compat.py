@@ -18,7 +18,6 @@ import importlib.util
 import os
 import queue
 import re
-import signal
 import struct
 import subprocess
 import sys
@@ -28,6 +27,7 @@ import time
 import pytest
 
 from gcs_tools.client import free_udp_ports
+from gcs_tools.launcher import end_process_group, stop_processes
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SPEED = "3"  # times real time; lockstep simply runs slower on a loaded machine
@@ -71,30 +71,13 @@ class Sitl:
             return ""
 
     def stop(self) -> None:
-        _kill_group(self.proc, signal.SIGTERM, grace=10.0)
+        _kill_group(self.proc, grace=10.0)
 
 
-def _kill_group(proc: subprocess.Popen, sig: int, grace: float) -> None:
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            pass
-        try:
-            proc.wait(grace)
-        except subprocess.TimeoutExpired:
-            pass
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        proc.wait(10.0)
-    else:  # the leader is gone; anything left in its group goes too
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
+def _kill_group(proc: subprocess.Popen, grace: float) -> None:
+    """Stop ``proc`` (SIGTERM, SIGKILL after ``grace`` s), then whatever is left of its group."""
+    stop_processes([proc], grace)
+    end_process_group(proc.pid)
 
 
 def _wait(pred, timeout: float, what: str, state=lambda: "", period: float = 0.05):
@@ -280,7 +263,7 @@ class MavProxy:
             self.proc.stdin.close()  # EOF on its command line: MAVProxy stops
         except OSError:
             pass
-        _kill_group(self.proc, signal.SIGTERM, grace=5.0)
+        _kill_group(self.proc, grace=5.0)
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.client import Vehicle, free_udp_ports, launch
+from gcs_tools.launcher import stop_processes
 
 
 def _pids(v):
@@ -28,13 +29,7 @@ def _fly(v, alt=15.0):
 
 def _stop(*procs) -> None:
     """SIGTERM each process still running; SIGKILL it after 5 s."""
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+    stop_processes(procs, 5.0)
 
 
 def _wait_text(v, since: int, pred, wall_s: float = 30.0) -> list[str]:
@@ -46,7 +41,7 @@ def _wait_text(v, since: int, pred, wall_s: float = 30.0) -> list[str]:
     return [t for t in v.texts(since) if pred(t)]
 
 
-# The lockstep plant-lost detector (fc_firmware.shell.SIM_LOST_S): with the clock running, no
+# The lockstep plant-lost detector (fc_firmware.shell.loop.SIM_LOST_S): with the clock running, no
 # sensor frame for this long (wall seconds: simulated time stands still without the plant) and
 # the FC declares the sensor data stale.  Its STATUSTEXT reports the silence the FC measured when
 # it fired, on the FC's own clock, so neither the delivery nor this process's scheduling is in
@@ -58,7 +53,7 @@ STALE_RE = re.compile(r"Sensor data stale: no frame from the simulator for ([\d.
 
 
 def test_kill_the_plant_in_flight():
-    from fc_firmware import shell
+    from fc_firmware.shell import loop as shell
     assert shell.SIM_LOST_S == SIM_LOST_S  # the detector this test bounds (change both together)
     v = launch(seed=21, speed=4)
     try:

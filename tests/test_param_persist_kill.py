@@ -7,12 +7,12 @@ import sys
 import textwrap
 import time
 
-from fc_firmware.shell import ParamStore
+from fc_firmware.shell.param_store import ParamStore
 
 WRITER = textwrap.dedent("""
     import sys, itertools
     sys.path.insert(0, sys.argv[2])
-    from fc_firmware.shell import ParamStore
+    from fc_firmware.shell.param_store import ParamStore
     from fc_firmware.firmware import make_registry
     reg = make_registry()
     store = ParamStore(sys.argv[1], 0)

@@ -8,7 +8,8 @@ import random
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from plant.shell import PlantShell, parse_actuators  # noqa: E402
+from plant.shell.loop import PlantShell  # noqa: E402
+from simlink.codec import parse_actuators  # noqa: E402
 from plant.sim import Plant  # noqa: E402
 
 
@@ -65,8 +66,8 @@ def test_actuator_parse_matches_pymavlink():
 
 
 def test_fc_sim_split_matches_pymavlink_split():
-    from fc_firmware.mavlink_services import RawFrame, split_datagram
-    from fc_firmware.shell import split_sim_datagram
+    from simlink.codec import RawFrame, split_datagram
+    from fc_firmware.shell.loop import split_sim_datagram
 
     pl = Plant(seed=5)
     pl.place(z=-3.0, rpm=5000)
@@ -96,7 +97,7 @@ def test_fc_sim_split_matches_pymavlink_split():
 
 def test_generic_encoder_bytes_equal_pymavlink():
     from fc_firmware.firmware import Firmware
-    from fc_firmware.mavlink_services import encode
+    from simlink.codec import encode
 
     a, b = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 1, 1)
     a.seq = b.seq = 254

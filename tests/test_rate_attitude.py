@@ -33,9 +33,7 @@ def test_rate_setpoints_limited_by_rate_max_params_in_deg_s():
     assert rc.status.sp_r == pytest.approx(-math.radians(90))
 
 
-def test_params_from_registry_match_defaults():
-    assert RateParams.from_registry(ParamRegistry(RATE_PARAMS)) == RateParams()
-    assert AttitudeParams.from_registry(ParamRegistry(ATT_PARAMS)) == AttitudeParams()
+def test_rate_and_attitude_tables_share_the_rate_max_definitions():
     reg = ParamRegistry(RATE_PARAMS)
     reg.add(ATT_PARAMS)  # the shared RATE_MAX_* definitions are identical
     assert len(reg) == len(RATE_PARAMS) + len(ATT_PARAMS) - 2

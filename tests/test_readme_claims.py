@@ -30,7 +30,7 @@ from fc_firmware.modes import Mode  # noqa: E402
 from gcs_tools.client import SitlProcess, free_udp_ports  # noqa: E402
 from gcs_tools.inproc import InProcessSim  # noqa: E402
 from plant.faults import parse_fault  # noqa: E402
-from plant.shell import parse_wind  # noqa: E402  (the plant's --wind/--turbulence/--gust parser)
+from plant.shell.main import parse_wind  # noqa: E402  (the plant's --wind/--turbulence/--gust parser)
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM_CLOCK = 31010

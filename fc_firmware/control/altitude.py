@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 from fc_firmware.control.mixer import MixerStatus
 from fc_firmware.control.pid import Pid, PidParams, PidStatus, pid_param_defs
-from fc_firmware.params import ParamDef, ParamRegistry
+from fc_firmware.params import ParamDef, ParamFields, RegistryParams
 
 PARAMS: tuple[ParamDef, ...] = (
     ParamDef("ALT_MODE", 0, 0, 1, "", "Altitude structure: 0 cascade, 1 report's single PID", kind="int"),
@@ -63,33 +63,25 @@ PARAMS: tuple[ParamDef, ...] = (
 )
 
 
+_P = ParamFields(PARAMS)
+
+
 @dataclass(frozen=True, slots=True)
-class AltitudeParams:
+class AltitudeParams(RegistryParams):
     """See module docstring; speeds m/s, thrusts normalised, tilt_max in rad."""
 
-    mode: int = 0
-    alt_p: float = 1.2
-    vel_up: float = 3.0
-    vel_dn: float = 1.5
-    vz: PidParams = PidParams(p=0.15, i=0.03, d=0.0, n=20.0, i_max=0.2)
-    thr_hover: float = 0.214
-    thr_min: float = 0.05
-    thr_max: float = 0.9
-    tilt_max: float = math.radians(60.0)
-    single: PidParams = PidParams(p=3.0, i=1.0, d=0.001, n=100.0, i_max=20.0, out_min=-1e6, out_max=1e6,
-                                  d_on_meas=False)
-    single_full_n: float = 34.12
-
-    @classmethod
-    def from_registry(cls, reg: ParamRegistry) -> "AltitudeParams":
-        return cls(
-            mode=int(reg["ALT_MODE"]), alt_p=reg["ALT_P"], vel_up=reg["ALT_VEL_UP"], vel_dn=reg["ALT_VEL_DN"],
-            vz=PidParams.from_registry(reg, "ALT_VZ", out_min=-1.0, out_max=1.0),
-            thr_hover=reg["ALT_THR_HOVER"], thr_min=reg["ALT_THR_MIN"], thr_max=reg["ALT_THR_MAX"],
-            tilt_max=math.radians(reg["ALT_TILT_MAX"]),
-            single=PidParams.from_registry(reg, "ALT1", out_min=-1e6, out_max=1e6, d_on_meas=False),
-            single_full_n=reg["ALT1_FULL_N"],
-        )
+    mode: int = _P("ALT_MODE", int)
+    alt_p: float = _P("ALT_P")
+    vel_up: float = _P("ALT_VEL_UP")
+    vel_dn: float = _P("ALT_VEL_DN")
+    vz: PidParams = _P.read(lambda reg: PidParams.from_registry(reg, "ALT_VZ", out_min=-1.0, out_max=1.0))
+    thr_hover: float = _P("ALT_THR_HOVER")
+    thr_min: float = _P("ALT_THR_MIN")
+    thr_max: float = _P("ALT_THR_MAX")
+    tilt_max: float = _P("ALT_TILT_MAX", math.radians)
+    single: PidParams = _P.read(lambda reg: PidParams.from_registry(reg, "ALT1", out_min=-1e6, out_max=1e6,
+                                                                    d_on_meas=False))
+    single_full_n: float = _P("ALT1_FULL_N")
 
 
 @dataclass(slots=True)
@@ -104,11 +96,11 @@ class AltitudeStatus:
     climb_sp: float = 0.0
     climb: float = 0.0
     climb_limited: bool = False
-    hover_ff: float = 0.214
+    hover_ff: float = 0.0  # ALT_THR_HOVER, set by the controller
     tilt_factor: float = 1.0
     tilt_clamped: bool = False
     inverted: bool = False  # tilt >= 90°: minimum collective, integrators held
-    thrust: float = 0.214
+    thrust: float = 0.0  # hover thrust until the first tick (set by the controller)
     sat_pos: bool = False  # thrust at ALT_THR_MAX
     sat_neg: bool = False  # thrust at ALT_THR_MIN
     have_sp: bool = False

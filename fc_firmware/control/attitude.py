@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 from fc_firmware.control import quat as Q
 from fc_firmware.control.rate import RATE_MAX_RP, RATE_MAX_Y
-from fc_firmware.params import ParamDef, ParamRegistry
+from fc_firmware.params import ParamDef, ParamFields, RegistryParams
 
 SP_NORM_TOL = 0.01
 
@@ -44,22 +44,19 @@ PARAMS: tuple[ParamDef, ...] = (
 )
 
 
+_P = ParamFields(PARAMS)
+
+
 @dataclass(frozen=True, slots=True)
-class AttitudeParams:
+class AttitudeParams(RegistryParams):
     """Gains (1/s), yaw weight (0..1), rate limits (rad/s)."""
 
-    p_roll: float = 6.0
-    p_pitch: float = 6.0
-    p_yaw: float = 3.0
-    yaw_weight: float = 0.4
-    max_rp: float = math.radians(220.0)
-    max_y: float = math.radians(200.0)
-
-    @classmethod
-    def from_registry(cls, reg: ParamRegistry) -> "AttitudeParams":
-        return cls(p_roll=reg["ATT_RLL_P"], p_pitch=reg["ATT_PIT_P"], p_yaw=reg["ATT_YAW_P"],
-                   yaw_weight=reg["ATT_YAW_W"], max_rp=math.radians(reg["RATE_MAX_RP"]),
-                   max_y=math.radians(reg["RATE_MAX_Y"]))
+    p_roll: float = _P("ATT_RLL_P")
+    p_pitch: float = _P("ATT_PIT_P")
+    p_yaw: float = _P("ATT_YAW_P")
+    yaw_weight: float = _P("ATT_YAW_W")
+    max_rp: float = _P("RATE_MAX_RP", math.radians)
+    max_y: float = _P("RATE_MAX_Y", math.radians)
 
 
 @dataclass(slots=True)

@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fc_firmware.params import ParamDef, ParamRegistry
+from fc_firmware.params import ParamDef, ParamFields, RegistryParams, flag
 
 K_AXIS = 0.5  # thrust-space differential per unit roll/pitch/yaw demand, per motor
 _EPS = 1e-9
@@ -58,17 +58,16 @@ PARAMS: tuple[ParamDef, ...] = (
 )
 
 
+_P = ParamFields(PARAMS)
+
+
 @dataclass(frozen=True, slots=True)
-class MixerParams:
+class MixerParams(RegistryParams):
     """spin_min: idle command (0..1); thr_mdl_fac: thrust-model factor f; airmode: see docstring."""
 
-    spin_min: float = 0.05
-    thr_mdl_fac: float = 0.6
-    airmode: bool = False
-
-    @classmethod
-    def from_registry(cls, reg: ParamRegistry) -> "MixerParams":
-        return cls(spin_min=reg["MOT_SPIN_MIN"], thr_mdl_fac=reg["THR_MDL_FAC"], airmode=reg["MC_AIRMODE"] >= 1)
+    spin_min: float = _P("MOT_SPIN_MIN")
+    thr_mdl_fac: float = _P("THR_MDL_FAC")
+    airmode: bool = _P("MC_AIRMODE", flag)
 
 
 @dataclass(slots=True)

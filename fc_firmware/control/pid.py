@@ -30,9 +30,10 @@ A tick whose arithmetic overflows is refused the same way.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
-from fc_firmware.params import ParamDef, ParamRegistry
+from fc_firmware.params import ParamDef
 
 PARAMS: tuple[ParamDef, ...] = ()  # the PID has no parameters of its own; users declare theirs
 
@@ -62,9 +63,10 @@ class PidParams:
             raise ValueError("PidParams: need n >= 0, i_max >= 0, out_min <= out_max")
 
     @classmethod
-    def from_registry(cls, reg: ParamRegistry, prefix: str, *, out_min: float | None = None,
+    def from_registry(cls, reg: Mapping[str, float], prefix: str, *, out_min: float | None = None,
                       out_max: float | None = None, d_on_meas: bool = True) -> "PidParams":
-        """Read ``{prefix}_P/_I/_D/_N/_IMAX`` and, unless given, ``{prefix}_OMAX`` (symmetric limit)."""
+        """Read ``{prefix}_P/_I/_D/_N/_IMAX`` and, unless given, ``{prefix}_OMAX`` (symmetric limit)
+        from a registry (or a table's defaults, :class:`fc_firmware.params.ParamFields`)."""
         omax = reg[f"{prefix}_OMAX"] if out_max is None else out_max
         omin = -omax if out_min is None else out_min
         return cls(p=reg[f"{prefix}_P"], i=reg[f"{prefix}_I"], d=reg[f"{prefix}_D"], n=reg[f"{prefix}_N"],

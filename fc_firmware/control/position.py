@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 
 from fc_firmware.control.pid import Pid, PidParams
-from fc_firmware.params import ParamDef, ParamRegistry
+from fc_firmware.params import ParamDef, ParamFields, RegistryParams
 
 G = 9.81
 
@@ -26,19 +26,19 @@ PARAMS: tuple[ParamDef, ...] = (
 )
 
 
-@dataclass(frozen=True, slots=True)
-class PositionParams:
-    p: float = 0.9
-    vel_p: float = 1.8
-    vel_i: float = 0.4
-    vel_d: float = 0.1
-    vel_max: float = 5.0
-    tilt_max_rad: float = math.radians(25.0)
+_P = ParamFields(PARAMS)
 
-    @classmethod
-    def from_registry(cls, reg: ParamRegistry) -> "PositionParams":
-        return cls(reg["POS_P"], reg["POS_VEL_P"], reg["POS_VEL_I"], reg["POS_VEL_D"],
-                   reg["POS_VEL_MAX"], math.radians(reg["POS_TILT_MAX"]))
+
+@dataclass(frozen=True, slots=True)
+class PositionParams(RegistryParams):
+    """Gains: p (1/s), vel_p (1/s), vel_i (1/s^2), vel_d (-); vel_max (m/s); tilt_max_rad (rad)."""
+
+    p: float = _P("POS_P")
+    vel_p: float = _P("POS_VEL_P")
+    vel_i: float = _P("POS_VEL_I")
+    vel_d: float = _P("POS_VEL_D")
+    vel_max: float = _P("POS_VEL_MAX")
+    tilt_max_rad: float = _P("POS_TILT_MAX", math.radians)
 
 
 @dataclass(slots=True)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 from fc_firmware.control.mixer import MixerStatus
 from fc_firmware.control.pid import Pid, PidParams, PidStatus, pid_param_defs
-from fc_firmware.params import ParamDef, ParamRegistry
+from fc_firmware.params import ParamDef, ParamFields, RegistryParams
 
 _U = "norm"  # normalised torque demand
 _E = "rad/s"
@@ -47,28 +47,21 @@ PARAMS: tuple[ParamDef, ...] = (
 )
 
 
+_P = ParamFields(PARAMS)
+
+
 @dataclass(frozen=True, slots=True)
-class RateParams:
+class RateParams(RegistryParams):
     """Per-axis PID params, feed-forward gains (norm per rad/s) and setpoint limits (rad/s)."""
 
-    roll: PidParams = PidParams(p=0.04, i=0.08, d=0.0008, n=100.0, i_max=0.3)
-    pitch: PidParams = PidParams(p=0.04, i=0.08, d=0.0008, n=100.0, i_max=0.3)
-    yaw: PidParams = PidParams(p=0.3, i=0.3, d=0.0, n=100.0, i_max=0.3)
-    ff_roll: float = 0.0
-    ff_pitch: float = 0.0
-    ff_yaw: float = 0.0
-    max_rp: float = math.radians(220.0)
-    max_y: float = math.radians(200.0)
-
-    @classmethod
-    def from_registry(cls, reg: ParamRegistry) -> "RateParams":
-        return cls(
-            roll=PidParams.from_registry(reg, "RATE_RLL"),
-            pitch=PidParams.from_registry(reg, "RATE_PIT"),
-            yaw=PidParams.from_registry(reg, "RATE_YAW"),
-            ff_roll=reg["RATE_RLL_FF"], ff_pitch=reg["RATE_PIT_FF"], ff_yaw=reg["RATE_YAW_FF"],
-            max_rp=math.radians(reg["RATE_MAX_RP"]), max_y=math.radians(reg["RATE_MAX_Y"]),
-        )
+    roll: PidParams = _P.read(lambda reg: PidParams.from_registry(reg, "RATE_RLL"))
+    pitch: PidParams = _P.read(lambda reg: PidParams.from_registry(reg, "RATE_PIT"))
+    yaw: PidParams = _P.read(lambda reg: PidParams.from_registry(reg, "RATE_YAW"))
+    ff_roll: float = _P("RATE_RLL_FF")
+    ff_pitch: float = _P("RATE_PIT_FF")
+    ff_yaw: float = _P("RATE_YAW_FF")
+    max_rp: float = _P("RATE_MAX_RP", math.radians)
+    max_y: float = _P("RATE_MAX_Y", math.radians)
 
 
 @dataclass(slots=True)

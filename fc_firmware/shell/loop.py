@@ -19,51 +19,28 @@ are applied after them and are not persisted.
 """
 from __future__ import annotations
 
-import json
-import os
 import select
-import signal
-import socket
 import sys
-import tempfile
 import time
-from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
-
-from fc_firmware.firmware import Firmware, make_registry  # noqa: E402
-from fc_firmware.mavlink_services import (SEV_CRITICAL, SEV_WARNING, SIM_CLOCK, Link, LinkStats,  # noqa: E402
-                                          RawFrame, Services, crc16, encode, split_datagram)
-from fc_firmware.params import ParamError, ParamRegistry  # noqa: E402
+from fc_firmware.firmware import Firmware
+from fc_firmware.mavlink.link import Link
+from fc_firmware.mavlink.services import Services
+from fc_firmware.shell.param_store import ParamStore
+from simlink import mavlink
+from simlink.codec import encode, lean_hil_sensor, split_datagram
+from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
+from simlink.runtime import PIPE_SPIN_S, SPIN_S, PeriodStats, apply_placement, write_stats
+from simlink.udp import LinkStats, udp_socket
 
 STALL_S = 2.0
 FAST_EVERY = 8  # lockstep: ground links and housekeeping once per this many frames at most
 GAP_GIVE_UP_S = 0.5  # pipelined: a missing frame not re-sent by then is skipped (logged as stale)
 PLANT_RESTART_US = 500_000  # lockstep: a frame this much older than the last tick is a new world
 SIM_LOST_S = 0.3  # lockstep, clock running: no frame for this long (wall) means the plant is gone
-# lockstep: busy-poll this long for the next frame before blocking (env QUAD_SITL_SPIN_US)
-SPIN_S = float(os.environ.get("QUAD_SITL_SPIN_US", "0")) * 1e-6
 HELLO_PERIOD_S = 0.5
-DEFAULT_HOME = (47.397742, 8.545594, 488.0)
-_HSQ = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
-_LAZY = frozenset((_HSQ,))
-_SENSOR = mavlink.MAVLink_hil_sensor_message
-_SENSOR_ID, _SENSOR_S, _SENSOR_X = _SENSOR.id, _SENSOR.unpacker, bytes((_SENSOR.crc_extra,))
-
-
-def _lean_sensor(data: bytes, i: int, ln: int):
-    """HIL_SENSOR parsed with struct after its CRC check (None if the CRC is wrong)."""
-    end = i + ln - 2
-    if crc16(data[i + 1:end] + _SENSOR_X) != (data[end] | data[end + 1] << 8):
-        return None
-    pl = data[i + 10:end]
-    k = len(pl)
-    size = _SENSOR_S.size
-    return _SENSOR(*_SENSOR_S.unpack(pl + bytes(size - k) if k < size else pl[:size]))
-
-
-_LEAN_SIM = {_SENSOR_ID: _lean_sensor}
+_LAZY = frozenset((mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,))
+_LEAN_SIM = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: lean_hil_sensor}
 
 
 def split_sim_datagram(mav, data: bytes, truth_lazy: bool) -> list | None:
@@ -71,152 +48,6 @@ def split_sim_datagram(mav, data: bytes, truth_lazy: bool) -> list | None:
     truth_lazy, HIL_STATE_QUATERNION left undecoded; other frames through pymavlink.  Same
     result and the same rejections (bad magic, truncated, bad CRC, unknown id: None)."""
     return split_datagram(mav, data, _LAZY if truth_lazy else frozenset(), _LEAN_SIM)
-
-
-# ====================================================================== parameter files
-class ParamFileError(ValueError):
-    """A bad --params file: the message names the file and the line or key."""
-
-
-def load_param_file(path: str | os.PathLike, reg: ParamRegistry | None = None) -> dict[str, float]:
-    """Read a parameter-override file: TOML (``NAME = value``, top level or under ``[params]``)
-    or text lines ``NAME VALUE`` (also QGC's ``sysid compid NAME VALUE type``; ``#`` comments).
-    Every name and value is checked against the firmware's definitions."""
-    p = Path(path)
-    reg = reg if reg is not None else make_registry()
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise ParamFileError(f"{p}: cannot read ({getattr(e, 'strerror', None) or e})") from None
-    out: dict[str, float] = {}
-    where: dict[str, str] = {}
-    if p.suffix.lower() == ".toml":
-        try:
-            import tomllib
-        except ModuleNotFoundError:  # Python < 3.11
-            import tomli as tomllib  # type: ignore
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            raise ParamFileError(f"{p}: {e}") from None
-        if isinstance(data.get("params"), dict) and len(data) == 1:
-            data = data["params"]
-        for k, v in data.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ParamFileError(f"{p}: key {k}: value must be a number, not {v!r}")
-            out[k] = float(v)
-            where[k] = f"key {k}"
-    else:
-        for n, line in enumerate(text.splitlines(), 1):
-            s = line.split("#", 1)[0].strip()
-            if not s:
-                continue
-            f = s.replace(",", " ").replace("=", " ").split()
-            if len(f) == 5:  # QGC .params: vehicle component name value type
-                f = f[2:4]
-            if len(f) != 2:
-                raise ParamFileError(f"{p}:{n}: expected 'NAME VALUE', got {line.strip()!r}")
-            try:
-                out[f[0]] = float(f[1])
-            except ValueError:
-                raise ParamFileError(f"{p}:{n}: {f[0]}: {f[1]!r} is not a number") from None
-            where[f[0]] = f"line {n}"
-    for k, v in out.items():
-        try:
-            reg.definition(k).check(v)
-        except ParamError as e:
-            raise ParamFileError(f"{p}: {where[k]}: {e}") from None
-    return out
-
-
-class ParamStore:
-    """The persisted parameter values of one instance (JSON, atomic writes)."""
-
-    def __init__(self, state_dir: str | os.PathLike, instance: int) -> None:
-        self.dir = Path(state_dir)
-        self.path = self.dir / f"params-{instance}.json"
-        self.values: dict[str, float] = {}
-
-    def wipe(self) -> bool:
-        try:
-            self.path.unlink()
-            return True
-        except FileNotFoundError:
-            return False
-
-    def load(self) -> tuple[dict[str, float], str | None]:
-        """Returns (values, problem): a corrupt file is renamed aside and problem says so.
-        Temporary files of saves that were interrupted (the process killed) are removed."""
-        for stale in self.dir.glob(self.path.name + ".*.tmp"):
-            try:
-                stale.unlink()
-            except OSError:
-                pass
-        if not self.path.exists():
-            return {}, None
-        try:
-            data = json.loads(self.path.read_text(encoding="utf-8"))
-            vals = data["params"] if isinstance(data, dict) and "params" in data else data
-            if not isinstance(vals, dict) or not all(isinstance(k, str) and isinstance(v, (int, float))
-                                                     and not isinstance(v, bool) for k, v in vals.items()):
-                raise ValueError("not a table of numbers")
-        except (OSError, ValueError, UnicodeDecodeError) as e:
-            n = 1
-            while (aside := self.path.with_name(f"{self.path.name}.corrupt-{n}")).exists():
-                n += 1
-            try:
-                os.replace(self.path, aside)
-            except OSError:
-                aside = None
-            return {}, f"stored parameters {self.path} unreadable ({e}); moved to {aside}; using defaults"
-        self.values = {k: float(v) for k, v in vals.items()}
-        return dict(self.values), None
-
-    def set(self, name: str, value: float, default: float) -> None:
-        if value == default:
-            self.values.pop(name, None)
-        else:
-            self.values[name] = value
-        self.save()
-
-    def save(self) -> None:
-        self.dir.mkdir(parents=True, exist_ok=True)
-        data = json.dumps({"version": 1, "params": dict(sorted(self.values.items()))}, indent=1)
-        fd, tmp = tempfile.mkstemp(prefix=self.path.name + ".", suffix=".tmp", dir=self.dir)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
-        try:
-            dfd = os.open(self.dir, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        except OSError:
-            pass
-
-
-def default_state_dir() -> Path:
-    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
-    return Path(base) / "quad-sitl"
-
-
-# ====================================================================== the process
-def _udp(bind: tuple[str, int]) -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-    s.bind(bind)
-    s.setblocking(False)
-    return s
 
 
 class FcShell:
@@ -232,12 +63,12 @@ class FcShell:
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.store = store
         self.sim_addr = sim_addr
-        self.sim = _udp((sim_addr[0], 0))
+        self.sim = udp_socket((sim_addr[0], 0))
         self.sim_mav = mavlink.MAVLink(None, sysid, 1)
         self.sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self.sim_stats = LinkStats()
-        self.gcs = Link("GCS", _udp(gcs_bind), sysid, gcs_peers)
-        self.api = Link("API", _udp(api_bind), sysid, api_peers)
+        self.gcs = Link("GCS", udp_socket(gcs_bind), sysid, gcs_peers)
+        self.api = Link("API", udp_socket(api_bind), sysid, api_peers)
         self.links = [self.gcs, self.api]
         self.svc = Services(fw, self.links, sysid, home, realtime=realtime, persist=self._persist,
                             forward_clock=self._to_plant, offboard_loss_s=offboard_loss_s, log=self.log)
@@ -260,7 +91,6 @@ class FcShell:
         self.rt_last_plant_us = -1  # real time only: the newest plant time_usec used
         self._stall_reported = False
         self._sim_lost = False  # lockstep: the simulator went silent and the firmware was told
-        from plant.shell import PeriodStats  # shared with the plant shell (no core depends on it)
         self.period = PeriodStats()  # real time: wall period between ticks on sensor frames
         self.tick_max_s = 0.0  # real time: longest frame-in to output-out
         self.tick_late = 0  # real time: ticks that took longer than a frame period
@@ -274,7 +104,7 @@ class FcShell:
             self.store.set(name, value, self.fw.params.definition(name).default)
         except OSError as e:
             self.log(f"fc: cannot store parameters in {self.store.path}: {e}")
-            self.svc.statustext(SEV_WARNING, "Parameter storage failed")
+            self.svc.statustext(mavlink.MAV_SEVERITY_WARNING, "Parameter storage failed")
 
     def _to_plant(self, *msgs) -> None:
         if not self.plant_heard and msgs[0].get_type() == "COMMAND_LONG":
@@ -364,7 +194,7 @@ class FcShell:
                          f"{int(sensor.time_usec) * 1e-6:.3f} s: the plant restarted; rebooting the firmware")
                 fw.reboot()
                 self.svc.clock_restarted()
-                fw.say(SEV_WARNING, "Simulator restarted: firmware rebooted")
+                fw.say(mavlink.MAV_SEVERITY_WARNING, "Simulator restarted: firmware rebooted")
             for m in msgs:
                 t = m.get_type()
                 if t == "HIL_STATE_QUATERNION":
@@ -410,7 +240,6 @@ class FcShell:
                 self.svc.clock_ack(m)
             elif m.get_type() == "HEARTBEAT":  # the plant answers our hello
                 self.held = m.system_status == mavlink.MAV_STATE_STANDBY
-                from plant.shell import PIPE_SPIN_S, PIPELINED, apply_placement
                 pipelined = bool(m.custom_mode & PIPELINED) and not self.realtime
                 if pipelined != self.pipelined:
                     self.pipelined = pipelined
@@ -573,7 +402,6 @@ class FcShell:
                      f"GCS: {self.gcs.stats}; API: {self.api.stats}")
             for s in socks:
                 s.close()
-            from plant.shell import write_stats
             d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
                  "resent": self.resent, "sim_s": fw.time_us * 1e-6}
             if self.realtime:
@@ -582,97 +410,3 @@ class FcShell:
                 d["tick_late"] = self.tick_late
             write_stats("fc", d)
         return 0
-
-
-def parse_hostport(s: str, what: str) -> tuple[str, int]:
-    host, sep, port = str(s).rpartition(":")
-    if not sep or not host:
-        raise ValueError(f"{what} must be HOST:PORT, not {s!r}")
-    try:
-        p = int(port)
-    except ValueError:
-        raise ValueError(f"{what} {s!r}: port must be a number") from None
-    if not 0 < p < 65536:
-        raise ValueError(f"{what} {s!r}: port out of range")
-    try:
-        host = socket.gethostbyname(host)
-    except OSError:
-        raise ValueError(f"{what} {s!r}: unknown host") from None
-    return host, p
-
-
-def main(args) -> int:
-    """``quad-sitl fc`` (args from gcs_tools.launcher)."""
-    from plant.shell import parse_home  # a pure parser; shared option syntax
-
-    def err(msg: str) -> int:
-        print(f"quad-sitl fc: {msg}", file=sys.stderr)
-        return 2
-
-    inst = args.instance
-    sysid = 1 + inst
-    try:
-        home = parse_home(args.home)
-        gcs = [parse_hostport(x, "--gcs") for x in (args.gcs or ["127.0.0.1:14550"])]
-        api = [parse_hostport(x, "--api") for x in (args.api or [f"127.0.0.1:{14540 + inst}"])]
-    except ValueError as e:
-        return err(str(e))
-    reg = make_registry()
-    try:
-        overrides = load_param_file(args.params, reg) if args.params else {}
-    except ParamFileError as e:
-        return err(str(e))
-    store = ParamStore(args.state_dir or default_state_dir(), inst)
-    notes: list[tuple[int, str]] = []
-    if args.wipe and store.wipe():
-        print(f"quad-sitl fc: stored parameters {store.path} wiped", file=sys.stderr)
-    stored, problem = store.load()
-    if problem:
-        print(f"quad-sitl fc: {problem}", file=sys.stderr)
-        notes.append((SEV_CRITICAL, "Stored params corrupt: using defaults"))
-    for k, v in stored.items():
-        try:
-            reg.set(k, v)
-        except ParamError as e:
-            print(f"quad-sitl fc: stored parameter ignored: {e}", file=sys.stderr)
-            store.values.pop(k, None)
-    try:
-        reg.update(overrides)
-    except ParamError as e:  # checked one by one above; a combination problem lands here
-        return err(f"{args.params}: {e}")
-    fw = Firmware(reg)
-    for sev, text in notes:
-        fw.say(sev, text)
-    sim_port = args.sim_port if args.sim_port is not None else 4560 + inst
-    from plant.shell import apply_placement
-    apply_placement(sim_port, args.realtime)
-    gcs_port = args.gcs_port if args.gcs_port is not None else 18570 + inst
-    api_port = args.api_port if args.api_port is not None else 14580 + inst
-    try:
-        shell = FcShell(fw, sysid, (args.sim_host, sim_port), (args.bind, gcs_port), (args.bind, api_port),
-                        gcs, api, home=home, realtime=args.realtime, store=store,
-                        offboard_loss_s=args.com_of_loss_t)
-    except OSError as e:
-        print(f"quad-sitl fc: cannot bind the GCS/API ports {args.bind}:{gcs_port}/{api_port}: {e.strerror}",
-              file=sys.stderr)
-        return 1
-    if getattr(args, "signing_key", None):
-        from simlink.signing import SigningKeyError, load_signing_key
-        try:
-            key = load_signing_key(args.signing_key)
-        except SigningKeyError as e:
-            return err(str(e))
-        shell.gcs.enable_signing(key, 1)
-        shell.api.enable_signing(key, 2)
-        shell.log("fc: MAVLink 2 signing on the GCS and API links: unsigned commands are refused")
-
-    def _stop(signum, frame):
-        shell.stop = True
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    from plant.shell import freeze_heap, realtime_priority
-    if args.realtime:
-        shell.log(f"fc: real time, {realtime_priority()}")
-    freeze_heap()
-    return shell.run()

@@ -1,0 +1,210 @@
+"""Failsafes: what the firmware does when a sensor, the battery or the OFFBOARD link fails.
+
+Times are simulated (the sensor clock) except the OFFBOARD-loss detection, which the shell times
+on the wall clock (:meth:`Firmware.offboard_lost`).
+
+* IMU stale: no good IMU data (IMU fields present and finite, gyro not stuck) for FS_SENS_TO s,
+  whether frames come without it or stop (:meth:`Firmware.tick_stale`), or at once when the
+  simulator link is silent on the wall clock (:meth:`Firmware.sim_link_lost`).  Landed → disarm;
+  in the air → blind descent (all motors at FS_SENS_THR × ALT_THR_HOVER collective, no attitude
+  control), disarm after FS_SENS_DISARM s; IMU data back in the air → AUTO.LAND.
+* Gyro stuck: in flight, a gyro output unchanged (all three axes, bit for bit) for FS_GYRO_STUCK_T
+  s → the IMU counts as stale (a real gyro is never noise-free).
+* Baro stuck: in flight, a baro altitude unchanged for FS_BARO_STUCK_T s → baro ignored, each new
+  3-D GPS fix's altitude stands in for it (on the baro's home datum), AUTO.LAND; cleared when the
+  output changes again.
+* GPS lost (the estimator's horizontal position invalid): position hold off (level attitude,
+  altitude still held), said by STATUSTEXT; back → hold at the stop point.
+* Battery: LOW → STATUSTEXT warning; CRITICAL → AUTO.LAND in the air (the pilot may switch away);
+  EMERGENCY → AUTO.LAND, no other mode accepted (``commander.mode_denied``).
+* OFFBOARD setpoints lost: AUTO.LOITER for COM_OBL_HOLD s, then AUTO.LAND.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from fc_firmware.battery_monitor import BatteryLevel
+from fc_firmware.modes import Mode
+from fc_firmware.params import ParamDef
+from fc_firmware.setpoints import stop_point
+from simlink import mavlink
+
+if TYPE_CHECKING:
+    from fc_firmware.firmware import Firmware
+
+PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("FS_SENS_TO", 0.2, 0.02, 5.0, "s", "IMU data older than this is stale"),
+    ParamDef("FS_SENS_THR", 0.85, 0.0, 1.0, "", "Blind descent collective (fraction of hover) on IMU loss"),
+    ParamDef("FS_SENS_DISARM", 5.0, 0.5, 60.0, "s", "Disarm after this long without IMU data"),
+    ParamDef("FS_GYRO_STUCK_T", 0.2, 0.02, 5.0, "s", "Gyro output unchanged this long in flight: IMU failed"),
+    ParamDef("FS_BARO_STUCK_T", 1.0, 0.1, 10.0, "s", "Baro output unchanged this long in flight: baro failed"),
+)
+
+
+class Failsafe:
+    """The failsafes' state and reactions; see the module docstring.  Called by the tick and the
+    tasks at the points named in each method."""
+
+    __slots__ = ("fw", "sensor_stale", "blind_descent", "blind_t", "gyro_failed", "_gyro_same_t", "_last_gyro",
+                 "baro_failed", "_baro_last", "_baro_changed_t", "gps_alt", "gps_alt_new", "xy_valid",
+                 "offboard_hold_t", "bat_level")
+
+    def __init__(self, fw: Firmware) -> None:
+        self.fw = fw
+        self.sensor_stale = False
+        self.blind_descent = False
+        self.blind_t = 0.0  # s in blind descent
+        self.gyro_failed = False
+        self._gyro_same_t = 0.0  # s the gyro output has not changed
+        self._last_gyro = (0.0, 0.0, 0.0)
+        self.baro_failed = False
+        self._baro_last = float("nan")
+        self._baro_changed_t = 0.0  # s, when the baro output last changed
+        self.gps_alt = 0.0  # m AMSL, the last 3-D fix's altitude (stands in for a failed baro)
+        self.gps_alt_new = False
+        self.xy_valid = False  # the estimator's horizontal position, as last seen
+        self.offboard_hold_t = -1.0  # s held since OFFBOARD loss (< 0: not holding)
+        self.bat_level = BatteryLevel.OK  # the level last reported
+
+    # ------------------------------------------------------------------ IMU
+    def gyro_ok(self, g: tuple[float, float, float], dt: float) -> bool:
+        """Every tick in flight with IMU data: False once the gyro output ``g`` (rad/s FRD) has
+        not changed for FS_GYRO_STUCK_T s."""
+        ok = True
+        if g == self._last_gyro:
+            self._gyro_same_t += dt
+            if self._gyro_same_t >= self.fw.params["FS_GYRO_STUCK_T"]:
+                ok = False
+                if not self.gyro_failed:
+                    self.gyro_failed = True
+                    self.fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Gyro output stuck: IMU failed")
+        else:
+            self._gyro_same_t = 0.0
+            self.gyro_failed = False
+        self._last_gyro = g
+        return ok
+
+    def imu_lost(self, why: str) -> None:
+        """The IMU failsafe: disarm on the ground, blind descent in the air."""
+        fw = self.fw
+        self.sensor_stale = True
+        fw.say(mavlink.MAV_SEVERITY_CRITICAL, why)
+        if fw.armed:
+            if fw.land.status.landed:
+                fw.commander.disarm_now("IMU lost on the ground")
+            else:
+                self.blind_descent = True
+                self.blind_t = 0.0
+                fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: blind descent")
+
+    def update_stale(self, dt: float) -> None:
+        """Every tick: IMU data age against FS_SENS_TO; the blind descent's disarm timer."""
+        fw = self.fw
+        age = (fw.time_us - fw.last_imu_us) * 1e-6 if fw.last_imu_us >= 0 else 1e9
+        stale = age > fw.params["FS_SENS_TO"]
+        if stale and not self.sensor_stale:
+            self.imu_lost("Sensor data stale: IMU time-out")
+        elif not stale and self.sensor_stale:
+            self.sensor_stale = False
+            fw.say(mavlink.MAV_SEVERITY_NOTICE, "Sensor data back")
+            if self.blind_descent:
+                self.blind_descent = False
+                if fw.armed:
+                    fw.commander.enter_mode(Mode.AUTO_LAND, "sensor recovery")
+        if self.blind_descent:
+            self.blind_t += dt
+            if self.blind_t >= fw.params["FS_SENS_DISARM"]:
+                self.blind_descent = False
+                fw.commander.disarm_now("no IMU data")
+
+    def disarmed(self) -> None:
+        """The vehicle was disarmed: no blind descent, no OFFBOARD-loss hold."""
+        self.blind_descent = False
+        self.offboard_hold_t = -1.0
+
+    # ------------------------------------------------------------------ baro and GPS
+    def baro_ok(self, alt: float) -> bool:
+        """Each new baro sample (altitude m): False (sample not used) once the output has not
+        changed for FS_BARO_STUCK_T s in flight."""
+        fw = self.fw
+        t = fw.time_us * 1e-6
+        if alt != self._baro_last:
+            self._baro_last = alt
+            self._baro_changed_t = t
+            if self.baro_failed:
+                self.baro_failed = False
+                fw.say(mavlink.MAV_SEVERITY_NOTICE, "Baro output changing again")
+            return True
+        if fw.armed and not fw.land.status.landed and t - self._baro_changed_t >= fw.params["FS_BARO_STUCK_T"]:
+            if not self.baro_failed:
+                self.baro_failed = True
+                fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Baro output frozen: GPS altitude instead, landing")
+                if fw.mode != Mode.AUTO_LAND:
+                    fw.commander.enter_mode(Mode.AUTO_LAND, "baro failure")
+            return False
+        return not self.baro_failed
+
+    def baro_stand_in(self, baro_alt: float) -> tuple[bool, float]:
+        """With the baro failed: (new sample?, altitude m) from the last 3-D GPS fix, on the
+        baro's home datum; each fix is used once."""
+        new = self.gps_alt_new
+        if new:
+            st = self.fw.est.status
+            baro_alt = self.gps_alt - st.origin_alt_m + st.home_baro_alt_m
+        self.gps_alt_new = False
+        return new, baro_alt
+
+    def xy_changed(self, xy: bool) -> None:
+        """The estimator's horizontal position became valid (GPS back) or invalid (GPS lost)."""
+        fw = self.fw
+        self.xy_valid = xy
+        if not xy and fw.armed:
+            fw.say(mavlink.MAV_SEVERITY_CRITICAL, "GPS lost: position hold off, altitude held")
+        elif xy and fw.armed:
+            fw.say(mavlink.MAV_SEVERITY_NOTICE, "GPS back: position hold on")
+            sp = fw.sp
+            sp.x, sp.y = stop_point(fw.est.status)
+
+    # ------------------------------------------------------------------ battery
+    def battery_level(self, lvl: BatteryLevel) -> None:
+        """The battery monitor's level changed: report it, and act when it rose."""
+        fw = self.fw
+        prev = self.bat_level
+        self.bat_level = lvl
+        if lvl <= prev:
+            fw.say(mavlink.MAV_SEVERITY_INFO, f"Battery level {lvl.name}")
+            return
+        pct = fw.batt.status.remaining * 100.0
+        if lvl == BatteryLevel.LOW:
+            fw.say(mavlink.MAV_SEVERITY_WARNING, f"Low battery: {pct:.0f}% remaining")
+        elif lvl == BatteryLevel.CRITICAL:
+            fw.say(mavlink.MAV_SEVERITY_CRITICAL, f"Critical battery: {pct:.0f}%, landing")
+            if fw.armed and not fw.land.status.landed and fw.mode != Mode.AUTO_LAND:
+                fw.commander.enter_mode(Mode.AUTO_LAND, "battery critical")
+        elif lvl == BatteryLevel.EMERGENCY:
+            fw.say(mavlink.MAV_SEVERITY_EMERGENCY, f"Emergency battery: {pct:.0f}%, landing now")
+            if fw.armed and fw.mode != Mode.AUTO_LAND:
+                fw.commander.enter_mode(Mode.AUTO_LAND, "battery emergency")
+
+    # ------------------------------------------------------------------ OFFBOARD
+    def offboard_lost(self) -> None:
+        """The shell saw OFFBOARD setpoints stop (wall clock): hold, then land."""
+        fw = self.fw
+        fw.sp.ob_have_sp = False
+        if fw.mode == Mode.OFFBOARD:
+            fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Offboard setpoints lost: holding")
+            fw.commander.enter_mode(Mode.AUTO_LOITER, "offboard lost")
+            self.offboard_hold_t = 0.0
+
+    def offboard_hold(self, dt: float) -> None:
+        """At the commander rate: after an OFFBOARD loss, AUTO.LAND once held COM_OBL_HOLD s."""
+        if self.offboard_hold_t < 0.0:
+            return
+        fw = self.fw
+        if fw.mode != Mode.AUTO_LOITER:
+            self.offboard_hold_t = -1.0
+        else:
+            self.offboard_hold_t += dt
+            if self.offboard_hold_t >= fw.params["COM_OBL_HOLD"]:
+                self.offboard_hold_t = -1.0
+                fw.commander.enter_mode(Mode.AUTO_LAND, "offboard lost")

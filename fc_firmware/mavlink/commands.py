@@ -1,0 +1,195 @@
+"""The command protocol on the ground links: COMMAND_LONG and COMMAND_INT, each answered by a
+COMMAND_ACK (ARM_DISARM with PX4's force magic, NAV_TAKEOFF, NAV_LAND, DO_SET_MODE and SET_MODE,
+SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, and the simulator's
+SIM_CLOCK and SIM_FAULT, checked here and forwarded to the plant; anything else UNSUPPORTED).
+A command refused for its values is counted (SYS_STATUS errors_count1) and said as a STATUSTEXT."""
+from __future__ import annotations
+
+import math
+
+from fc_firmware.modes import mode_from_px4
+from fc_firmware.params import ParamError
+from fc_firmware.mavlink.link import DEFAULT_RATES
+from simlink import mavlink
+from simlink.protocol import FAULT_KINDS, FAULT_MOTOR, FORCE_MAGIC, SIM_CLOCK, SIM_FAULT
+
+
+class CommandProtocol:
+    """Mixin of :class:`fc_firmware.mavlink.services.Services`: the command messages."""
+
+    def _ack(self, link, addr, msg, command: int, result: int, progress: int = 0, param2: int = 0) -> None:
+        link.send(mavlink.MAVLink_command_ack_message(command, result, progress, param2, msg.get_srcSystem(),
+                                                      msg.get_srcComponent()), addr)
+
+    def _command_long(self, link, addr, msg, now) -> None:
+        c = msg.command
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        if c == mavlink.MAV_CMD_NAV_TAKEOFF:
+            alt = p[6]
+            if self.fw.params["MIS_TKO_AMSL"] and math.isfinite(alt):
+                alt -= self.home[2]  # QGroundControl sends the AMSL altitude, as PX4 reads it
+            res = self._takeoff(link, addr, alt)
+            self._ack(link, addr, msg, c, res)
+            return
+        self._command(link, addr, msg, c, p)
+
+    def _command_int(self, link, addr, msg, now) -> None:
+        c = msg.command
+        if c == mavlink.MAV_CMD_NAV_TAKEOFF:
+            f = msg.frame
+            if f in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+                alt = msg.z - self.home[2]
+            elif f in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+                alt = msg.z
+            else:
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, f"Takeoff denied: frame {f} not supported"))
+                return
+            self._ack(link, addr, msg, c, self._takeoff(link, addr, alt))
+            return
+        if c == SIM_CLOCK:  # the clock is a COMMAND_LONG service
+            self._ack(link, addr, msg, c, mavlink.MAV_RESULT_UNSUPPORTED)
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._command(link, addr, msg, c, p)
+
+    def _takeoff(self, link, addr, alt: float) -> int:
+        ok, why = self.fw.takeoff(None if math.isnan(alt) else float(alt))
+        if ok:
+            self._flush_fw_messages()
+            return mavlink.MAV_RESULT_ACCEPTED
+        self._refused(link, addr, why)
+        return mavlink.MAV_RESULT_DENIED
+
+    def _command(self, link, addr, msg, c: int, p) -> None:
+        fw = self.fw
+        A, D = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED
+        if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = int(round(p[1])) == FORCE_MAGIC if math.isfinite(p[1]) else False
+            if p[0] == 1.0:
+                ok, why = fw.arm(force)
+            elif p[0] == 0.0:
+                ok, why = fw.disarm(force)
+            else:
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, f"Arm/disarm: param1 must be 0 or 1, not {p[0]:g}"))
+                return
+            if ok:
+                self._flush_fw_messages()
+            else:
+                self._refused(link, addr, why)
+            self._ack(link, addr, msg, c, A if ok else D)
+        elif c == mavlink.MAV_CMD_NAV_LAND:
+            ok, why = fw.land_now()
+            if ok:
+                self._flush_fw_messages()
+            else:
+                self._refused(link, addr, why)
+            self._ack(link, addr, msg, c, A if ok else D)
+        elif c == mavlink.MAV_CMD_DO_SET_MODE:
+            if not all(math.isfinite(v) for v in p[:3]):
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, "Set mode: non-finite parameters"))
+                return
+            ok, why = self._set_mode(p[0], p[1], p[2])
+            if ok:
+                self._flush_fw_messages()
+            else:
+                self._refused(link, addr, why)
+            self._ack(link, addr, msg, c, A if ok else D)
+        elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._ack(link, addr, msg, c, self._set_interval(link, addr, p[0], p[1]))
+        elif c == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            if mid not in link.intervals:
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, f"Message interval: {mid} not streamable"))
+                return
+            self._ack(link, addr, msg, c, A)
+            iv = link.intervals[mid]
+            link.send(mavlink.MAVLink_message_interval_message(mid, iv if iv > 0 else -1), addr)
+        elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            m = self.build(mid)
+            if m is None and mid == mavlink.MAVLINK_MSG_ID_PARAM_VALUE and math.isfinite(p[1]):
+                try:
+                    m = self.param_value(fw.params.by_index(int(p[1])))
+                except ParamError:
+                    m = None
+            if m is None:
+                self._ack(link, addr, msg, c, self._bad_value(link, addr, f"Request message: {mid} not available"))
+                return
+            self._ack(link, addr, msg, c, A)
+            for one in (m if isinstance(m, list) else (m,)):
+                link.send(one, addr)
+        elif c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(link, addr, msg, c, A)
+            link.send(self.build(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), addr)
+        elif c == SIM_CLOCK:
+            self._sim_clock(link, addr, msg, p)
+        elif c == SIM_FAULT:
+            self._sim_fault(link, addr, msg, p)
+        else:
+            self._ack(link, addr, msg, c, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def _set_mode(self, base: float, main: float, sub: float) -> tuple[bool, str]:
+        """DO_SET_MODE's finite param1..3 (base mode, PX4 main and sub mode) to a firmware mode."""
+        if not int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return False, "Set mode: only custom (PX4) modes are supported"
+        custom = (int(main) & 0xFF) << 16 | (int(sub) & 0xFF) << 24
+        mode = mode_from_px4(custom)
+        if mode is None:
+            return False, f"Set mode: mode {int(main)}/{int(sub)} not provided"
+        return self.fw.set_mode(mode)
+
+    def _set_mode_msg(self, link, addr, msg, now) -> None:
+        """SET_MODE (MAVProxy's 'mode' command): base_mode + PX4 custom_mode."""
+        mode = mode_from_px4(msg.custom_mode) if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
+        if mode is None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "Set mode: mode not provided", link, addr)
+            return
+        ok, why = self.fw.set_mode(mode)
+        if ok:
+            self._flush_fw_messages()
+        else:
+            self._refused(link, addr, why)
+
+    def _set_interval(self, link, addr, mid_f: float, interval: float) -> int:
+        mid = int(mid_f) if math.isfinite(mid_f) else -1
+        if mid not in link.intervals and mid != mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._bad_value(link, addr, f"Message interval: {mid} not streamable")
+        if not math.isfinite(interval) or (interval < 0 and interval != -1):
+            return self._bad_value(link, addr, f"Message interval: bad interval {interval:g}")
+        if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            if interval in (0, 1e6):
+                return mavlink.MAV_RESULT_ACCEPTED
+            return self._bad_value(link, addr, "Message interval: HEARTBEAT is fixed at 1 Hz")
+        if interval == -1:
+            link.set_rate(mid, 0.0, self.t_us)
+        elif interval == 0:
+            link.set_rate(mid, DEFAULT_RATES[mid], self.t_us)
+        else:
+            link.set_rate(mid, 1e6 / max(interval, 1000.0), self.t_us)  # at most 1 kHz
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _sim_clock(self, link, addr, msg, p) -> None:
+        if self.realtime:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "Sim clock: real-time mode has no clock control", link, addr)
+            self._ack(link, addr, msg, SIM_CLOCK, mavlink.MAV_RESULT_DENIED)
+            return
+        mode = p[0]
+        if mode not in (0.0, 1.0, 2.0) or (mode == 1.0 and not (math.isfinite(p[1]) and p[1] >= 0.0)):
+            self._ack(link, addr, msg, SIM_CLOCK, self._bad_value(link, addr, "Sim clock: param1 0/1/2, param2 >= 0 s"))
+            return
+        # to the plant first: a client that acts on the ack (kills a process, say) finds it sent
+        self.forward_clock(mavlink.MAVLink_command_long_message(0, 0, SIM_CLOCK, 0, mode, p[1], 0, 0, 0, 0, 0))
+        self._ack(link, addr, msg, SIM_CLOCK, mavlink.MAV_RESULT_IN_PROGRESS)
+
+    def _sim_fault(self, link, addr, msg, p) -> None:
+        kind, value, motor, t = p[0], p[1], p[2], p[3]
+        ok = math.isfinite(kind) and kind == int(kind) and 0 <= kind < len(FAULT_KINDS)
+        if ok and kind == FAULT_MOTOR:
+            ok = math.isfinite(value) and 0.0 <= value <= 1.0 and motor in (1.0, 2.0, 3.0, 4.0)
+        if not ok:
+            self._ack(link, addr, msg, SIM_FAULT,
+                      self._bad_value(link, addr, "Sim fault: param1 kind 0..4; motor: param2 0..1, param3 1..4"))
+            return
+        at = t if math.isfinite(t) and t >= 0.0 else self.t_us * 1e-6
+        self.forward_clock(mavlink.MAVLink_command_long_message(0, 0, SIM_FAULT, 0, kind, value, motor, at, 0, 0, 0))
+        self._ack(link, addr, msg, SIM_FAULT, mavlink.MAV_RESULT_ACCEPTED)

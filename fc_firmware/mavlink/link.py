@@ -1,0 +1,109 @@
+"""One ground link of the FC (GCS or API): a bound UDP socket, its peers, its MAVLink encoder
+and its table of telemetry streams (rates in simulated time)."""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from simlink import mavlink, signing
+from simlink.codec import encode
+from simlink.protocol import FC_COMPID
+from simlink.udp import LinkStats
+
+PEER_TIMEOUT_S = 30.0  # wall: a peer silent this long is forgotten (configured peers never are)
+
+# default stream rates (Hz of simulated time); message id → rate; 0 = off by default
+DEFAULT_RATES: dict[int, float] = {
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 20.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,  # the last HIL_GPS (fix, satellites): GCS GPS indicators
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 5.0,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: 0.0,
+    mavlink.MAVLINK_MSG_ID_DEBUG_VECT: 0.0,  # PID terms: names PIDR/PIDP/PIDY/PIDZ, x=P y=I z=D
+    mavlink.MAVLINK_MSG_ID_RAW_RPM: 0.0,
+    mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 0.0,
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.0,
+}
+
+
+class Link:
+    """One UDP link (GCS or API): a bound socket, its peers, its encoder and its stream table."""
+
+    def __init__(self, name: str, sock, sysid: int, configured: list[tuple[str, int]]) -> None:
+        self.name = name
+        self.sock = sock
+        self.mav = mavlink.MAVLink(None, sysid, FC_COMPID)
+        self.rx_mav = mavlink.MAVLink(None, 0, 0)
+        self.configured = set(configured)
+        self.peers: dict[tuple, float] = {a: math.inf for a in configured}  # addr → last heard (wall)
+        self.stats = LinkStats()
+        self.intervals: dict[int, int] = {}  # msg id → interval µs (0 off)
+        self.next_due: dict[int, int] = {}
+        for mid, hz in DEFAULT_RATES.items():
+            self.set_rate(mid, hz, 0)
+        self.param_queue: deque[int] = deque()
+        self.param_next = 0.0
+        self.next_any = 0  # earliest next_due of the enabled streams (0: recompute)
+        self.signing = False
+
+    def set_rate(self, msg_id: int, hz: float, now_us: int) -> None:
+        if hz <= 0.0:
+            self.intervals[msg_id] = 0
+        else:
+            self.intervals[msg_id] = max(1, int(round(1e6 / hz)))
+        self.next_due[msg_id] = now_us
+        self.next_any = 0
+
+    def enable_signing(self, key: bytes, link_id: int) -> None:
+        """MAVLink 2 signing: sign what is sent, accept only messages signed with ``key``."""
+        signing.enable(self.mav, self.rx_mav, key, link_id)
+        self.signing = True
+
+    def signature_rejections(self) -> int:
+        return signing.rejected(self.rx_mav)
+
+    def pack(self, msg) -> bytes:
+        return encode(msg, self.mav)
+
+    def send(self, msg, addr=None) -> None:
+        """To one address, or to every peer of the link."""
+        if addr is None and not self.peers:
+            return
+        buf = self.pack(msg)
+        for a in ((addr,) if addr is not None else tuple(self.peers)):
+            try:
+                self.sock.sendto(buf, a)
+                self.stats.tx += 1
+            except OSError:  # e.g. ICMP port unreachable reported on a later call: nobody listens
+                self.stats.tx_errors += 1
+
+    def send_bytes(self, buf: bytes) -> None:
+        """Packed frames (one datagram) to every peer of the link."""
+        for a in tuple(self.peers):
+            try:
+                self.sock.sendto(buf, a)
+                self.stats.tx += 1
+            except OSError:
+                self.stats.tx_errors += 1
+
+    def heard(self, addr, now: float) -> bool:
+        """Note a datagram from addr; True if it is a new peer."""
+        new = addr not in self.peers
+        if addr not in self.configured:
+            self.peers[addr] = now
+        return new
+
+    def expire(self, now: float) -> list:
+        gone = [a for a, t in self.peers.items() if now - t > PEER_TIMEOUT_S]
+        for a in gone:
+            del self.peers[a]
+        return gone

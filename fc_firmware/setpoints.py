@@ -1,0 +1,297 @@
+"""Mode → setpoints: what the controllers follow in each flight mode, and the setpoint inputs.
+
+Inputs: MANUAL_CONTROL sticks (:meth:`Setpoints.manual_control`), OFFBOARD setpoints
+(:meth:`Setpoints.set_attitude_target`, :meth:`Setpoints.set_position_target`), each checked and
+refused (counted in ``Firmware.rejected_setpoints``) when out of range or non-finite.
+
+Output (read by the outer, attitude and rate tasks): a vertical kind ``v_kind`` (V_ALT hold NED z
+``z`` m, V_VZ follow NED climb rate ``vz`` m/s, V_THRUST collective ``thrust`` in the mixer's thrust
+space) and a horizontal kind ``h_kind`` (H_POS hold NED ``x``, ``y`` m with heading ``yaw`` rad;
+H_ANGLES ``roll``, ``pitch``, ``yaw`` rad; H_ATTITUDE quaternion ``q_att`` (w, x, y, z) body to NED;
+H_RATES body rates ``rates`` rad/s FRD).  ``q`` is the attitude setpoint the outer task made.
+
+| mode              | horizontal                           | vertical                                 |
+|-------------------|--------------------------------------|------------------------------------------|
+| MANUAL, ACRO      | sticks × MAN_RATE_MAX, MAN_YAW_MAX   | throttle curve (centre = hover)          |
+| STABILIZED        | sticks × MAN_TILT_MAX, yaw rate      | throttle curve                           |
+| ALTCTL            | as STABILIZED                        | centred (±10 %): hold; else climb rate   |
+| AUTO.TAKEOFF      | hold position                        | altitude MIS_TAKEOFF_ALT (or commanded)  |
+| AUTO.LOITER       | hold position                        | hold altitude                            |
+| AUTO.LAND         | hold position                        | descend ALT_VEL_DN, below LND_ALT_SLOW at LND_SPEED |
+| OFFBOARD          | attitude, else rates, else x/y, else hold | thrust, else vz, else z, else hold  |
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from fc_firmware.modes import Mode
+from fc_firmware.params import ParamDef, ParamFields, ParamRegistry, RegistryParams
+from simlink.geo import wrap_pi
+
+if TYPE_CHECKING:
+    from fc_firmware.firmware import Firmware
+
+PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("MAN_RATE_MAX", 220.0, 10.0, 1000.0, "deg/s", "Full-stick body rate in MANUAL/ACRO"),
+    ParamDef("MAN_TILT_MAX", 35.0, 5.0, 70.0, "deg", "Full-stick tilt in STABILIZED/ALTCTL"),
+    ParamDef("MAN_YAW_MAX", 150.0, 10.0, 400.0, "deg/s", "Full-stick yaw rate"),
+)
+
+_P = ParamFields(PARAMS)
+
+
+@dataclass(frozen=True, slots=True)
+class StickParams(RegistryParams):
+    """Full-stick body rate (rad/s), tilt (rad) and yaw rate (rad/s)."""
+
+    rate: float = _P("MAN_RATE_MAX", math.radians)
+    tilt: float = _P("MAN_TILT_MAX", math.radians)
+    yaw: float = _P("MAN_YAW_MAX", math.radians)
+
+
+# vertical setpoint kinds
+V_ALT, V_VZ, V_THRUST = 0, 1, 2
+# horizontal / attitude setpoint kinds
+H_LEVEL, H_POS, H_ANGLES, H_RATES, H_ATTITUDE = 0, 1, 2, 3, 4
+
+BRAKE_ACC = 2.5  # m/s², the deceleration the stop point assumes
+BRAKE_D_MAX = 10.0  # m, the stop point at most this far ahead
+
+# modes that hold where they are entered (bumpless): altitude, stop point, heading
+_HOLD_MODES = (Mode.AUTO_LOITER, Mode.AUTO_LAND, Mode.ALTCTL, Mode.OFFBOARD)
+
+
+def stop_point(e, a_brake: float = BRAKE_ACC, d_max: float = BRAKE_D_MAX) -> tuple[float, float]:
+    """Where the vehicle stops braking at a_brake (m/s²) from its velocity (NED x, y in m, from the
+    estimator status ``e``): the hold point, so entering a position-hold mode while moving does not
+    snap back to where the switch came."""
+    v = math.hypot(e.vx, e.vy)
+    d = min(v * v / (2.0 * a_brake), d_max)
+    if v < 1e-3:
+        return e.x, e.y
+    return e.x + e.vx / v * d, e.y + e.vy / v * d
+
+
+class Setpoints:
+    """The setpoints and their inputs; see the module docstring.  ``update(dt)`` at the
+    commander rate."""
+
+    __slots__ = ("fw", "sticks_p", "v_kind", "h_kind", "z", "vz", "thrust", "x", "y", "yaw", "roll", "pitch",
+                 "rates", "q", "q_att", "ob_q", "ob_rates", "ob_thrust", "ob_z", "ob_vz", "ob_xy", "ob_have_sp",
+                 "sticks", "have_sticks")
+
+    def __init__(self, fw: Firmware) -> None:
+        self.fw = fw
+        self.sticks_p = StickParams()
+        self.v_kind = V_THRUST
+        self.h_kind = H_LEVEL
+        self.z = 0.0  # m NED
+        self.vz = 0.0  # m/s NED
+        self.thrust = 0.0  # collective, thrust space
+        self.x = 0.0  # m NED
+        self.y = 0.0
+        self.yaw = 0.0  # rad
+        self.roll = 0.0
+        self.pitch = 0.0
+        self.rates = [0.0, 0.0, 0.0]  # rad/s FRD
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self.q_att = (1.0, 0.0, 0.0, 0.0)
+        self.ob_q = None  # offboard attitude (w, x, y, z) or None
+        self.ob_rates = None  # offboard body rates (rad/s) or None
+        self.ob_thrust = None  # offboard collective or None (altitude hold)
+        self.ob_z = None
+        self.ob_vz = None
+        self.ob_xy = None
+        self.ob_have_sp = False
+        self.sticks = [0.0, 0.0, 0.0, 0.0]  # roll, pitch, throttle 0..1, yaw  (normalised)
+        self.have_sticks = False
+
+    def set_params(self, reg: ParamRegistry) -> None:
+        self.sticks_p = StickParams.from_registry(reg)
+
+    # ------------------------------------------------------------------ mode → setpoints
+    def update(self, dt: float) -> None:
+        """Turn the mode and its inputs into the setpoint kinds the controllers follow."""
+        fw = self.fw
+        e = fw.est.status
+        m = fw.mode
+        sx, sy, thr, syaw = self.sticks
+        sp = self.sticks_p
+        if m in (Mode.MANUAL, Mode.ACRO):
+            self.h_kind = H_RATES
+            self.rates[0] = sx * sp.rate
+            self.rates[1] = sy * sp.rate
+            self.rates[2] = syaw * sp.yaw
+            self.v_kind = V_THRUST
+            self.thrust = self.throttle_curve(thr)
+        elif m in (Mode.STABILIZED, Mode.ALTCTL):
+            self.h_kind = H_ANGLES
+            self.roll = sx * sp.tilt
+            self.pitch = sy * sp.tilt
+            self.yaw = wrap_pi(self.yaw + syaw * sp.yaw * dt)
+            if m == Mode.STABILIZED:
+                self.v_kind = V_THRUST
+                self.thrust = self.throttle_curve(thr)
+            else:
+                st = (thr - 0.5) * 2.0
+                if abs(st) < 0.1:
+                    if self.v_kind != V_ALT:
+                        self.z = e.z
+                    self.v_kind = V_ALT
+                else:
+                    a = fw.alt.params
+                    self.v_kind = V_VZ
+                    self.vz = -st * (a.vel_up if st > 0 else a.vel_dn)
+        elif m == Mode.AUTO_TAKEOFF:
+            self.h_kind = H_POS
+            self.v_kind = V_ALT
+            self.z = -fw.commander.takeoff_alt
+        elif m == Mode.AUTO_LOITER:
+            self.h_kind = H_POS
+            self.v_kind = V_ALT
+        elif m == Mode.AUTO_LAND:
+            self.h_kind = H_POS
+            self.v_kind = V_VZ
+            fast = e.alt > fw.params["LND_ALT_SLOW"]
+            self.vz = fw.alt.params.vel_dn if fast else fw.params["LND_SPEED"]
+        elif m == Mode.OFFBOARD:
+            if self.ob_q is not None:
+                self.h_kind = H_ATTITUDE
+                self.q_att = self.ob_q
+            elif self.ob_rates is not None:
+                self.h_kind = H_RATES
+                self.rates[0], self.rates[1], self.rates[2] = self.ob_rates
+            elif self.ob_xy is not None:
+                self.h_kind = H_POS
+                self.x, self.y = self.ob_xy
+            else:
+                self.h_kind = H_POS
+            if self.ob_thrust is not None:
+                self.v_kind = V_THRUST
+                self.thrust = self.ob_thrust
+            elif self.ob_vz is not None:
+                self.v_kind = V_VZ
+                self.vz = self.ob_vz
+            else:
+                self.v_kind = V_ALT
+                if self.ob_z is not None:
+                    self.z = self.ob_z
+
+    def throttle_curve(self, thr: float) -> float:
+        """Stick 0..1 → collective, stick centre = hover (PX4's MPC_THR_CURVE default)."""
+        a = self.fw.alt.params
+        h = a.thr_hover
+        if thr <= 0.5:
+            return 2.0 * thr * h
+        return h + (thr - 0.5) * 2.0 * (a.thr_max - h)
+
+    def mode_entered(self, prev: Mode, mode: Mode) -> None:
+        """Bumpless transfer into ``mode`` from ``prev``: hold the altitude, the stop point and the
+        heading where the vehicle is (after AUTO.TAKEOFF, the takeoff altitude and position)."""
+        e = self.fw.est.status
+        if mode in _HOLD_MODES and prev != mode:
+            if mode != Mode.OFFBOARD or self.ob_z is None:
+                self.z = min(e.z, 0.0) if mode != Mode.AUTO_LAND else e.z
+            if prev != Mode.AUTO_TAKEOFF or mode != Mode.AUTO_LOITER:
+                self.x, self.y = stop_point(e)
+            self.yaw = e.yaw
+        if mode == Mode.AUTO_LOITER and prev == Mode.AUTO_TAKEOFF:
+            self.z = -self.fw.commander.takeoff_alt
+        if mode in (Mode.STABILIZED, Mode.ALTCTL):
+            self.yaw = e.yaw
+
+    # ------------------------------------------------------------------ inputs
+    def set_attitude_target(self, type_mask: int, q, body_rates, thrust: float) -> bool:
+        """SET_ATTITUDE_TARGET: returns False (counted) if rejected.
+
+        type_mask bits: 1/2/4 ignore roll/pitch/yaw rate, 64 ignore thrust, 128 ignore attitude.
+        With attitude ignored the body rates (rad/s FRD) are followed; the thrust field is the
+        collective in the mixer's thrust space (hover ≈ ALT_THR_HOVER); thrust ignored → altitude hold.
+        """
+        use_q = not type_mask & 128
+        use_rates = (type_mask & 7) != 7
+        use_thrust = not type_mask & 64
+        ok = True
+        qv = None
+        if use_q:
+            qv = tuple(float(v) for v in q)
+            n = math.sqrt(sum(v * v for v in qv)) if all(math.isfinite(v) for v in qv) else float("nan")
+            if not (abs(n - 1.0) < 0.05):
+                ok = False
+            else:
+                qv = tuple(v / n for v in qv)
+        rates = None
+        if use_rates:
+            rates = tuple(0.0 if type_mask & (1 << i) else float(body_rates[i]) for i in range(3))
+            lim = 4.0 * math.pi
+            if not all(math.isfinite(v) and abs(v) <= lim for v in rates):
+                ok = False
+        if use_thrust and not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
+            ok = False
+        if not ok:
+            self.fw.rejected_setpoints += 1
+            return False
+        if use_q:
+            self.ob_q = qv
+            self.ob_rates = None
+        elif use_rates:
+            self.ob_q = None
+            self.ob_rates = rates
+        self.ob_thrust = float(thrust) if use_thrust else None
+        if not use_thrust:
+            self.ob_vz = None
+        self.ob_have_sp = True
+        return True
+
+    def set_position_target(self, type_mask: int, x: float, y: float, z: float, vx: float, vy: float,
+                            vz: float) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame): z or vz (and x, y) are followed.
+
+        type_mask bits (POSITION_TARGET_TYPEMASK): 1 x, 2 y, 4 z, 8 vx, 16 vy, 32 vz ignored.
+        z and x, y in m NED from home; vz m/s NED.
+        """
+        use_z = not type_mask & 4
+        use_vz = not type_mask & 32
+        use_xy = not type_mask & 3
+        vals = []
+        if use_z:
+            vals.append(z)
+        if use_vz:
+            vals.append(vz)
+        if use_xy:
+            vals += [x, y]
+        if not vals or not all(math.isfinite(v) for v in vals) or (use_z and not -1000.0 <= z <= 0.5) \
+                or (use_vz and abs(vz) > 20.0) or (use_xy and (abs(x) > 1e5 or abs(y) > 1e5)):
+            self.fw.rejected_setpoints += 1
+            return False
+        if use_z:
+            self.ob_z = float(z)
+            self.ob_vz = None
+        elif use_vz:
+            self.ob_vz = float(vz)
+        if use_xy:
+            self.ob_xy = (float(x), float(y))
+        self.ob_thrust = None
+        if use_xy:
+            self.ob_q = None
+            self.ob_rates = None
+        self.ob_have_sp = True
+        return True
+
+    def manual_control(self, x: float, y: float, z: float, r: float) -> bool:
+        """MANUAL_CONTROL sticks: x pitch (forward +), y roll, r yaw in −1000..1000, z throttle
+        0..1000.  Out-of-range values are rejected (counted)."""
+        vals = (x, y, z, r)
+        if not all(math.isfinite(v) for v in vals) or not (abs(x) <= 1000 and abs(y) <= 1000 and abs(r) <= 1000
+                                                           and 0 <= z <= 1000):
+            self.fw.rejected_setpoints += 1
+            return False
+        # forward stick = nose down = negative pitch
+        self.sticks[0] = y / 1000.0
+        self.sticks[1] = -x / 1000.0
+        self.sticks[2] = z / 1000.0
+        self.sticks[3] = r / 1000.0
+        self.have_sticks = True
+        return True

@@ -1,0 +1,209 @@
+"""Starting and stopping a vehicle from the ground: free UDP ports, :func:`launch` (``python -m
+gcs_tools.cli up`` on free ports, connected and held at t = 0) and :class:`SitlProcess`."""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+from simlink.protocol import LOOPBACK
+
+from gcs_tools.client.errors import LinkTimeout, VehicleError
+from gcs_tools.client.vehicle import Vehicle
+from gcs_tools.launcher import child_env, end_process_group, stop_processes
+
+
+def free_udp_port(host: str = LOOPBACK) -> int:
+    """A UDP port that was free a moment ago (bind port 0, read it, close)."""
+    return free_udp_ports(1, host)[0]
+
+
+def free_udp_ports(n: int, host: str = LOOPBACK) -> list[int]:
+    """``n`` distinct UDP ports that were free a moment ago: all bound at once (so the kernel
+    cannot hand out one twice), read, then closed.  Another program may still take one before it
+    is used: :func:`launch` starts again on new ports when that happens."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind((host, 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+class SitlProcess:
+    """A running ``python -m gcs_tools.cli up`` (its own process group), its log file and the
+    ports it was given (``gcs``, ``api``: the client's; ``sim``, ``fc_gcs``, ``fc_api``: bound by it)."""
+
+    def __init__(self, proc, args: list[str], log_path: str, ports: dict[str, int], sinks=()) -> None:
+        self.proc = proc
+        self.args = args
+        self.log_path = log_path
+        self.ports = ports
+        self._sinks = list(sinks)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log_tail(self, lines: int = 60) -> str:
+        try:
+            with open(self.log_path, "r", errors="replace") as f:
+                return "".join(f.readlines()[-lines:])
+        except OSError:
+            return ""
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        """SIGTERM the launcher, SIGKILL it after ``timeout`` wall s; then make sure nothing of
+        its process group (plant, FC) is left.  Returns its exit code."""
+        p = self.proc
+        try:
+            pgid = os.getpgid(p.pid)
+        except (ProcessLookupError, PermissionError):
+            pgid = None
+        stop_processes([p], timeout)
+        if pgid is not None and pgid == p.pid:  # its own session: the children share the group id
+            end_process_group(pgid)
+        for s in self._sinks:
+            try:
+                s.close()
+            except OSError:
+                pass
+        self._sinks.clear()
+        return p.returncode
+
+
+def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, params: dict | None = None,
+           params_file: str | None = None, airframe: str | None = None, home: tuple | str | None = None,
+           link_loss: float | None = None, extra_args: list[str] | tuple = (), state_dir: str | None = None,
+           wipe: bool = True, log_path: str | None = None, startup_timeout: float = 60.0,
+           python: str | None = None, env: dict | None = None, signing_key_file: str | None = None,
+           bind_tries: int = 3, **client_kw) -> Vehicle:
+    """Start ``python -m gcs_tools.cli up`` on free ports and return a connected :class:`Vehicle`.
+
+    The vehicle's ``process`` attribute is the :class:`SitlProcess`; ``vehicle.shutdown()``
+    closes the connection and stops the processes.  With ``hold`` the simulation starts held
+    at t = 0 (the client owns the clock).  ``params`` ({name: value}) are written to a
+    'NAME VALUE' file passed as ``--params`` (applied before the first tick), as is ``params_file``.
+    A port found free can be taken by another program before the plant or the FC binds it: then
+    ``up`` says "cannot bind" and exits, and this starts it again on new ports, up to
+    ``bind_tries`` times in all.
+    """
+    for attempt in range(max(1, bind_tries)):
+        try:
+            return _launch_once(seed=seed, speed=speed, hold=hold, params=params, params_file=params_file,
+                                airframe=airframe, home=home, link_loss=link_loss, extra_args=extra_args,
+                                state_dir=state_dir, wipe=wipe, log_path=log_path,
+                                startup_timeout=startup_timeout, python=python, env=env,
+                                signing_key_file=signing_key_file, **client_kw)
+        except _PortTaken:
+            if attempt + 1 >= max(1, bind_tries):
+                raise
+    raise AssertionError("unreachable")
+
+
+class _PortTaken(VehicleError):
+    """``up`` exited before a heartbeat because a port it was given was taken."""
+
+
+def _launch_once(*, seed, speed, hold, params, params_file, airframe, home, link_loss, extra_args, state_dir,
+                 wipe, log_path, startup_timeout, python, env, signing_key_file, **client_kw) -> Vehicle:
+    """One try of :func:`launch`."""
+    if signing_key_file is not None:
+        client_kw.setdefault("signing_key", signing_key_file)
+        extra_args = list(extra_args) + ["--signing-key", str(signing_key_file)]
+    v = Vehicle.connect(f"udpin:{LOOPBACK}:0", wait=False, **client_kw)
+    sinks = []
+    try:
+        gcs_port = v.local_port
+        api_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # holds the API port; absorbs its traffic
+        api_sink.bind((LOOPBACK, 0))
+        sinks.append(api_sink)
+        api_port = api_sink.getsockname()[1]
+        # the simulator port and the FC's own (local) link ports, none of them the client's
+        # (the client's two sockets are still bound here, so the kernel hands out neither of those)
+        sim_port, fc_gcs_port, fc_api_port = free_udp_ports(3)
+        # hear only this FC: a just-stopped vehicle may still be sending to a port number reused here
+        v.conn.port.connect((LOOPBACK, fc_gcs_port))
+        if state_dir is None:
+            state_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
+        if log_path is None:
+            log_path = os.path.join(state_dir, "up.log")
+        args = [python or sys.executable, "-m", "gcs_tools.cli", "up", "--speed", str(speed), "--seed", str(seed),
+                "--gcs", f"{LOOPBACK}:{gcs_port}", "--api", f"{LOOPBACK}:{api_port}", "--sim-port", str(sim_port),
+                "--gcs-port", str(fc_gcs_port), "--api-port", str(fc_api_port), "--state-dir", str(state_dir)]
+        if wipe:
+            args.append("--wipe")
+        if hold:
+            args.append("--hold")
+        if params:
+            if params_file:
+                raise ValueError("give params or params_file, not both")
+            params_file = os.path.join(state_dir, "params-override.txt")
+            os.makedirs(state_dir, exist_ok=True)
+            with open(params_file, "w") as f:
+                f.write("".join(f"{k} {float(val)!r}\n" for k, val in params.items()))
+        if params_file:
+            args += ["--params", str(params_file)]
+        if airframe:
+            args += ["--airframe", str(airframe)]
+        if home is not None:
+            args += ["--home", home if isinstance(home, str) else ",".join(str(x) for x in home)]
+        if link_loss:
+            args += ["--link-loss", str(link_loss)]
+        args += [str(a) for a in extra_args]
+        e = child_env(env)
+        e.setdefault("PYTHONUNBUFFERED", "1")
+        e["MAVLINK20"] = "1"
+        logf = open(log_path, "ab")
+        try:
+            logf.write(("$ " + " ".join(args) + "\n").encode())
+            logf.flush()
+            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=e,
+                                    start_new_session=True)
+        finally:
+            logf.close()
+        sp = SitlProcess(proc, args, log_path, {"gcs": gcs_port, "api": api_port, "sim": sim_port,
+                                                "fc_gcs": fc_gcs_port, "fc_api": fc_api_port}, sinks)
+        sinks = []
+        v.process = sp
+    except BaseException:
+        for s in sinks:
+            s.close()
+        v.close()
+        raise
+    try:
+        deadline = time.monotonic() + startup_timeout
+        while True:
+            if not sp.alive:
+                tail = sp.log_tail()
+                cls = _PortTaken if "cannot bind" in tail else VehicleError
+                raise cls(f"quad-sitl up exited with code {sp.proc.returncode} before a heartbeat; "
+                          f"log {log_path}:\n{tail}")
+            if time.monotonic() > deadline:
+                raise LinkTimeout(f"no heartbeat from quad-sitl up within {startup_timeout:g} s; "
+                                  f"log {log_path}:\n{sp.log_tail()}")
+            try:
+                v.wait_heartbeat(0.5)
+            except LinkTimeout:
+                continue
+            if "plant: simulator link on" in sp.log_tail():  # the FC is up, and the plant has bound its port
+                break
+            time.sleep(0.01)
+        if hold:
+            v.hold()
+    except BaseException:
+        v.shutdown()
+        raise
+    return v
+

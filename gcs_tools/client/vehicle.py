@@ -1,0 +1,487 @@
+"""One connection to one vehicle: the UDP link, the message pump, and the vehicle's state as
+its telemetry reports it.  Single-threaded on the receive side: every call pumps the incoming
+messages, so nothing changes behind the caller's back.  A small sender thread keeps the link
+alive on the wall clock: a GCS HEARTBEAT at 1 Hz and, while an offboard setpoint is active, the
+same setpoint again at 5 Hz (the firmware drops OFFBOARD after 1 s of wall time without one);
+re-sending an identical setpoint does not change the trajectory, so lockstep runs stay
+deterministic.
+
+Units: altitude in m above home (up positive), ``vz`` and ``local_position`` NED (m, m/s),
+angles in rad (``attitude_deg``, ``rates_dps`` in degrees), simulated time in s.
+"""
+from __future__ import annotations
+
+import math
+import os
+import select
+import socket
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable
+
+from fc_firmware.modes import MODE_NAMES, Mode, mode_from_px4
+from simlink import mavlink
+from simlink.options import listen_url
+from simlink.protocol import DEFAULT_GCS
+from pymavlink import mavutil  # after simlink: MAVLink 2
+
+from gcs_tools.client.clock import ClockMixin
+from gcs_tools.client.commands import CommandsMixin
+from gcs_tools.client.errors import LinkTimeout, VehicleError
+from gcs_tools.client.params import ParamsMixin
+
+if TYPE_CHECKING:
+    from gcs_tools.client.processes import SitlProcess
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink's mavutil was imported before simlink
+    mavutil.set_dialect(mavutil.current_dialect)
+
+DEFAULT_LISTEN = DEFAULT_GCS
+LANDED_STATE_NAMES = {k: e.name.removeprefix("MAV_LANDED_STATE_")
+                      for k, e in mavlink.enums["MAV_LANDED_STATE"].items() if not e.name.endswith("_ENUM_END")}
+
+
+class TextJoiner:
+    """STATUSTEXT messages → whole texts: a MAVLink 2 long text comes in 50-character chunks with
+    one id (chunk_seq 0, 1, …), and a chunk shorter than 50 characters ends it."""
+
+    def __init__(self) -> None:
+        self._chunks: dict[int, list[str]] = {}
+
+    def add(self, m) -> str | None:
+        """The whole text once ``m`` completes one, else None."""
+        text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
+        text = text.rstrip("\0")
+        tid = getattr(m, "id", 0)
+        if not tid:
+            return text
+        parts = self._chunks.setdefault(tid, [])
+        parts.append(text)
+        if len(text) >= 50 and len(parts) < 20:
+            return None
+        return "".join(self._chunks.pop(tid))
+
+
+@dataclass
+class StatusText:
+    sim_time_s: float
+    severity: int
+    text: str
+
+    def __str__(self) -> str:
+        return self.text
+
+
+class Vehicle(CommandsMixin, ParamsMixin, ClockMixin):
+    """A connection to one vehicle: its link and state here, commands, parameters and the
+    simulated clock from the mixins.
+
+    ``Vehicle.connect("127.0.0.1:14550")`` binds the UDP port and waits for a heartbeat.
+    """
+
+    def __init__(self, conn, *, target_system: int | None = None, target_component: int = 1,
+                 keepalive: bool = True, ack_timeout: float = 1.5, retries: int = 3,
+                 wall_timeout: float = 60.0) -> None:
+        self.conn = conn
+        self.target_system = target_system
+        self.target_component = target_component
+        self.ack_timeout = ack_timeout
+        self.retries = retries
+        self.wall_timeout = wall_timeout
+        self.process: "SitlProcess | None" = None  # set by launch()
+        self._send_lock = threading.RLock()
+        self._closed = False
+        self._listeners: list[Callable[[object], None]] = []
+        self._setpoints: dict[str, Callable[[], None]] = {}  # kind → sender (insertion order)
+        self._last_sp_send = 0.0
+        # telemetry state
+        self.heartbeat = None
+        self.heartbeat_count = 0
+        self.last_heartbeat_wall = 0.0
+        self.armed = False
+        self.base_mode = 0
+        self.custom_mode = 0
+        self.system_status = 0
+        self.time_boot_ms = 0
+        self.time_usec = 0
+        self.roll = self.pitch = self.yaw = 0.0
+        self.rollspeed = self.pitchspeed = self.yawspeed = 0.0
+        self.altitude = 0.0  # m above home (GLOBAL_POSITION_INT.relative_alt)
+        self.alt_msl = 0.0
+        self.lat = self.lon = 0.0
+        self.vz = 0.0  # m/s NED
+        self.local_position = None  # (x, y, z, vx, vy, vz) NED
+        self.battery_voltage = float("nan")
+        self.battery_current = float("nan")
+        self.battery_remaining = -1  # %
+        self.landed_state = 0
+        self.sensors_present = 0
+        self.sensors_health = 0
+        self.truth = None  # last HIL_STATE_QUATERNION
+        self.home = None  # last HOME_POSITION
+        self.statustexts: list[StatusText] = []
+        self._texts = TextJoiner()
+        self.messages: dict[str, object] = {}  # last message of each type
+        self.param_types: dict[str, int] = {}
+        self.param_cache: dict[str, float | int] = {}
+        self.param_count = -1
+        # clock
+        self.clock_held = False
+        self._clock_target_s: float | None = None
+        self._clock_ack_s: float | None = None
+        self._keepalive_thread = None
+        self._stop = threading.Event()
+        self._rxq: deque = deque()  # parsed messages not yet taken
+        try:
+            conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+        except (AttributeError, OSError):
+            pass
+        if keepalive:
+            self._keepalive_thread = threading.Thread(target=self._keepalive, name="quad-sitl-keepalive",
+                                                      daemon=True)
+            self._keepalive_thread.start()
+
+    # ------------------------------------------------------------------ connection
+    @classmethod
+    def connect(cls, listen: str = DEFAULT_LISTEN, timeout: float = 30.0, *, wait: bool = True,
+                source_system: int = 255, source_component: int = 190, signing_key: bytes | str | None = None,
+                **kw) -> "Vehicle":
+        """Bind ``listen`` (HOST:PORT, :PORT, PORT or a mavutil URL) and wait ``timeout`` wall s
+        for the autopilot's heartbeat.
+
+        With ``wait=False`` it returns at once (call :meth:`wait_heartbeat` later).  A URL with
+        port 0 binds an ephemeral port; :attr:`local_port` tells which.  ``signing_key`` (32
+        bytes, or a key file's path: see simlink.signing) signs everything sent and accepts
+        only messages signed with it.
+        """
+        url = listen_url(listen)
+        conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
+                                          autoreconnect=False)
+        if signing_key is not None:
+            from simlink.signing import load_signing_key, signing_timestamp
+
+            key = signing_key if isinstance(signing_key, bytes) else load_signing_key(signing_key)
+            # a link id of its own: the receiver keeps one timestamp per (link id, system, component),
+            # so two clients with the same ids and link id would lock each other out as replays
+            try:
+                port = conn.port.getsockname()[1]
+            except (AttributeError, OSError):
+                port = 0
+            conn.setup_signing(key, sign_outgoing=True, initial_timestamp=signing_timestamp(),
+                               link_id=1 + (os.getpid() * 7919 + port) % 255)
+        v = cls(conn, **kw)
+        if wait:
+            try:
+                v.wait_heartbeat(timeout)
+            except BaseException:
+                v.close()
+                raise
+        return v
+
+    @property
+    def local_port(self) -> int | None:
+        try:
+            return self.conn.port.getsockname()[1]
+        except (AttributeError, OSError):
+            return None
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        if self._keepalive_thread is not None:
+            self._keepalive_thread.join(timeout=2.0)
+        with self._send_lock:
+            try:
+                self.conn.close()
+            except Exception:
+                pass
+
+    def shutdown(self, timeout: float = 5.0) -> int | None:
+        """Close the connection and stop the processes :func:`launch` started (if any)."""
+        self.close()
+        return self.process.stop(timeout) if self.process is not None else None
+
+    def __enter__(self) -> "Vehicle":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.shutdown()
+
+    def add_listener(self, fn: Callable[[object], None]) -> Callable[[object], None]:
+        """Call ``fn(msg)`` for every message from the vehicle (after the state is updated)."""
+        self._listeners.append(fn)
+        return fn
+
+    def remove_listener(self, fn) -> None:
+        if fn in self._listeners:
+            self._listeners.remove(fn)
+
+    # ------------------------------------------------------------------ receiving
+    def _recv_one(self, timeout: float):
+        """One parsed message (any source), or None after ``timeout`` wall seconds."""
+        q = self._rxq
+        if q:
+            return q.popleft()
+        if self._read_datagram() or timeout <= 0:
+            return q.popleft() if q else None
+        try:
+            r, _, _ = select.select([self.conn.port], [], [], timeout)
+        except (OSError, ValueError):
+            return None
+        if r:
+            self._read_datagram()
+        return q.popleft() if q else None
+
+    def _read_datagram(self) -> bool:
+        """Parse one waiting datagram into the receive queue (False: none waiting).
+
+        What ``mavfile.recv_msg`` does for a UDP link, without its per-message bookkeeping
+        (``post_message``: per-system message tables, loss counts, parameter caches), which
+        this client keeps itself; ``message_hooks`` (the tlog writer) are still called."""
+        c = self.conn
+        if not isinstance(c, mavutil.mavudp):  # another kind of link: pymavlink's own path
+            m = c.recv_msg()
+            if m is not None:
+                self._rxq.append(m)
+            return m is not None
+        try:
+            data, addr = c.port.recvfrom(65535)
+        except OSError:  # nothing waiting (EAGAIN), interrupted, or ICMP port unreachable
+            return False
+        if getattr(c, "udp_server", False) and addr not in c.clients:
+            c.clients.add(addr)  # where mavudp.write sends (the FC's link address)
+            c.clients_last_alive[addr] = time.time()
+        msgs = c.mav.parse_buffer(data)
+        if not msgs:
+            return True
+        hooks = c.message_hooks
+        for m in msgs:
+            for h in hooks:
+                h(c, m)
+        self._rxq.extend(msgs)
+        return True
+
+    def pump(self, timeout: float = 0.0, until: Callable[[object], bool] | None = None):
+        """Process incoming messages for up to ``timeout`` wall seconds (0: what is queued).
+
+        With ``until``, return the first message for which ``until(msg)`` is true (else None).
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            m = self._recv_one(max(left, 0.0))
+            if m is None:
+                if left <= 0:
+                    return None
+                continue
+            if not self._accept(m):
+                continue
+            if until is not None and until(m):
+                return m
+
+    def _accept(self, m) -> bool:
+        """Update the state from ``m``; False if it is not from our vehicle."""
+        t = m.get_type()
+        if t == "BAD_DATA":
+            return False
+        src = m.get_srcSystem()
+        if t == "HEARTBEAT":
+            if m.type == mavlink.MAV_TYPE_GCS or m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                return False
+            if self.target_system is None:
+                self.target_system = src
+                self.target_component = m.get_srcComponent()
+        if self.target_system is None or src != self.target_system:
+            return False
+        self.messages[t] = m
+        h = getattr(self, "_on_" + t, None)
+        if h is not None:
+            h(m)
+        tb = getattr(m, "time_boot_ms", None)
+        if tb is not None and t not in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"):
+            if tb >= self.time_boot_ms or tb + 5000 < self.time_boot_ms:
+                self.time_boot_ms = int(tb)
+        for fn in list(self._listeners):
+            fn(m)
+        return True
+
+    def _on_HEARTBEAT(self, m) -> None:
+        self.heartbeat = m
+        self.heartbeat_count += 1
+        self.last_heartbeat_wall = time.monotonic()
+        self.base_mode = m.base_mode
+        self.custom_mode = m.custom_mode
+        self.system_status = m.system_status
+        self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def _on_ATTITUDE(self, m) -> None:
+        self.roll, self.pitch, self.yaw = m.roll, m.pitch, m.yaw
+        self.rollspeed, self.pitchspeed, self.yawspeed = m.rollspeed, m.pitchspeed, m.yawspeed
+
+    def _on_GLOBAL_POSITION_INT(self, m) -> None:
+        self.altitude = m.relative_alt / 1000.0
+        self.alt_msl = m.alt / 1000.0
+        self.lat, self.lon = m.lat * 1e-7, m.lon * 1e-7
+        self.vz = m.vz / 100.0
+
+    def _on_LOCAL_POSITION_NED(self, m) -> None:
+        self.local_position = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+
+    def _on_SYS_STATUS(self, m) -> None:
+        if m.voltage_battery != 65535:
+            self.battery_voltage = m.voltage_battery / 1000.0
+        if m.current_battery >= 0:
+            self.battery_current = m.current_battery / 100.0
+        self.battery_remaining = m.battery_remaining
+        self.sensors_present = m.onboard_control_sensors_present
+        self.sensors_health = m.onboard_control_sensors_health
+
+    def _on_BATTERY_STATUS(self, m) -> None:
+        cells = [v for v in m.voltages if v != 65535]
+        if cells:
+            self.battery_voltage = sum(cells) / 1000.0
+        if m.current_battery >= 0:
+            self.battery_current = m.current_battery / 100.0
+        if m.battery_remaining >= 0:
+            self.battery_remaining = m.battery_remaining
+
+    def _on_EXTENDED_SYS_STATE(self, m) -> None:
+        self.landed_state = m.landed_state
+
+    def _on_STATUSTEXT(self, m) -> None:
+        text = self._texts.add(m)
+        if text is not None:
+            self.statustexts.append(StatusText(self.sim_time_s, m.severity, text))
+
+    def _on_HIL_STATE_QUATERNION(self, m) -> None:
+        self.truth = m
+        self.time_usec = max(self.time_usec, int(m.time_usec))
+
+    def _on_HOME_POSITION(self, m) -> None:
+        self.home = m
+
+    def _on_SYSTEM_TIME(self, m) -> None:
+        pass
+
+    # ------------------------------------------------------------------ state views
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time from telemetry (time_boot_ms), or the clock's last hold time if later."""
+        t = self.time_boot_ms / 1000.0
+        if self._clock_ack_s is not None and self._clock_ack_s > t:
+            t = self._clock_ack_s
+        return t
+
+    @property
+    def mode(self) -> Mode | None:
+        return mode_from_px4(self.custom_mode) if self.heartbeat is not None else None
+
+    @property
+    def mode_name(self) -> str:
+        m = self.mode
+        if m is not None:
+            return MODE_NAMES[m]
+        return f"custom_mode 0x{self.custom_mode:08x}" if self.heartbeat is not None else "UNKNOWN"
+
+    @property
+    def landed_state_name(self) -> str:
+        return LANDED_STATE_NAMES.get(self.landed_state, str(self.landed_state))
+
+    @property
+    def landed(self) -> bool:
+        return self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+    @property
+    def prearm_ok(self) -> bool | None:
+        """SYS_STATUS pre-arm bit (None if the vehicle does not report it)."""
+        bit = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if not self.sensors_present & bit:
+            return None
+        return bool(self.sensors_health & bit)
+
+    @property
+    def attitude_deg(self) -> tuple[float, float, float]:
+        return math.degrees(self.roll), math.degrees(self.pitch), math.degrees(self.yaw)
+
+    @property
+    def rates_dps(self) -> tuple[float, float, float]:
+        return math.degrees(self.rollspeed), math.degrees(self.pitchspeed), math.degrees(self.yawspeed)
+
+    def texts(self, since: int = 0) -> list[str]:
+        return [s.text for s in self.statustexts[since:]]
+
+    def state(self) -> str:
+        """One line describing the vehicle (used in error messages)."""
+        r, p, y = self.attitude_deg
+        last = "; ".join(self.texts()[-3:])
+        return (f"t={self.sim_time_s:.3f}s armed={self.armed} mode={self.mode_name} alt={self.altitude:.2f}m "
+                f"vz={self.vz:.2f}m/s att=({r:.1f},{p:.1f},{y:.1f})deg landed={self.landed_state_name} "
+                f"batt={self.battery_voltage:.2f}V/{self.battery_remaining}% last texts: [{last}]")
+
+    def _log_note(self) -> str:
+        p = self.process
+        return f"; log {p.log_path}:\n{p.log_tail(30)}" if p is not None else ""
+
+    def __repr__(self) -> str:
+        return f"<Vehicle sys={self.target_system} {self.state()}>"
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, msg) -> None:
+        with self._send_lock:
+            if self._closed:
+                raise VehicleError("connection closed")
+            self.conn.mav.send(msg)
+
+    def _tgt(self) -> tuple[int, int]:
+        if self.target_system is None:
+            raise VehicleError("no heartbeat from a vehicle yet (call wait_heartbeat)")
+        return self.target_system, self.target_component
+
+    @staticmethod
+    def _gcs_heartbeat():
+        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                 mavlink.MAV_STATE_ACTIVE, 3)  # 3: mavlink_version
+
+    def send_heartbeat(self) -> None:
+        """One GCS HEARTBEAT (the keep-alive thread sends one every wall second)."""
+        self._send(self._gcs_heartbeat())
+
+    def _keepalive(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                if now >= next_hb:
+                    next_hb = now + 1.0
+                    self.send_heartbeat()
+                if self._setpoints and now - self._last_sp_send >= 0.2 and self.target_system is not None:
+                    self.resend_setpoints()
+            except Exception:
+                pass
+            self._stop.wait(0.05)
+
+    def wait_heartbeat(self, timeout: float = 30.0):
+        """Wait (wall seconds) for the autopilot's heartbeat; returns it."""
+        deadline = time.monotonic() + timeout
+        n0 = self.heartbeat_count
+        while time.monotonic() < deadline:
+            if self._send_lock.acquire(timeout=0.1):
+                try:
+                    if not self._closed:
+                        self.conn.mav.send(self._gcs_heartbeat())
+                finally:
+                    self._send_lock.release()
+            m = self.pump(min(0.5, max(0.0, deadline - time.monotonic())),
+                          until=lambda m: m.get_type() == "HEARTBEAT")
+            if m is not None or self.heartbeat_count > n0:
+                return self.heartbeat
+        raise LinkTimeout(f"no heartbeat within {timeout:g} s on {self.conn.address}")
+
+
+def connect(listen: str = DEFAULT_LISTEN, timeout: float = 30.0, **kw) -> Vehicle:
+    """Shorthand for :meth:`Vehicle.connect`."""
+    return Vehicle.connect(listen, timeout, **kw)

@@ -1,0 +1,87 @@
+"""The plant's end of the simulator link: one UDP socket, the FC's address, sending with the
+test-only link faults (``--link-loss P`` drops that fraction of sensor frames, seeded;
+``--link-delay MS`` holds every frame back; ``--link-reorder`` lets the next frame overtake a
+few), and receiving (busy-polled briefly, then select)."""
+from __future__ import annotations
+
+import select
+import time
+
+REORDER_P = 0.05  # --link-reorder: the fraction of datagrams overtaken by the next one
+
+
+class SimLinkIO:
+    """Mixin of :class:`plant.shell.loop.PlantShell`: the socket's sending and receiving."""
+
+    def _pack(self, msg) -> bytes:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        return buf
+
+    def _send(self, data: bytes, lossy: bool) -> None:
+        if self.fc_addr is None:
+            return
+        if lossy and self.link_loss > 0.0 and self.loss_rng.random() < self.link_loss:
+            self.stats.tx_dropped += 1
+            return
+        if lossy and (self.link_delay_s > 0.0 or self.link_reorder):
+            # test-only faults: hold the datagram back (delay), or let the next one overtake it
+            due = time.perf_counter() + self.link_delay_s
+            if self.link_reorder and self.loss_rng.random() < REORDER_P:
+                due += self.link_delay_s + 0.003
+            self._delayed.append((due, data))
+            self._flush_delayed()
+            return
+        self._sendto(data)
+
+    def _sendto(self, data: bytes) -> None:
+        try:
+            self.sock.sendto(data, self.fc_addr)
+            self.stats.tx += 1
+        except OSError:
+            pass
+
+    def _flush_delayed(self) -> None:
+        """Send the held-back datagrams whose time has come (in due order, so late ones are overtaken)."""
+        if not self._delayed:
+            return
+        now = time.perf_counter()
+        due = sorted((d for d in self._delayed if d[0] <= now), key=lambda d: d[0])
+        if due:
+            self._delayed = [d for d in self._delayed if d[0] > now]
+            for _, data in due:
+                self._sendto(data)
+
+    def _recv(self, timeout: float):
+        """Wait up to timeout for one datagram; returns the HIL_ACTUATOR_CONTROLS in it (or None)."""
+        sock = self.sock
+        data = None
+        if self._delayed:
+            self._flush_delayed()
+            timeout = min(timeout, max(0.0, min(d[0] for d in self._delayed) - time.perf_counter())) \
+                if self._delayed else timeout
+        if self.spin_s > 0.0:  # busy-poll briefly: a blocking wake-up costs ~35 µs each way
+            end = time.perf_counter() + min(self.spin_s, timeout)
+            while True:
+                try:
+                    data, addr = sock.recvfrom(4096)
+                    break
+                except (BlockingIOError, InterruptedError):
+                    if time.perf_counter() >= end:
+                        break
+                except OSError:
+                    return None
+        if data is None:
+            try:
+                r, _, _ = select.select((sock,), (), (), max(0.0, timeout))
+            except InterruptedError:
+                return None
+            if not r:
+                return None
+            try:
+                data, addr = sock.recvfrom(4096)
+            except (BlockingIOError, InterruptedError):
+                return None
+            except OSError:
+                return None
+        return self._datagram(data, addr)
