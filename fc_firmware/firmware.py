@@ -48,6 +48,7 @@ from fc_firmware.scheduler import Scheduler
 from fc_firmware.setpoints import H_ANGLES, H_ATTITUDE, H_POS, H_RATES, V_ALT, V_VZ, Setpoints
 from simlink import mavlink
 from simlink.geo import latlon_to_ned
+from simlink.protocol import HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG
 
 SYS_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("SYS_LOOP_HZ", 500, 250, 1000, "Hz", "Main loop (sensor frame) rate", "int"),
@@ -60,12 +61,6 @@ TASK_PARAMS: tuple[ParamDef, ...] = (
 ALL_PARAMS: tuple[ParamDef, ...] = (SYS_PARAMS + sp_mod.PARAMS + rate_mod.PARAMS + att_mod.PARAMS + alt_mod.PARAMS
                                     + pos_mod.PARAMS + mix_mod.PARAMS + est_mod.PARAMS + BAT_PARAMS
                                     + cmd_mod.PARAMS + fs_mod.PARAMS + TASK_PARAMS)
-
-# HIL_SENSOR fields_updated
-_IMU_BITS = (mavlink.HIL_SENSOR_UPDATED_XACC | mavlink.HIL_SENSOR_UPDATED_YACC | mavlink.HIL_SENSOR_UPDATED_ZACC
-             | mavlink.HIL_SENSOR_UPDATED_XGYRO | mavlink.HIL_SENSOR_UPDATED_YGYRO | mavlink.HIL_SENSOR_UPDATED_ZGYRO)
-_MAG_BITS = mavlink.HIL_SENSOR_UPDATED_XMAG | mavlink.HIL_SENSOR_UPDATED_YMAG | mavlink.HIL_SENSOR_UPDATED_ZMAG
-_BARO_BITS = mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE | mavlink.HIL_SENSOR_UPDATED_PRESSURE_ALT
 
 
 def make_registry() -> ParamRegistry:
@@ -205,7 +200,7 @@ class Firmware:
         self.last_tick_us = t
         self.time_us = t
         self._sensor = sensor
-        imu_ok = bool(int(sensor.fields_updated) & _IMU_BITS)
+        imu_ok = bool(int(sensor.fields_updated) & HIL_SENSOR_IMU)
         if imu_ok:
             fin = math.isfinite
             if not (fin(sensor.xacc) and fin(sensor.yacc) and fin(sensor.zacc) and fin(sensor.xgyro)
@@ -258,16 +253,16 @@ class Firmware:
         if s is None or fs.sensor_stale:
             return
         fu = int(s.fields_updated)
-        if not fu & _IMU_BITS:
+        if not fu & HIL_SENSOR_IMU:
             return
-        baro_new = bool(fu & _BARO_BITS)
+        baro_new = bool(fu & HIL_SENSOR_BARO)
         baro_alt = s.pressure_alt
         if baro_new:
             baro_new = fs.baro_ok(baro_alt)
         if fs.baro_failed:
             baro_new, baro_alt = fs.baro_stand_in(baro_alt)
         e.update(dt, s.xgyro, s.ygyro, s.zgyro, s.xacc, s.yacc, s.zacc, s.xmag, s.ymag, s.zmag,
-                 baro_alt, bool(fu & _MAG_BITS), baro_new)
+                 baro_alt, bool(fu & HIL_SENSOR_MAG), baro_new)
         xy = e.status.xy_valid
         if xy != fs.xy_valid:
             fs.xy_changed(xy)

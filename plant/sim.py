@@ -26,13 +26,8 @@ from plant.motor import MotorModel  # noqa: E402
 from plant.rigid_body import RigidBody, quat_to_euler, rotate_world_to_body  # noqa: E402
 from plant.sensors import NoiseSource, SensorBiases  # noqa: E402
 from simlink.geo import ned_to_latlon  # noqa: E402
-from simlink.protocol import DEFAULT_HOME  # noqa: E402
+from simlink.protocol import DEFAULT_HOME, HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG  # noqa: E402
 
-_M = mavlink
-_F_IMU = (_M.HIL_SENSOR_UPDATED_XACC | _M.HIL_SENSOR_UPDATED_YACC | _M.HIL_SENSOR_UPDATED_ZACC
-          | _M.HIL_SENSOR_UPDATED_XGYRO | _M.HIL_SENSOR_UPDATED_YGYRO | _M.HIL_SENSOR_UPDATED_ZGYRO)
-_F_MAG = _M.HIL_SENSOR_UPDATED_XMAG | _M.HIL_SENSOR_UPDATED_YMAG | _M.HIL_SENSOR_UPDATED_ZMAG
-_F_BARO = _M.HIL_SENSOR_UPDATED_ABS_PRESSURE | _M.HIL_SENSOR_UPDATED_PRESSURE_ALT | _M.HIL_SENSOR_UPDATED_TEMPERATURE
 ESC_PERIOD_US = 20_000  # ESC telemetry (RAW_RPM: rotor speeds) at 50 Hz
 
 
@@ -193,13 +188,13 @@ class Plant:
         if not f.gyro_stuck:
             self.gyro = (rates[0] + bg[0] + nz(sp.gyro_noise), rates[1] + bg[1] + nz(sp.gyro_noise),
                          rates[2] + bg[2] + nz(sp.gyro_noise))
-        upd = _F_IMU
+        upd = HIL_SENSOR_IMU
         t = self.time_us
         if t >= self._next_mag:
             self._next_mag = t + self._mag_period_us
             m = rotate_world_to_body(qw, qx, qy, qz, *sp.mag_field_ned)
             self.mag = (m[0] + nz(sp.mag_noise), m[1] + nz(sp.mag_noise), m[2] + nz(sp.mag_noise))
-            upd |= _F_MAG
+            upd |= HIL_SENSOR_MAG
         if t >= self._next_baro:
             self._next_baro = t + self._baro_period_us
             if not f.baro_frozen:
@@ -207,7 +202,7 @@ class Plant:
                 self.baro_hpa = isa_pressure_pa(alt) / 100.0 + self.bias.baro_hpa + nz(sp.baro_noise_hpa)
                 self.baro_temp_c = 15.0 - 0.0065 * alt + 10.0
                 self.baro_alt_m = 44330.0 * (1.0 - (self.baro_hpa / 1013.25) ** 0.190284)
-            upd |= _F_BARO
+            upd |= HIL_SENSOR_BARO
         self.fields_updated = upd
         self.gps_due = t >= self._next_gps and not f.gps_lost
         if t >= self._next_gps:

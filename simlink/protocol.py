@@ -59,6 +59,14 @@ FAULT_KINDS = ("motor", "gyro_stuck", "baro_frozen", "gps_lost", "clear")  # ind
 # lockstep is pipelined (system_status STANDBY while its clock is held, ACTIVE otherwise)
 PIPELINED = 1
 
+# HIL_SENSOR fields_updated: which groups of fields a frame carries new samples of
+HIL_SENSOR_IMU = (mavlink.HIL_SENSOR_UPDATED_XACC | mavlink.HIL_SENSOR_UPDATED_YACC | mavlink.HIL_SENSOR_UPDATED_ZACC
+                  | mavlink.HIL_SENSOR_UPDATED_XGYRO | mavlink.HIL_SENSOR_UPDATED_YGYRO
+                  | mavlink.HIL_SENSOR_UPDATED_ZGYRO)
+HIL_SENSOR_MAG = mavlink.HIL_SENSOR_UPDATED_XMAG | mavlink.HIL_SENSOR_UPDATED_YMAG | mavlink.HIL_SENSOR_UPDATED_ZMAG
+HIL_SENSOR_BARO = (mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE | mavlink.HIL_SENSOR_UPDATED_PRESSURE_ALT
+                   | mavlink.HIL_SENSOR_UPDATED_TEMPERATURE)
+
 # PX4's "force" magic for ARM_DISARM param2: arm/disarm despite failed checks
 FORCE_MAGIC = 21196
 
