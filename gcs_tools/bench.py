@@ -13,6 +13,8 @@ import sys
 import tempfile
 import time
 
+from gcs_tools.ceiling import add_ratios, same_core_round_trip_us
+
 
 def _median_us(fn, n: int, repeats: int = 5) -> float:
     runs = []
@@ -353,6 +355,8 @@ def soak(minutes: float = 30.0, sample_s: float = 60.0, setpoint_hz: float = 50.
 
 
 def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0) -> dict:
+    """Every measurement of one run; real-time factors also as fractions of the machine's own
+    ceiling (``gcs_tools.ceiling``), which is what carries from one machine to another."""
     out = {
         "plant_step_us": plant_step_us(),
         "firmware_tick_us": firmware_tick_us(),
@@ -378,6 +382,7 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0)
         for k, val in realtime_stats(realtime_s).items():
             out["realtime_" + k] = val
     out["placement"] = os.environ.get("QUAD_SITL_CPU", "auto")
+    add_ratios(out, same_core_round_trip_us())
     return out
 
 
@@ -417,6 +422,10 @@ def main(args) -> int:
           f"(cost {f('recorder_cost_pct', '.1f')} %, write {f('recorder_write_s', '.2f')} s)")
     print(f"  two processes, pipelined lockstep        {f('pipelined_rtf')} × real time "
           f"(with the recorder {f('pipelined_rtf_recorder', '.1f')}×, cost {f('pipelined_recorder_cost_pct', '.1f')} %)")
+    print(f"  the machine's ceiling: same-CPU round trip {f('same_core_round_trip_us', '.1f')} µs → "
+          f"{f('ceiling_rtf', '.0f')}× real time at zero compute; strict lockstep "
+          f"{100 * d.get('lockstep_ceiling_frac', 0):.1f} %, pipelined {100 * d.get('pipelined_ceiling_frac', 0):.1f} %, "
+          f"in-process {d.get('inproc_ceiling_ratio', 0):.2f}× of it")
     print(f"  real time 500 Hz, plant period error     p50 {f('realtime_plant_err_p50_ms', '.3f')} "
           f"p99 {f('realtime_plant_err_p99_ms', '.3f')} max {f('realtime_plant_err_max_ms', '.2f')} ms, "
           f"misses {d.get('realtime_plant_deadline_misses', '-')}")

@@ -18,7 +18,8 @@ KEYS = ("plant_step_us", "firmware_tick_us", "codec_per_frame_us", "encode_frame
         "lockstep_rtf_recorder", "recorder_cost_pct", "pipelined_rtf", "pipelined_rtf_recorder",
         "recorder_write_s", "realtime_plant_err_p50_ms", "realtime_plant_err_p99_ms",
         "realtime_plant_err_max_ms", "realtime_plant_deadline_misses", "realtime_fc_err_p99_ms",
-        "realtime_fc_deadline_misses")
+        "realtime_fc_deadline_misses", "same_core_round_trip_us", "ceiling_rtf", "lockstep_ceiling_frac",
+        "pipelined_ceiling_frac", "inproc_ceiling_ratio")
 
 
 def test_bench_json_has_every_measurement(tmp_path):
@@ -33,6 +34,13 @@ def test_bench_json_has_every_measurement(tmp_path):
     positive = [k for k in KEYS if not k.endswith(("_cost_pct", "_misses", "_p50_ms")) and not d[k] > 0]
     assert not positive, (positive, d)
     assert all(d[k] >= 0 for k in KEYS if k.endswith(("_misses", "_p50_ms"))), d
+    # the ceiling is 2 ms over the same-CPU round trip, and each fraction is its factor over it
+    assert d["ceiling_rtf"] == pytest.approx(2000.0 / d["same_core_round_trip_us"])
+    for frac, rtf in (("lockstep_ceiling_frac", "lockstep_rtf"), ("pipelined_ceiling_frac", "pipelined_rtf"),
+                      ("inproc_ceiling_ratio", "inproc_rtf_500hz")):
+        assert d[frac] == pytest.approx(d[rtf] / d["ceiling_rtf"])
+    # a lockstep that exchanges a frame per tick cannot beat its zero-compute ceiling
+    assert d["lockstep_ceiling_frac"] < 1.0 and d["pipelined_ceiling_frac"] < 2.0
     # the parts add up: the codec per frame is its four halves; percentiles are ordered
     halves = ("encode_frame_us", "decode_frame_us", "encode_actuators_us", "decode_actuators_us")
     assert d["codec_per_frame_us"] == pytest.approx(sum(d[k] for k in halves), rel=1e-9)
@@ -111,3 +119,13 @@ def test_the_fc_side_does_not_load_the_plant_or_its_compiler():
     code = ("import sys; import fc_firmware.shell.main; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('plant', 'gcs_tools', 'numba')))")
     assert _in_child(code) == "[]"
+
+
+def test_same_core_round_trip_is_measured_and_the_echo_process_ends():
+    from gcs_tools.ceiling import ceiling, same_core_round_trip_us
+
+    before = set(os.sched_getaffinity(0))
+    rt = same_core_round_trip_us(n=2000)
+    assert 0.5 < rt < 10_000  # µs: a real round trip through the kernel, on any machine
+    assert ceiling(rt) == pytest.approx(2000.0 / rt)
+    assert set(os.sched_getaffinity(0)) == before  # this process's placement is given back
