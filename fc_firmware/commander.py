@@ -9,6 +9,10 @@ reason:
   IMU data fresh (a sensor frame with IMU fields in the last FS_SENS_TO s);
   throttle low (below 10 %) in MANUAL, ACRO and STABILIZED;
   not in AUTO.LAND.
+A refused ARM says every failing check as its own STATUSTEXT ("Preflight Fail: <reason>").  Each
+check names the SYS_STATUS health bits it clears while disarmed (``prearm_checks``), so that the
+health a ground station reads (MAVSDK's ``health_all_ok``: gyro, accel, mag, GPS and a home) is
+never shown while ARM would be refused for a sensor or estimator reason.
 Disarming in the air is refused unless forced.
 
 Mode transitions (``mode_denied``): a mode needing an altitude estimate (ALTCTL, OFFBOARD,
@@ -75,26 +79,39 @@ class ArmContext:
     throttle: float  # manual collective stick 0..1
 
 
-def prearm_failures(c: ArmContext) -> list[str]:
-    """Readable reasons why arming is refused (empty: all checks pass)."""
+# the SYS_STATUS health bits a failing pre-arm check clears (0: a check that is no sensor's health)
+HEALTH_BATTERY = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+HEALTH_IMU = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+HEALTH_ATTITUDE = mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_AHRS
+HEALTH_ALTITUDE = mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+
+
+def prearm_checks(c: ArmContext) -> list[tuple[int, str]]:
+    """The failing pre-arm checks, each as (SYS_STATUS health bits it clears, readable reason)."""
     out = []
     if not c.battery_present:
-        out.append("no battery reading")
+        out.append((HEALTH_BATTERY, "no battery reading"))
     elif not c.battery_v >= c.arm_cell_v * c.n_cells:
-        out.append(f"battery {c.battery_v:.2f} V below arming voltage {c.arm_cell_v * c.n_cells:.2f} V")
+        out.append((HEALTH_BATTERY,
+                    f"battery {c.battery_v:.2f} V below arming voltage {c.arm_cell_v * c.n_cells:.2f} V"))
     if c.battery_level >= BatteryLevel.CRITICAL:
-        out.append("battery level critical")
+        out.append((HEALTH_BATTERY, "battery level critical"))
     if not c.imu_fresh:
-        out.append("IMU data stale")
+        out.append((HEALTH_IMU, "IMU data stale"))
     if not c.att_converged:
-        out.append("attitude estimate not converged")
+        out.append((HEALTH_ATTITUDE, "attitude estimate not converged"))
     if c.mode in MODES_NEED_ALT and not c.alt_converged:
-        out.append("altitude estimate not converged")
+        out.append((HEALTH_ALTITUDE, "altitude estimate not converged"))
     if c.mode in MANUAL_THROTTLE_MODES and c.throttle > 0.1:
-        out.append(f"throttle not low ({c.throttle * 100:.0f} %)")
+        out.append((0, f"throttle not low ({c.throttle * 100:.0f} %)"))
     if c.mode == Mode.AUTO_LAND:
-        out.append("mode AUTO.LAND")
+        out.append((0, "mode AUTO.LAND"))
     return out
+
+
+def prearm_failures(c: ArmContext) -> list[str]:
+    """Readable reasons why arming is refused (empty: all checks pass)."""
+    return [why for _, why in prearm_checks(c)]
 
 
 def mode_denied(target: Mode, *, alt_ok: bool, have_offboard_sp: bool, armed: bool, landed: bool,
@@ -244,6 +261,10 @@ class Commander:
     # ------------------------------------------------------------------ arming
     def prearm_failures(self) -> list[str]:
         """Why arming would be refused now (empty: ready)."""
+        return [why for _, why in self.prearm_checks()]
+
+    def prearm_checks(self) -> list[tuple[int, str]]:
+        """The pre-arm checks failing now: (SYS_STATUS health bits each clears, reason)."""
         fw = self.fw
         b = fw.batt.status
         e = fw.est.status
@@ -253,7 +274,7 @@ class Commander:
                          battery_level=int(b.level), att_converged=e.attitude_converged,
                          alt_converged=e.alt_converged, imu_fresh=not fw.failsafe.sensor_stale and fw.last_imu_us >= 0,
                          mode=fw.mode, throttle=sp.sticks[2] if sp.have_sticks else 0.0)
-        return prearm_failures(ctx)
+        return prearm_checks(ctx)
 
     def arm(self, force: bool = False) -> tuple[bool, str]:
         """ARM: returns (accepted, reason)."""
@@ -262,9 +283,10 @@ class Commander:
             return True, "already armed"
         fails = self.prearm_failures()
         if fails and not force:
-            reason = "Preflight Fail: " + fails[0]
-            fw.say(mavlink.MAV_SEVERITY_CRITICAL, reason)
-            return False, reason
+            texts = ["Preflight Fail: " + why for why in fails]
+            for text in texts:  # every reason, one STATUSTEXT each (as PX4 says them)
+                fw.say(mavlink.MAV_SEVERITY_CRITICAL, text)
+            return False, texts[0]
         fw.armed = True
         self.land_seen_airborne = False
         self.t_armed_landed = 0.0
@@ -371,9 +393,10 @@ class Commander:
             # when the vehicle is armed (QGroundControl sends NAV_TAKEOFF, then ARM)
             fails = self.prearm_failures()
             if fails:
-                reason = "Takeoff denied: " + fails[0]
-                fw.say(mavlink.MAV_SEVERITY_WARNING, reason)
-                return False, reason
+                texts = ["Takeoff denied: " + why for why in fails]
+                for text in texts:
+                    fw.say(mavlink.MAV_SEVERITY_WARNING, text)
+                return False, texts[0]
         why = mode_denied(Mode.AUTO_TAKEOFF, alt_ok=fw.est.status.alt_valid, have_offboard_sp=False,
                           armed=True, landed=True, via_command=True,
                           battery_emergency=fw.batt.status.level >= BatteryLevel.CRITICAL)

@@ -18,6 +18,7 @@ on the wall clock (:meth:`Firmware.offboard_lost`).
 * Battery: LOW → STATUSTEXT warning; CRITICAL → AUTO.LAND in the air (the pilot may switch away);
   EMERGENCY → AUTO.LAND, no other mode accepted (``commander.mode_denied``).
 * OFFBOARD setpoints lost: AUTO.LOITER for COM_OBL_HOLD s, then AUTO.LAND.
+* Crash (an inverted or a fast ground impact): disarm, in ``fc_firmware.crash_detector``.
 """
 from __future__ import annotations
 

@@ -12,14 +12,15 @@ Task table (simulated time; main loop = the sensor frame rate SYS_LOOP_HZ, 500 H
 |-----------|-------------------|---------------------------------------------------------------|
 | estimator | every tick        | attitude, altitude, GPS horizontal (``fc_firmware.estimator``) |
 | battery   | 10 Hz             | battery monitor, its failsafe                                  |
-| commander | 50 Hz             | land detector, arming state, failsafe timers, mode → setpoints |
+| commander | 50 Hz             | land and crash detectors, arming, failsafe timers, setpoints   |
 | altitude  | ALT_RATE_HZ (100) | position → attitude setpoint, altitude → collective            |
 | attitude  | ATT_RATE_HZ (250) | attitude → body-rate setpoint                                  |
 | rate      | every tick        | body-rate PIDs → torque                                        |
 | mixer     | every tick        | torque + collective → motors (blind descent, disarmed: fixed)  |
 
 Where the rest lives: arming, modes, takeoff, landing and the land detector in
-``fc_firmware.commander``; the failsafes in ``fc_firmware.failsafe``; mode → setpoints and the
+``fc_firmware.commander``; the failsafes in ``fc_firmware.failsafe`` (the crash detector in
+``fc_firmware.crash_detector``); mode → setpoints and the
 setpoint inputs in ``fc_firmware.setpoints``.  Frames: NED world, FRD body, quaternions
 (w, x, y, z) body to world; SI units.
 """
@@ -29,6 +30,7 @@ import math
 from collections import deque
 
 from fc_firmware import commander as cmd_mod
+from fc_firmware import crash_detector as cd_mod
 from fc_firmware import estimator as est_mod
 from fc_firmware import failsafe as fs_mod
 from fc_firmware import setpoints as sp_mod
@@ -60,7 +62,7 @@ TASK_PARAMS: tuple[ParamDef, ...] = (
 # (the order is the parameter protocol's param_index order)
 ALL_PARAMS: tuple[ParamDef, ...] = (SYS_PARAMS + sp_mod.PARAMS + rate_mod.PARAMS + att_mod.PARAMS + alt_mod.PARAMS
                                     + pos_mod.PARAMS + mix_mod.PARAMS + est_mod.PARAMS + BAT_PARAMS
-                                    + cmd_mod.PARAMS + fs_mod.PARAMS + TASK_PARAMS)
+                                    + cmd_mod.PARAMS + fs_mod.PARAMS + TASK_PARAMS + cd_mod.PARAMS)
 
 
 def make_registry() -> ParamRegistry:
@@ -89,6 +91,7 @@ class Firmware:
         self.land = LandDetector()
         self.commander = Commander(self)
         self.failsafe = Failsafe(self)
+        self.crash = cd_mod.CrashDetector()
         self.sp = Setpoints(self)
         self.messages: deque[tuple[int, str]] = deque(maxlen=64)  # (severity, text): STATUSTEXT
         self.events: deque[tuple[int, str]] = deque(maxlen=256)  # (time_us, text) for recorders
@@ -128,6 +131,7 @@ class Firmware:
         self.batt.bind(reg)
         reg.subscribe(lambda r: self.land.set_params(LandParams.from_registry(r)), ["LND_TIME", "LND_VZ_MAX"])
         reg.subscribe(self.sp.set_params, _names(sp_mod.PARAMS))
+        reg.subscribe(lambda r: self.crash.set_params(cd_mod.CrashParams.from_registry(r)), _names(cd_mod.PARAMS))
         # the task table, run in this order on every tick
         self.sched = s = Scheduler(timer)
         s.add("estimator", self._task_estimator)
@@ -292,6 +296,7 @@ class Firmware:
 
     def _task_commander(self, dt: float) -> None:
         self.commander.update(dt)  # land detector, auto-disarm, landed state
+        cd_mod.check(self, dt)  # crash detected: disarm
         self.failsafe.offboard_hold(dt)  # OFFBOARD lost: hold, then land
         self.commander.takeoff_progress()  # AUTO.TAKEOFF → AUTO.LOITER at the takeoff altitude
         self.sp.update(dt)  # mode → setpoints

@@ -300,7 +300,17 @@ def metrics(log: FlightLog, ctx: Context, rec: MavlinkRecorder) -> dict:
     t_v, volt = _series(log, "/battery/voltage")
     if len(volt) > 1 and len(cur) > 1:
         m["energy_used_wh"] = float(np.trapezoid(np.interp(t_i, t_v, volt) * cur, t_i) / 3600.0)
-    m["crashed"] = any("crash" in text.lower() for _, text, _ in log.events)
+    # the firmware's crash detection (fc_firmware.crash_detector: STATUSTEXT "Crash detected: ..."),
+    # the only crash a ground station can see: the plant's own crash flag stays in the plant
+    crash = [f"{t:.2f} s {text}" for t, text, _ in log.events if text.startswith("Crash detected")]
+    m["crashed"] = bool(crash)
+    m["crash_event"] = crash[0] if crash else None
+    t_est, est = _series(log, "/altitude/estimate")
+    if crash and len(alt) and len(est):  # the estimate on the ground, from 2 s after the crash
+        sel = t_alt >= float(crash[0].split(" s ", 1)[0]) + 2.0
+        if sel.any():
+            err = np.interp(t_alt[sel], t_est, est) - alt[sel]
+            m["altitude_estimate_error_after_crash_m"] = float(np.abs(err).max())
     m["telemetry_received"] = rec.received
     m["telemetry_lost"] = rec.lost
     m["events"] = [f"{t:.2f} s {text}" for t, text, _ in log.events]

@@ -7,7 +7,9 @@ limits are generous hang guards only.
 
 - MAVSDK 4.x (the native binding, ``pip install mavsdk``): listens on the API link
   (``udpin://127.0.0.1:PORT``, the FC sends to ``--api``), discovers the autopilot, waits for
-  health, downloads the parameters, sets the takeoff altitude, arms, takes off, lands.
+  health, downloads the parameters, sets the takeoff altitude, arms, takes off, lands; and
+  MAVSDK's own example (issue 13): the clock held at power-on until MAVSDK watches, then an ARM
+  the moment the health is all ok must be accepted.
 - MAVProxy, headless: its command line read from a pipe (``--non-interactive`` reads no input
   at all), its stdout parsed: heartbeat and mode, ``param fetch``, ``param set``, modes,
   ``arm throttle``.
@@ -46,14 +48,15 @@ def _registry():
 class Sitl:
     """``quad-sitl up`` on free ports, in its own process group; ``stop()`` always kills it."""
 
-    def __init__(self, tmp: str) -> None:
+    def __init__(self, tmp: str, hold: bool = False) -> None:
         self.api, self.gcs, fc_gcs, fc_api, sim = free_udp_ports(5)
+        self.fc_gcs = fc_gcs
         self.log_path = os.path.join(tmp, "up.log")
         args = [sys.executable, "-m", "gcs_tools.cli", "up", "--speed", SPEED, "--seed", "1",
                 "--home", ",".join(str(x) for x in HOME),
                 "--api", f"127.0.0.1:{self.api}", "--gcs", f"127.0.0.1:{self.gcs}",
                 "--gcs-port", str(fc_gcs), "--api-port", str(fc_api),
-                "--sim-port", str(sim), "--state-dir", tmp, "--wipe"]
+                "--sim-port", str(sim), "--state-dir", tmp, "--wipe"] + (["--hold"] if hold else [])
         env = dict(os.environ, PYTHONUNBUFFERED="1", MAVLINK20="1")
         env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         with open(self.log_path, "wb") as log:
@@ -69,6 +72,24 @@ class Sitl:
                 return f.read()[-n:]
         except OSError:
             return ""
+
+    def run_free(self) -> None:
+        """Let a clock started held (``hold``) run at ``SPEED``: SIM_CLOCK 2 on the FC's GCS port
+        (until the FC acknowledges it)."""
+        from pymavlink import mavutil
+        from simlink.protocol import SIM_CLOCK
+        c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.fc_gcs}", source_system=254, source_component=190)
+        try:
+            for _ in range(20):
+                c.mav.command_long_send(1, 1, SIM_CLOCK, 0, 2, 0, 0, 0, 0, 0, 0)
+                ack = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+                while ack is not None and ack.command != SIM_CLOCK:
+                    ack = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+                if ack is not None:
+                    return
+            raise AssertionError(f"SIM_CLOCK run: no COMMAND_ACK; log:\n{self.log_tail()}")
+        finally:
+            c.close()
 
     def stop(self) -> None:
         _kill_group(self.proc, grace=10.0)
@@ -193,6 +214,64 @@ def test_mavsdk_takeoff_hold_land(tmp_path):
         _wait(lambda: not tel.armed(), 60.0, "auto disarm", state)
         assert abs(tel.position().relative_altitude_m) < 0.5
         assert any("Takeoff detected" in t for t in texts) and any("Landing detected" in t for t in texts), texts
+    finally:
+        guard.cancel()
+        if m is not None:
+            m.destroy()
+        sitl.stop()
+
+
+def test_mavsdk_arms_the_moment_health_all_ok(tmp_path):
+    """MAVSDK's own example (takeoff_and_land): wait until the health is all ok, arm at once.
+    The clock starts held at power-on and runs once MAVSDK watches, so the ARM goes out at the
+    first instant the health shows (the vehicle then at 1/SPEED of that instant's wall time)."""
+    _mavsdk4()
+    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.telemetry import FlightMode, Telemetry
+
+    sitl = Sitl(str(tmp_path), hold=True)
+    m = None
+    guard = threading.Timer(100.0, sitl.stop)
+    guard.daemon = True
+    guard.start()
+    try:
+        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        assert m.add_any_connection(f"udpin://127.0.0.1:{sitl.api}") == ConnectionResult.SUCCESS
+        system = None
+        deadline = time.monotonic() + 60.0
+        while system is None and time.monotonic() < deadline and sitl.alive():
+            system = m.first_autopilot(2.0)
+        assert system is not None, f"MAVSDK discovered no autopilot; log:\n{sitl.log_tail()}"
+        tel, act = Telemetry(system), Action(system)
+        texts: list[str] = []
+        tel.subscribe_status_text(lambda st, _ud: texts.append(st.text))
+        ok = threading.Event()
+
+        def on_health(h, _ud) -> None:  # the example's condition, everything but is_armable
+            if (h.is_global_position_ok and h.is_home_position_ok and h.is_local_position_ok
+                    and h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
+                    and h.is_magnetometer_calibration_ok):
+                ok.set()
+
+        tel.subscribe_health(on_health)
+        assert not tel.health_all_ok()  # held at power-on: nothing healthy yet
+        sitl.run_free()
+
+        def state() -> str:
+            return (f"health {vars(tel.health())}, mode {tel.flight_mode().name}, armed {tel.armed()}, "
+                    f"texts {texts[-8:]}; log:\n{sitl.log_tail(1500)}")
+
+        assert ok.wait(60.0), f"health never all ok; {state()}"
+        act.arm()  # at once: raises ActionError (COMMAND_DENIED) if the vehicle refuses
+        assert not any("Preflight Fail" in t for t in texts), texts
+        _wait(tel.armed, 20.0, "armed", state)
+        act.takeoff()  # MIS_TAKEOFF_ALT, 2.5 m
+        _wait(lambda: tel.in_air(), 30.0, "in_air", state)
+        _wait(lambda: tel.flight_mode() == FlightMode.HOLD, 60.0, "HOLD after the takeoff", state)
+        act.land()
+        _wait(lambda: not tel.in_air(), 90.0, "on the ground", state)
+        _wait(lambda: not tel.armed(), 60.0, "auto disarm", state)
     finally:
         guard.cancel()
         if m is not None:

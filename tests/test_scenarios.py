@@ -25,6 +25,9 @@ NAMES = ("report-6.1", "report-6.2a", "report-6.2b", "report-6.3", "report-6.3-r
 REL = 0.10  # the README's margin on its figures
 SAMPLE_S = 0.02  # telemetry (and so the recording) at 50 Hz
 BATTERY_REL = 0.01
+# the scenarios that end in an impact the firmware detects (README: "the impact at ... m/s is
+# detected"), and that speed (the FC's vertical speed estimate before the shock, m/s)
+CRASH_IMPACT_MPS = {"report-6.2a": 13.3, "report-6.2b": 14.1, "report-6.3": 12.3, "report-6.3-report-gains": 18.1}
 
 
 def test_scenario_list_names_every_scenario():
@@ -63,7 +66,7 @@ def near_t(measured, figure):
 
 def _load_rrd(path):
     """Rows per entity, and the scalar series (t, v) of the entities the checks read."""
-    want = {f"/attitude/{a}/true" for a in ("roll", "pitch")} | {"/mixer/saturated"}
+    want = {f"/attitude/{a}/true" for a in ("roll", "pitch")} | {"/mixer/saturated", "/altitude/true"}
     rows, parts = {}, {e: ([], []) for e in want}
     for ch in rc.RrdReader(str(path)).stream():
         e = str(ch.entity_path)
@@ -113,6 +116,19 @@ def _check_61(m, series):
         near(float(np.abs(v[t >= t0]).max()), figure)
 
 
+def _check_crash(m, series):
+    """The impact detected: "Crash detected: impact at V m/s" (V ±10 %) at the ground contact
+    (within one sample), disarmed with it, and on the ground from then on."""
+    t_crash, line = _event_s(m, "Crash detected: impact at ")
+    near(float(line.split("impact at ")[1].split(" m/s")[0]), CRASH_IMPACT_MPS[m["scenario"]])
+    if "ground_contact_s" in m:
+        assert abs(t_crash - m["ground_contact_s"]) <= SAMPLE_S + 1e-9
+    t_dis, _ = _event_s(m, "Disarmed: crash detected")
+    assert 0.0 <= t_dis - t_crash <= SAMPLE_S + 1e-9
+    t, alt = series["/altitude/true"]
+    assert float(alt[t >= t_crash + 0.1].max()) < 0.1  # it used to fly back up to 10 m
+
+
 def _check_rate_case(rms, tilt90_s=None, contact_s=None, saturated=None):
     def check(m, series):
         t_rates = m["marks_s"]["rates"]
@@ -129,11 +145,24 @@ def _check_rate_case(rms, tilt90_s=None, contact_s=None, saturated=None):
     return check
 
 
+def _check_63(m, series):
+    _check_rate_case((1.2, 0.6, 0.3), tilt90_s=1.2, contact_s=2.5)(m, series)
+    # from 2 s after the crash the altitude estimate is within 0.09 m of the ground (it used to
+    # wander to −23 m): a bound, checked as 0.09 m + 10 %
+    assert m["altitude_estimate_error_after_crash_m"] <= 0.09 * (1 + REL)
+
+
+def _crash_s(m):
+    return _event_s(m, "Crash detected")[0]
+
+
 def _check_63_report_gains(m, series):
-    # rate loop at its limits from arming to the end (78 % of the 45-s run)
-    near(m["saturation_time_fraction"], 0.78)
+    # rate loop at its limits from arming to the crash (40 % of the 45-s run, all of the 18.2 s armed)
+    near(m["saturation_time_fraction"], 0.40)
     t, sat = series["/mixer/saturated"]
-    assert (sat[t >= m["marks_s"]["armed"] + 0.5] > 0.5).all()
+    t_armed = m["marks_s"]["armed"]
+    near_t(_crash_s(m) - t_armed, 18.2)
+    assert (sat[(t >= t_armed + 0.5) & (t < _crash_s(m))] > 0.5).all()
     # the single altitude PID overshoots the 10 m setpoint to 22.8 m: 12.8 m over it, ±10 % of that
     near(m["max_altitude_m"] - 10.0, 22.8 - 10.0)
     near(m["altitude_step"]["overshoot"], 1.28)
@@ -175,8 +204,8 @@ def _check_gust(m, series):
 README_FIGURES = {
     "report-6.1": _check_61,
     "report-6.2a": _check_rate_case((0.3, 0.3, 0.3), tilt90_s=6.4, contact_s=8.0),
-    "report-6.2b": _check_rate_case((0.3, 0.3, 0.3), contact_s=10.5, saturated=0.0036),
-    "report-6.3": _check_rate_case((1.2, 0.6, 0.3), tilt90_s=1.2, contact_s=2.5),
+    "report-6.2b": _check_rate_case((0.3, 0.3, 0.3), contact_s=10.5, saturated=0.0),
+    "report-6.3": _check_63,
     "report-6.3-report-gains": _check_63_report_gains,
     "step-response": _check_step,
     "battery-endurance": _check_battery,
@@ -191,7 +220,7 @@ def test_scenario_runs_end_to_end_and_gives_the_readme_figures(tmp_path, name):
     assert r.returncode == 0, r.stdout + r.stderr
     m = json.loads((tmp_path / f"{name}.json").read_text())
     assert m["pass"] and not m["fail_reasons"] and m["error"] is None
-    assert not m["crashed"]
+    assert m["crashed"] == (name in CRASH_IMPACT_MPS), m.get("crash_event")
     assert 0.0 <= m["motor_command_min"] <= m["motor_command_max"] <= 1.0
     assert m["telemetry_lost"] == 0 and m["telemetry_received"] > 10000
     assert (tmp_path / f"{name}.png").stat().st_size > 10000
@@ -203,3 +232,5 @@ def test_scenario_runs_end_to_end_and_gives_the_readme_figures(tmp_path, name):
     for ent, (_, v) in series.items():  # no NaN: the recorder drops non-finite samples (so the row
         assert np.isfinite(v).all(), ent  # counts above would fall short) and what it kept is finite
     README_FIGURES[name](m, series)
+    if m["crashed"]:
+        _check_crash(m, series)

@@ -11,6 +11,11 @@ with dt as an argument:
 * ``vertical``: third-order baro + accelerometer complementary filter (z, vz, accel bias).
 * ``horizontal``: north/east position and velocity from GPS, propagated with the accelerometer.
 
+After an impact: a still vehicle whose accelerometer is more than ATT_RST_ANG from the estimated
+down direction for 0.2 s is re-levelled from it (and z, vz reset to the baro's); an IMU shock
+beyond the accelerometer's range makes the vertical filter trust the baro 4x more for 2 s; the
+last shock's time and the vertical speed before it are in the status (the crash detector's input).
+
 ``core`` holds :class:`Estimator` (input validation, the tick, the status), ``params`` the
 parameter table and fixed constants, ``state`` the state and status structs.
 

@@ -18,13 +18,21 @@ magnetometer sample sets yaw directly; for ATT_ALIGN_S after that the gains are 
 ATT_GB_INIT = 1 and the vehicle stayed still (|gyro| < 0.1 rad/s, ||f| - g| < 0.05 g), the mean
 gyro over that window becomes the initial gyro bias (and, in ``vertical``, the mean vertical
 specific force + g the initial vertical accelerometer bias): a firmware's power-on calibration.
+
+Tilt reset: after the alignment window, when the vehicle is still (|gyro - bias| < 0.1 rad/s,
+||f| - g| < 0.05 g) for RESET_S s while the measured down direction is more than ATT_RST_ANG
+(rad) from the estimated one, roll/pitch are set from the accelerometer again, yaw from the next
+magnetometer sample, and ``s.tilt_reset`` tells the vertical filter to reset.  A gain-limited
+correction cannot do this: after an inverted impact the estimate is off by up to 180°, where the
+cross-product error sin(angle) is near 0 and the accelerometer weight is 0 until |f| = g, so it
+takes many seconds (ArduPilot's DCM resets in the same way when its error grows too large).
 """
 from __future__ import annotations
 
 import math
 
 from fc_firmware.control.quat import from_euler, to_euler
-from fc_firmware.estimator.params import CONV_LP_TAU, EstimatorParams, G
+from fc_firmware.estimator.params import CONV_LP_TAU, RESET_S, EstimatorParams, G
 from fc_firmware.estimator.state import EstimatorState
 from simlink.frames import dcm
 from simlink.geo import wrap_pi
@@ -75,6 +83,22 @@ def align(s: EstimatorState, p: EstimatorParams, acc_ok: bool, ax: float, ay: fl
         s.yaw_aligned = True
 
 
+def _tilt_reset(s: EstimatorState, ax: float, ay: float, az: float) -> None:
+    """Roll/pitch from the specific force (body FRD, m/s^2), yaw kept until the next mag sample;
+    the convergence monitors start again and the vertical filter is told."""
+    roll, pitch = tilt_from_accel(ax, ay, az)
+    _, _, yaw = to_euler((s.qw, s.qx, s.qy, s.qz))
+    s.qw, s.qx, s.qy, s.qz = from_euler(roll, pitch, yaw)
+    s.yaw_aligned = False
+    s.ex_lp = s.ey_lp = s.ez_lp = 0.0
+    s.yaw_err_lp = 0.0
+    s.att_ok_time = 0.0
+    s.rst_time = 0.0
+    s.gan = s.gae = s.gad = 0.0  # the GPS-derived acceleration of the impact is not the vehicle's now
+    s.tilt_reset = True
+    s.n_tilt_resets += 1
+
+
 def mahony_step(s: EstimatorState, p: EstimatorParams, dt: float, gyro_ok: bool, gx: float, gy: float,
                 gz: float, acc_ok: bool, ax: float, ay: float, az: float, fn: float, mag_ok: bool,
                 mx: float, my: float, mz: float) -> float:
@@ -93,6 +117,18 @@ def mahony_step(s: EstimatorState, p: EstimatorParams, dt: float, gyro_ok: bool,
     w, x, y, z = s.qw, s.qx, s.qy, s.qz
     # rotation matrix rows (body-to-world); the third row is world "down" expressed in body
     r11, r12, r13, r21, r22, r23, r31, r32, r33 = dcm(w, x, y, z)
+
+    if not s.fast and acc_ok and gyro_ok and p.rst_ang < math.pi:
+        rp, rq, rr = gx - s.bx, gy - s.by, gz - s.bz
+        if (rp * rp + rq * rq + rr * rr < _STILL_GYRO * _STILL_GYRO and abs(fn / G - 1.0) < _STILL_ACC
+                and -(ax * r31 + ay * r32 + az * r33) < fn * math.cos(p.rst_ang)):
+            s.rst_time += dt
+            if s.rst_time >= RESET_S:
+                _tilt_reset(s, ax, ay, az)
+                s.p, s.q, s.r = rp, rq, rr
+                return 0.0
+        else:
+            s.rst_time = 0.0
 
     # accelerometer: measured down direction vs estimated down, cross product error
     eax = eay = eaz = 0.0

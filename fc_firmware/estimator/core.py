@@ -8,7 +8,7 @@ import math
 from fc_firmware.control.quat import to_euler
 from fc_firmware.estimator.attitude import align, mahony_step
 from fc_firmware.estimator.horizontal import gps_correct, propagate
-from fc_firmware.estimator.params import PARAMS, EstimatorParams
+from fc_firmware.estimator.params import PARAMS, SHOCK_ACC, SHOCK_FAST_S, SHOCK_TAU_FAC, EstimatorParams
 from fc_firmware.estimator.state import EstimatorState, EstimatorStatus
 from fc_firmware.estimator.vertical import gains, vertical_step
 from fc_firmware.params import ParamRegistry, reset_to_defaults
@@ -26,6 +26,13 @@ def _ok3(a: float, b: float, c: float, lim: float) -> bool:
     return -lim < a < lim and -lim < b < lim and -lim < c < lim
 
 
+def _fin_norm(a: float, b: float, c: float) -> float:
+    """|(a, b, c)|, 0 if any is non-finite."""
+    if math.isfinite(a) and math.isfinite(b) and math.isfinite(c):
+        return math.sqrt(a * a + b * b + c * c)
+    return 0.0
+
+
 class Estimator:
     """Attitude + vertical + horizontal estimator; see the package docstring.
 
@@ -38,6 +45,7 @@ class Estimator:
         self.state = EstimatorState()
         self.status = EstimatorStatus()
         self._k = (0.0, 0.0, 0.0)
+        self._k_fast = (0.0, 0.0, 0.0)
         self.set_params(self.params)
 
     # --- parameters --------------------------------------------------------------------------
@@ -45,6 +53,7 @@ class Estimator:
         """Install new parameters; derives the vertical filter gains."""
         self.params = params
         self._k = gains(params.alt_tau)
+        self._k_fast = gains(params.alt_tau * SHOCK_TAU_FAC)
 
     def bind(self, reg: ParamRegistry) -> None:
         """Follow the registry: new params whenever one of PARAMS changes."""
@@ -118,6 +127,11 @@ class Estimator:
         if not acc_ok:
             st.n_bad_accel += 1
         fn = math.sqrt(ax * ax + ay * ay + az * az) if acc_ok else 0.0
+        if s.alt_init and (fn if acc_ok else _fin_norm(ax, ay, az)) > SHOCK_ACC:
+            s.shock_t = s.t      # an impact (out-of-range samples included): vz before it
+            s.shock_vz = s.vz
+            if not acc_ok:       # its velocity change is lost: trust the baro more for a while
+                s.alt_fast_until = s.t + SHOCK_FAST_S
         if acc_ok and fn < 1e-3:
             acc_ok = False   # free fall / dead sensor: no direction to use
         mag_ok = False
@@ -143,7 +157,8 @@ class Estimator:
         acc_w = 0.0
         if s.aligned:
             acc_w = mahony_step(s, p, dt, gyro_ok, gx, gy, gz, acc_ok, ax, ay, az, fn, mag_ok, mx, my, mz)
-        vertical_step(s, p, self._k, dt, acc_ok, ax, ay, az, baro_ok, baro_alt_m)
+        vertical_step(s, p, self._k_fast if s.t < s.alt_fast_until else self._k, dt, acc_ok, ax, ay, az,
+                      baro_ok, baro_alt_m)
         propagate(s, dt, acc_ok, ax, ay, az)
         st.accel_weight = acc_w
         self._fill_status()
@@ -156,6 +171,8 @@ class Estimator:
         st.time_s = s.t
         st.gyro_bias_x, st.gyro_bias_y, st.gyro_bias_z = s.bx, s.by, s.bz
         st.accel_bias_z = s.baz
+        st.n_tilt_resets = s.n_tilt_resets
+        st.shock_t, st.shock_vz = s.shock_t, s.shock_vz
         st.tilt_err = math.sqrt(s.ex_lp * s.ex_lp + s.ey_lp * s.ey_lp + s.ez_lp * s.ez_lp)
         st.heading_err = abs(s.yaw_err_lp)
         st.origin_lat_deg = math.degrees(s.lat0_rad)

@@ -9,6 +9,10 @@ from fc_firmware.params import ParamDef, ParamFields, RegistryParams, flag
 
 G = 9.81                     # m/s^2, as the plant (airframe.md)
 CONV_LP_TAU = 0.2            # s: low-pass of the convergence error signals (attitude, baro)
+RESET_S = 0.2                # s: still and off by ATT_RST_ANG this long before a tilt reset
+SHOCK_ACC = 8.0 * G          # m/s^2: |f| above this is an IMU shock (an impact; the thrust gives < 5 g)
+SHOCK_FAST_S = 2.0           # s: after a shock beyond the accelerometer's range, the vertical filter
+SHOCK_TAU_FAC = 0.25         #    corrects with EKF_ALT_TAU times this (its bias learning paused)
 
 PARAMS: tuple[ParamDef, ...] = (
     ParamDef("EKF_USE_TRUTH", 0, 0, 1, "", "Outputs are the simulator's truth, not the filter", "int"),
@@ -21,6 +25,7 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("ATT_MAG_DECL", 0.0, -math.pi, math.pi, "rad", "Magnetic declination (east positive)"),
     ParamDef("ATT_ALIGN_S", 0.5, 0.05, 10.0, "s", "Fast-alignment window after the first sample"),
     ParamDef("ATT_GB_INIT", 1, 0, 1, "", "Initial gyro/accel-z bias from a still alignment", "int"),
+    ParamDef("ATT_RST_ANG", 0.5, 0.05, 3.2, "rad", "Still, accel this far off the estimate: re-level (3.2 off)"),
     ParamDef("ATT_CONV_ERR", 0.035, 0.001, 0.5, "rad", "Tilt/heading error limit for converged"),
     ParamDef("EKF_CONV_S", 1.0, 0.0, 30.0, "s", "Errors must stay small this long for converged"),
     ParamDef("EKF_ALT_TAU", 2.0, 0.2, 20.0, "s", "Baro/accel complementary time constant"),
@@ -48,6 +53,7 @@ class EstimatorParams(RegistryParams):
     mag_decl: float = _P("ATT_MAG_DECL")
     align_s: float = _P("ATT_ALIGN_S")
     gb_init: bool = _P("ATT_GB_INIT", flag)
+    rst_ang: float = _P("ATT_RST_ANG")
     conv_err: float = _P("ATT_CONV_ERR")
     conv_s: float = _P("EKF_CONV_S")
     alt_tau: float = _P("EKF_ALT_TAU")

@@ -34,6 +34,13 @@ class EstimatorState:
     yaw_err_lp: float = 0.0         # low-passed heading error, rad
     mag_recent: bool = False
     att_ok_time: float = 0.0        # s the attitude errors have been small
+    # tilt reset: still, with the accelerometer far from the estimated down direction
+    rst_time: float = 0.0           # s the condition has held
+    tilt_reset: bool = False        # a tilt reset happened; the vertical filter resets (once)
+    n_tilt_resets: int = 0
+    # IMU shock (an impact): the last sample with |f| > SHOCK_ACC
+    shock_t: float = -1.0           # s (state time), < 0: none yet
+    shock_vz: float = 0.0           # m/s, NED: the vertical speed estimate just before it
     # vertical
     alt_init: bool = False
     baro_sum: float = 0.0
@@ -46,6 +53,8 @@ class EstimatorState:
     vz: float = 0.0
     baz: float = 0.0                # m/s^2, accelerometer bias along world z (down)
     t_last_baro: float = 0.0
+    baro_last: float = 0.0          # m, the last valid baro (pressure) altitude
+    alt_fast_until: float = -1.0    # s: the fast baro correction (after a shock) lasts until then
     innov_lp: float = 0.0           # m, low-passed |baro innovation|
     alt_ok_time: float = 0.0
     # horizontal
@@ -119,6 +128,9 @@ class EstimatorStatus:
     tilt_err: float = 0.0           # rad, low-passed accel-vs-estimate tilt error
     heading_err: float = 0.0        # rad, low-passed mag-vs-estimate heading error
     accel_weight: float = 0.0       # 0..1, trust given to the accelerometer this tick
+    n_tilt_resets: int = 0          # attitude re-levelled from the accelerometer (still, far off)
+    shock_t: float = -1.0           # s (time_s clock): the last IMU shock (|f| > 8 g), < 0: none
+    shock_vz: float = 0.0           # m/s NED: the vertical speed estimate just before that shock
     attitude_valid: bool = False
     attitude_converged: bool = False
     alt_valid: bool = False

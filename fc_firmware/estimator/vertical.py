@@ -5,11 +5,25 @@ ArduPilot's old AP_InertialNav structure with gains k1 = 3/tau, k2 = 3/tau^2, k3
 relative to home (the mean baro altitude over the first ATT_ALIGN_S of samples; with
 ATT_GB_INIT = 1 and a still alignment the mean vertical specific force + g over that window is
 the initial accelerometer bias).  NED, z down, relative to home; m, m/s, m/s^2.
+
+After a tilt reset of the attitude filter (still, the accelerometer far from the estimate) z is
+set to the last baro altitude and vz to 0: the specific force was rotated with a wrong attitude
+before it (after an inverted impact, 2 g of false acceleration), and a tau = 2 s correction
+would take longer to undo it than the vehicle takes to fly off again.  The bias estimate learns
+only from baro innovations under 1 m (in flight they stay under 0.3 m): a larger one is an
+attitude or impact error, and learning it would leave a wrong bias after the reset.
+
+An IMU shock beyond the accelerometer's range (an impact: 2.7 m/s stopped within one 2-ms frame
+is 1300 m/s^2) loses that sample's velocity change, so the estimate keeps descending after the
+vehicle has stopped; for SHOCK_FAST_S after it the correction uses EKF_ALT_TAU / 4 and the bias
+is not learned (the vertical uncertainty inflated, as an EKF does on accelerometer clipping).
 """
 from __future__ import annotations
 
 from fc_firmware.estimator.params import CONV_LP_TAU, EstimatorParams, G
 from fc_firmware.estimator.state import EstimatorState
+
+_BIAS_INNOV_MAX = 1.0        # m: the bias learns only from baro innovations smaller than this
 
 
 def gains(tau: float) -> tuple[float, float, float]:
@@ -37,6 +51,7 @@ def vertical_step(s: EstimatorState, p: EstimatorParams, k: tuple[float, float, 
             s.home_alt = s.baro_sum / s.baro_n
             s.alt_init = True
             s.z = -(baro_alt - s.home_alt)
+            s.baro_last = baro_alt
             s.vz = 0.0
             s.baz = 0.0
             if p.gb_init and s.still and s.asum_n > 0:
@@ -46,6 +61,14 @@ def vertical_step(s: EstimatorState, p: EstimatorParams, k: tuple[float, float, 
             s.innov_lp = 0.0
             s.alt_ok_time = 0.0
         return
+    if s.tilt_reset:
+        # the attitude was re-levelled: what was integrated with it is wrong; the vehicle is
+        # still, so vz = 0, and z is the baro's (the bias estimate, learned before, is kept)
+        s.tilt_reset = False
+        s.z = -(s.baro_last - s.home_alt)
+        s.vz = 0.0
+        s.innov_lp = 0.0
+        s.alt_ok_time = 0.0
     # propagate with specific force rotated to NED, plus gravity, minus the bias estimate
     a = 0.0
     if acc_ok and s.aligned:
@@ -56,6 +79,7 @@ def vertical_step(s: EstimatorState, p: EstimatorParams, k: tuple[float, float, 
     s.z += s.vz * dt + 0.5 * a * dt * dt
     s.vz += a * dt
     if baro_ok:
+        s.baro_last = baro_alt
         k1, k2, k3 = k
         dtb = s.t - s.t_last_baro
         s.t_last_baro = s.t
@@ -66,7 +90,8 @@ def vertical_step(s: EstimatorState, p: EstimatorParams, k: tuple[float, float, 
             dtb = 1.0 / k1
         err = -(baro_alt - s.home_alt) - s.z
         lim = p.abias_max
-        s.baz = max(-lim, min(lim, s.baz - k3 * err * dtb))
+        if -_BIAS_INNOV_MAX < err < _BIAS_INNOV_MAX and s.t >= s.alt_fast_until:  # not a bias
+            s.baz = max(-lim, min(lim, s.baz - k3 * err * dtb))
         s.vz += k2 * err * dtb
         s.z += k1 * err * dtb
         a_lp = dt_sample / (CONV_LP_TAU + dt_sample)

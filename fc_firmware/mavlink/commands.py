@@ -1,7 +1,8 @@
 """The command protocol on the ground links: COMMAND_LONG and COMMAND_INT, each answered by a
 COMMAND_ACK (ARM_DISARM with PX4's force magic, NAV_TAKEOFF, NAV_LAND, DO_SET_MODE and SET_MODE,
-SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, and the simulator's
-SIM_CLOCK and SIM_FAULT, checked here and forwarded to the plant; anything else UNSUPPORTED).
+SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, DO_SET_MISSION_CURRENT,
+and the simulator's SIM_CLOCK and SIM_FAULT, checked here and forwarded to the plant; anything
+else UNSUPPORTED).
 A command refused for its values is counted (SYS_STATUS errors_count1) and said as a STATUSTEXT."""
 from __future__ import annotations
 
@@ -112,6 +113,9 @@ class CommandProtocol:
                     m = self.param_value(fw.params.by_index(int(p[1])))
                 except ParamError:
                     m = None
+            if m is None and mid in link.intervals:  # one this FC streams, not there yet (HOME before a fix)
+                self._ack(link, addr, msg, c, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+                return
             if m is None:
                 self._ack(link, addr, msg, c, self._bad_value(link, addr, f"Request message: {mid} not available"))
                 return
@@ -121,6 +125,8 @@ class CommandProtocol:
         elif c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(link, addr, msg, c, A)
             link.send(self.build(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), addr)
+        elif c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:  # MAVProxy's `wp set N` (mission_protocol)
+            self._ack(link, addr, msg, c, self._do_set_mission_current(link, addr, p[0]))
         elif c == SIM_CLOCK:
             self._sim_clock(link, addr, msg, p)
         elif c == SIM_FAULT:

@@ -1,15 +1,15 @@
 """The flight controller's MAVLink services on its GCS and API links (part of the process shell).
 
 What a ground station or an offboard script sees: heartbeat, telemetry streams (rates in
-simulated time), the parameter protocol, the command protocol, setpoints, TIMESYNC, empty
-missions, and the simulator-clock command SIM_CLOCK (31010) that is forwarded to the plant.
-``Services`` puts the protocol mixins together (``params_protocol``, ``commands``, ``setpoints``,
-``telemetry``) and owns what they share: the links, STATUSTEXT, the dispatch of incoming
-messages and the per-tick / per-wall-step pacing.
+simulated time), the parameter protocol, the command protocol, setpoints, TIMESYNC, the mission
+protocol (mission, fence, rally), and the simulator-clock command SIM_CLOCK (31010) that is
+forwarded to the plant.  ``Services`` puts the protocol mixins together (``params_protocol``,
+``mission_protocol``, ``commands``, ``setpoints``, ``telemetry``) and owns what they share: the
+links, STATUSTEXT, the dispatch of incoming messages and the per-tick / per-wall-step pacing.
 
 Not part of the pure core: it reads the wall clock only where the ground is watched (peer
-time-outs, OFFBOARD setpoint staleness, parameter download pacing, a heartbeat fallback while
-the simulated clock stands still).
+time-outs, OFFBOARD setpoint staleness, parameter download pacing, mission upload re-requests
+and time-outs, a heartbeat fallback while the simulated clock stands still).
 """
 from __future__ import annotations
 
@@ -18,27 +18,31 @@ from typing import Callable
 
 from fc_firmware.mavlink.commands import CommandProtocol
 from fc_firmware.mavlink.link import PEER_TIMEOUT_S, Link
+from fc_firmware.mavlink.mission_protocol import MISSION_CURRENT_PERIOD_US, MissionProtocol
 from fc_firmware.mavlink.params_protocol import ParamProtocol
 from fc_firmware.mavlink.setpoints import SetpointInput
 from fc_firmware.mavlink.telemetry import Telemetry
 from fc_firmware.modes import Mode
+from fc_firmware.navigator.plan import PlanSet
 from simlink import mavlink
 from simlink.codec import RawFrame
 from simlink.protocol import FC_COMPID, SIM_CLOCK
 
 
-class Services(ParamProtocol, CommandProtocol, SetpointInput, Telemetry):
+class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, Telemetry):
     """All MAVLink services of the FC on its ground links.
 
     ``handle(link, addr, msg)`` acts on a message from a peer; ``on_tick(t_us)`` after every
     firmware tick sends the due streams and STATUSTEXTs; ``on_wall(now)`` (often, wall clock)
-    paces parameter downloads, watches OFFBOARD setpoint staleness and forgets silent peers.
+    paces parameter downloads and mission uploads, watches OFFBOARD setpoint staleness and forgets
+    silent peers.  ``plans`` are the stored plans (``persist_plans(plans)`` after every change).
     """
 
     def __init__(self, fw, links: list[Link], sysid: int, home: tuple[float, float, float],
                  realtime: bool = False, persist: Callable[[str, float], None] | None = None,
                  forward_clock: Callable[[object], None] | None = None, offboard_loss_s: float = 1.0,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, plans: PlanSet | None = None,
+                 persist_plans: Callable[[PlanSet], None] | None = None) -> None:
         self.fw = fw
         self.links = links
         self.sysid = sysid
@@ -62,6 +66,7 @@ class Services(ParamProtocol, CommandProtocol, SetpointInput, Telemetry):
         self.plant_errors = 0  # datagrams the plant dropped on the simulator port (it reports them)
         self.refused_values = 0  # commands DENIED for their values (errors_count1, with the setpoints)
         self._reject_said: dict[str, float] = {}  # sim time (s) a rejection was last reported, per kind
+        self._mission_init(plans, persist_plans)
         self._dispatch = {
             "HEARTBEAT": None,
             "PARAM_REQUEST_LIST": self._param_request_list,
@@ -73,7 +78,15 @@ class Services(ParamProtocol, CommandProtocol, SetpointInput, Telemetry):
             "SET_ATTITUDE_TARGET": self._set_attitude_target,
             "SET_POSITION_TARGET_LOCAL_NED": self._set_position_target,
             "MANUAL_CONTROL": self._manual_control,
+            "MISSION_COUNT": self._mission_count,
+            "MISSION_ITEM_INT": self._mission_item_int,
+            "MISSION_ITEM": self._mission_item,
+            "MISSION_ACK": self._mission_ack_in,
             "MISSION_REQUEST_LIST": self._mission_request_list,
+            "MISSION_REQUEST_INT": self._mission_request_int,
+            "MISSION_REQUEST": self._mission_request,
+            "MISSION_CLEAR_ALL": self._mission_clear_all,
+            "MISSION_SET_CURRENT": self._mission_set_current,
             "TIMESYNC": self._timesync,
             "PING": self._ping,
         }
@@ -155,6 +168,7 @@ class Services(ParamProtocol, CommandProtocol, SetpointInput, Telemetry):
         """Simulated time began again at 0 (a restarted plant): streams and heartbeat from now."""
         self.t_us = 0
         self.next_hb_us = 0
+        self.next_mission_current_us = 0
         for ln in self.links:
             for mid in ln.next_due:
                 ln.next_due[mid] = 0
@@ -175,6 +189,9 @@ class Services(ParamProtocol, CommandProtocol, SetpointInput, Telemetry):
         if t_us >= self.next_hb_us:
             self.next_hb_us = t_us + 1_000_000
             self._send_heartbeat()
+        if t_us >= self.next_mission_current_us and self.plans.mission.items:
+            self.next_mission_current_us = t_us + MISSION_CURRENT_PERIOD_US
+            self.send_all(self.mission_current())
         for ln in self.links:
             if not ln.peers or t_us < ln.next_any:
                 continue
@@ -209,6 +226,8 @@ class Services(ParamProtocol, CommandProtocol, SetpointInput, Telemetry):
     def on_wall(self, now: float, dt_wall: float) -> None:
         """Often (every loop pass): pacing and watchdogs on the wall clock."""
         self._pump_params(now)
+        if self._upload is not None:
+            self._pump_mission(now)
         if now - self.last_hb_wall >= 1.0:  # the simulated clock stands still (held, no plant)
             self._send_heartbeat()
         fw = self.fw

@@ -1,6 +1,6 @@
 """Setpoint and housekeeping messages on the ground links: SET_ATTITUDE_TARGET,
 SET_POSITION_TARGET_LOCAL_NED and MANUAL_CONTROL (refused ones counted by the firmware and said
-at most once per simulated second per kind), an empty mission list, TIMESYNC and PING."""
+at most once per simulated second per kind), TIMESYNC and PING."""
 from __future__ import annotations
 
 import time
@@ -46,10 +46,6 @@ class SetpointInput:
             return
         if not self.fw.manual_control(msg.x, msg.y, msg.z, msg.r):
             self._rejected(link, addr, "MANUAL_CONTROL", now)
-
-    def _mission_request_list(self, link, addr, msg, now) -> None:
-        link.send(mavlink.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                        msg.mission_type), addr)
 
     def _timesync(self, link, addr, msg, now) -> None:
         if msg.tc1 == 0:

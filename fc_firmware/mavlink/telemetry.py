@@ -1,5 +1,14 @@
 """Telemetry of the FC: HEARTBEAT and the messages of the streams and of REQUEST_MESSAGE, built
-from the firmware's state as of now (times in simulated ms/µs; positions NED from home)."""
+from the firmware's state as of now (times in simulated ms/µs; positions NED from home).
+
+Health means armable (what MAVSDK's ``health_all_ok`` reads: the SYS_STATUS gyro, accel, mag and
+GPS bits and a HOME_POSITION).  A sensor's health bit is set when the sensor works and, while
+disarmed, no pre-arm check that names that bit fails (``fc_firmware.commander.prearm_checks``:
+IMU data → gyro and accel, the attitude estimate's convergence → mag and AHRS, the battery →
+battery, the altitude estimate → baro); GPS is healthy with a 3-D fix the estimator's horizontal
+position uses; HOME_POSITION is sent (streamed or requested) only once home is set: the
+estimator's first GPS fix set its origin (as PX4 sets home on the first valid global position).
+MAV_SYS_STATUS_PREARM_CHECK is set exactly when ARM would be accepted."""
 from __future__ import annotations
 
 import math
@@ -22,11 +31,22 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_
 
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+            | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+            | mavlink.MAV_SYS_STATUS_AHRS)
 
 
 class Telemetry:
     """Mixin of :class:`fc_firmware.mavlink.services.Services`: the messages the FC sends."""
+
+    _home_set = False  # latched: the estimator's origin was set (first GPS fix) or it runs on truth
+
+    def home_set(self) -> bool:
+        """Home is set (HOME_POSITION may be sent): latched at the estimator's first GPS fix."""
+        if not self._home_set:
+            est = self.fw.est
+            if est.state.origin_set or est.status.using_truth:
+                self._home_set = True
+        return self._home_set
 
     def heartbeat(self):
         fw = self.fw
@@ -102,6 +122,8 @@ class Telemetry:
             return M.MAVLink_servo_output_raw_message(self.t_us & 0xFFFFFFFF, 0, pwm[0], pwm[1], pwm[2], pwm[3],
                                                       0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            if not self.home_set():
+                return None  # no home before the first fix (MAVSDK: is_home_position_ok)
             lat0, lon0, alt0 = self.home
             return M.MAVLink_home_position_message(int(round(lat0 * 1e7)), int(round(lon0 * 1e7)),
                                                    int(round(alt0 * 1000)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
@@ -142,15 +164,20 @@ class Telemetry:
         if not fw.sensor_stale and fw.last_imu_us >= 0:
             health |= mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
         if e.attitude_valid:
-            health |= mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+            health |= mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_AHRS
         if e.alt_valid:
             health |= mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-        if e.gps_fix_type >= 3:
+        if e.gps_fix_type >= 3 and e.xy_valid:
             health |= mavlink.MAV_SYS_STATUS_SENSOR_GPS
         if b.valid and b.level < BatteryLevel.CRITICAL:
             health |= mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
-        if not fw.armed and not fw.prearm_failures():
-            health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if not fw.armed:
+            # health means armable: a failing pre-arm check clears the bits it names
+            checks = fw.commander.prearm_checks()
+            for bits, _ in checks:
+                health &= ~bits
+            if not checks:
+                health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
         errors = sum(ln.stats.rx_bad for ln in self.links) + self.extra_errors + self.plant_errors
         present = _SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
         # errors_count1: setpoints, parameter writes and commands refused for their values

@@ -15,7 +15,8 @@ the previous output and nothing else in that datagram is used (a re-sent frame).
 
 Parameters persist per instance in ``<state-dir>/params-<I>.json`` (the values set over
 MAVLink or loaded from there; written atomically on every change); ``--params FILE`` overrides
-are applied after them and are not persisted.
+are applied after them and are not persisted.  The uploaded plans (mission, fence, rally)
+persist the same way in ``<state-dir>/plans-<I>.json``.
 """
 from __future__ import annotations
 
@@ -26,7 +27,9 @@ import time
 from fc_firmware.firmware import Firmware
 from fc_firmware.mavlink.link import Link
 from fc_firmware.mavlink.services import Services
+from fc_firmware.navigator.plan import PlanSet
 from fc_firmware.shell.param_store import ParamStore
+from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink
 from simlink.codec import encode, lean_hil_sensor, split_datagram
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
@@ -56,12 +59,14 @@ class FcShell:
     def __init__(self, fw: Firmware, sysid: int, sim_addr: tuple[str, int], gcs_bind: tuple[str, int],
                  api_bind: tuple[str, int], gcs_peers: list, api_peers: list,
                  home=DEFAULT_HOME, realtime: bool = False, store: ParamStore | None = None,
-                 offboard_loss_s: float = 1.0, log=None) -> None:
+                 offboard_loss_s: float = 1.0, log=None, plan_store: PlanStore | None = None,
+                 plans: PlanSet | None = None) -> None:
         self.fw = fw
         self.sysid = sysid
         self.realtime = realtime
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.store = store
+        self.plan_store = plan_store
         self.sim_addr = sim_addr
         self.sim = udp_socket((sim_addr[0], 0))
         self.sim_mav = mavlink.MAVLink(None, sysid, 1)
@@ -71,7 +76,8 @@ class FcShell:
         self.api = Link("API", udp_socket(api_bind), sysid, api_peers)
         self.links = [self.gcs, self.api]
         self.svc = Services(fw, self.links, sysid, home, realtime=realtime, persist=self._persist,
-                            forward_clock=self._to_plant, offboard_loss_s=offboard_loss_s, log=self.log)
+                            forward_clock=self._to_plant, offboard_loss_s=offboard_loss_s, log=self.log,
+                            plans=plans, persist_plans=self._persist_plans)
         self.stop = False
         self.frames = 0
         self.resent = 0
@@ -105,6 +111,15 @@ class FcShell:
         except OSError as e:
             self.log(f"fc: cannot store parameters in {self.store.path}: {e}")
             self.svc.statustext(mavlink.MAV_SEVERITY_WARNING, "Parameter storage failed")
+
+    def _persist_plans(self, plans: PlanSet) -> None:
+        if self.plan_store is None:
+            return
+        try:
+            self.plan_store.save(plans)
+        except OSError as e:
+            self.log(f"fc: cannot store plans in {self.plan_store.path}: {e}")
+            self.svc.statustext(mavlink.MAV_SEVERITY_WARNING, "Plan storage failed")
 
     def _to_plant(self, *msgs) -> None:
         if not self.plant_heard and msgs[0].get_type() == "COMMAND_LONG":

@@ -7,6 +7,7 @@ from fc_firmware.firmware import Firmware, make_registry
 from fc_firmware.params import ParamError
 from fc_firmware.shell.loop import FcShell
 from fc_firmware.shell.param_store import ParamFileError, ParamStore, default_state_dir, load_param_file
+from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink, options
 from simlink.protocol import DEFAULT_GCS, LOOPBACK, api_bind_port, api_peer_port, gcs_bind_port, sim_port, system_id
 from simlink.runtime import apply_placement, run_process_loop
@@ -41,6 +42,13 @@ def main(args) -> int:
     if problem:
         print(f"quad-sitl fc: {problem}", file=sys.stderr)
         notes.append((mavlink.MAV_SEVERITY_CRITICAL, "Stored params corrupt: using defaults"))
+    plan_store = PlanStore(store.dir, inst)
+    if args.wipe and plan_store.wipe():
+        print(f"quad-sitl fc: stored plans {plan_store.path} wiped", file=sys.stderr)
+    plans, problem = plan_store.load()
+    if problem:
+        print(f"quad-sitl fc: {problem}", file=sys.stderr)
+        notes.append((mavlink.MAV_SEVERITY_CRITICAL, "Stored plans corrupt: no plans"))
     for k, v in stored.items():
         try:
             reg.set(k, v)
@@ -61,7 +69,7 @@ def main(args) -> int:
     try:
         shell = FcShell(fw, sysid, (args.sim_host, sim), (args.bind, gcs_port), (args.bind, api_port),
                         gcs, api, home=home, realtime=args.realtime, store=store,
-                        offboard_loss_s=args.com_of_loss_t)
+                        offboard_loss_s=args.com_of_loss_t, plan_store=plan_store, plans=plans)
     except OSError as e:
         print(f"quad-sitl fc: cannot bind the GCS/API ports {args.bind}:{gcs_port}/{api_port}: {e.strerror}",
               file=sys.stderr)

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 from fc_firmware.firmware import make_registry
 from fc_firmware.params import ParamError, ParamRegistry
+from fc_firmware.shell.state_files import remove_stale_temps, set_aside, wipe, write_atomic
 
 
 class ParamFileError(ValueError):
@@ -76,20 +76,12 @@ class ParamStore:
         self.values: dict[str, float] = {}
 
     def wipe(self) -> bool:
-        try:
-            self.path.unlink()
-            return True
-        except FileNotFoundError:
-            return False
+        return wipe(self.path)
 
     def load(self) -> tuple[dict[str, float], str | None]:
         """Returns (values, problem): a corrupt file is renamed aside and problem says so.
         Temporary files of saves that were interrupted (the process killed) are removed."""
-        for stale in self.dir.glob(self.path.name + ".*.tmp"):
-            try:
-                stale.unlink()
-            except OSError:
-                pass
+        remove_stale_temps(self.path)
         if not self.path.exists():
             return {}, None
         try:
@@ -99,13 +91,7 @@ class ParamStore:
                                                      and not isinstance(v, bool) for k, v in vals.items()):
                 raise ValueError("not a table of numbers")
         except (OSError, ValueError, UnicodeDecodeError) as e:
-            n = 1
-            while (aside := self.path.with_name(f"{self.path.name}.corrupt-{n}")).exists():
-                n += 1
-            try:
-                os.replace(self.path, aside)
-            except OSError:
-                aside = None
+            aside = set_aside(self.path)
             return {}, f"stored parameters {self.path} unreadable ({e}); moved to {aside}; using defaults"
         self.values = {k: float(v) for k, v in vals.items()}
         return dict(self.values), None
@@ -118,29 +104,8 @@ class ParamStore:
         self.save()
 
     def save(self) -> None:
-        self.dir.mkdir(parents=True, exist_ok=True)
         data = json.dumps({"version": 1, "params": dict(sorted(self.values.items()))}, indent=1)
-        fd, tmp = tempfile.mkstemp(prefix=self.path.name + ".", suffix=".tmp", dir=self.dir)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
-        try:
-            dfd = os.open(self.dir, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
-        except OSError:
-            pass
+        write_atomic(self.path, data)
 
 
 def default_state_dir() -> Path:
