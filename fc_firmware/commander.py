@@ -18,7 +18,8 @@ Disarming in the air is refused unless forced.
 Mode transitions (``mode_denied``): a mode needing an altitude estimate (ALTCTL, OFFBOARD,
 AUTO.*) is refused without one; OFFBOARD is refused unless a setpoint arrived (PX4 rule: stream
 setpoints before switching); AUTO.TAKEOFF is entered only by the takeoff command while armed and
-landed; any mode but AUTO.LAND is refused while the battery is at EMERGENCY.  An accepted mode is
+landed; AUTO.RTL needs the vehicle armed and a horizontal position estimate (home is the
+estimator's origin); any mode but AUTO.LAND is refused while the battery is at EMERGENCY.  An accepted mode is
 entered bumplessly (``Setpoints.mode_entered``).
 
 Takeoff (NAV_TAKEOFF, :meth:`Commander.takeoff`): AUTO.TAKEOFF to MIS_TAKEOFF_ALT (or the commanded
@@ -59,7 +60,7 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("MPC_TKO_SPEED", 3.0, 0.3, 10.0, "m/s", "Takeoff climb speed (AUTO.TAKEOFF, at most ALT_VEL_UP)"),
 )
 
-MODES_NEED_ALT = (Mode.ALTCTL, Mode.OFFBOARD, Mode.AUTO_TAKEOFF, Mode.AUTO_LOITER, Mode.AUTO_LAND)
+MODES_NEED_ALT = (Mode.ALTCTL, Mode.OFFBOARD, Mode.AUTO_TAKEOFF, Mode.AUTO_LOITER, Mode.AUTO_LAND, Mode.AUTO_RTL)
 MANUAL_THROTTLE_MODES = (Mode.MANUAL, Mode.ACRO, Mode.STABILIZED)
 
 
@@ -115,12 +116,18 @@ def prearm_failures(c: ArmContext) -> list[str]:
 
 
 def mode_denied(target: Mode, *, alt_ok: bool, have_offboard_sp: bool, armed: bool, landed: bool,
-                battery_emergency: bool, via_command: bool = False) -> str | None:
-    """None if the transition to ``target`` is allowed, else the reason."""
+                battery_emergency: bool, via_command: bool = False, pos_ok: bool = False) -> str | None:
+    """None if the transition to ``target`` is allowed, else the reason.  ``pos_ok``: a horizontal
+    position estimate (and so a home, the estimator's origin) exists."""
     if battery_emergency and target != Mode.AUTO_LAND:
         return "battery emergency: only AUTO.LAND"
     if target in MODES_NEED_ALT and not alt_ok:
         return "no altitude estimate"
+    if target == Mode.AUTO_RTL:
+        if not armed:
+            return "not armed"
+        if not pos_ok:
+            return "no position estimate (no home)"
     if target == Mode.OFFBOARD and not have_offboard_sp:
         return "no offboard setpoint received"
     if target == Mode.AUTO_TAKEOFF and not via_command:
@@ -246,7 +253,7 @@ class Commander:
                                  else mavlink.MAV_LANDED_STATE_TAKEOFF)
         elif fw.mode == Mode.AUTO_TAKEOFF:
             self.landed_state = mavlink.MAV_LANDED_STATE_TAKEOFF
-        elif fw.mode == Mode.AUTO_LAND:
+        elif fw.mode == Mode.AUTO_LAND or (fw.mode == Mode.AUTO_RTL and fw.rtl.landing):
             self.landed_state = mavlink.MAV_LANDED_STATE_LANDING
         else:
             self.landed_state = mavlink.MAV_LANDED_STATE_IN_AIR
@@ -324,7 +331,7 @@ class Commander:
         m[0] = m[1] = m[2] = m[3] = 0.0
         fw.say(mavlink.MAV_SEVERITY_INFO, f"Disarmed: {why}")
         prev = fw.mode
-        if prev in (Mode.AUTO_LAND, Mode.AUTO_TAKEOFF):
+        if prev in (Mode.AUTO_LAND, Mode.AUTO_TAKEOFF, Mode.AUTO_RTL):
             fw.mode = Mode.AUTO_LOITER
             self._takeoff_climb(prev, fw.mode)
 
@@ -336,7 +343,7 @@ class Commander:
             return True, "mode unchanged"
         e = fw.est.status
         why = mode_denied(mode, alt_ok=e.alt_valid, have_offboard_sp=fw.sp.ob_have_sp, armed=fw.armed,
-                          landed=fw.land.status.landed,
+                          landed=fw.land.status.landed, pos_ok=e.xy_valid,
                           battery_emergency=fw.batt.status.level >= BatteryLevel.EMERGENCY and fw.armed)
         if why is not None:
             reason = f"Mode {MODE_NAMES[mode]} denied: {why}"
@@ -357,6 +364,8 @@ class Commander:
             fw.failsafe.offboard_hold_t = -1.0
         self._takeoff_climb(prev, mode)
         fw.say(mavlink.MAV_SEVERITY_INFO, f"Mode {MODE_NAMES[mode]} ({why})")
+        if mode == Mode.AUTO_RTL:
+            fw.rtl.start()  # after the mode's own text: "RTL: climbing to 60 m"
 
     def altitude_params(self, reg: ParamRegistry) -> AltitudeParams:
         """The altitude controller's parameters: ALT_*, and in AUTO.TAKEOFF the climb limited to

@@ -20,7 +20,7 @@ Task table (simulated time; main loop = the sensor frame rate SYS_LOOP_HZ, 500 H
 
 Where the rest lives: arming, modes, takeoff, landing and the land detector in
 ``fc_firmware.commander``; the failsafes in ``fc_firmware.failsafe`` (the crash detector in
-``fc_firmware.crash_detector``); mode → setpoints and the
+``fc_firmware.crash_detector``); AUTO.RTL's phases in ``fc_firmware.navigator.rtl``; mode → setpoints and the
 setpoint inputs in ``fc_firmware.setpoints``.  Frames: NED world, FRD body, quaternions
 (w, x, y, z) body to world; SI units.
 """
@@ -45,6 +45,7 @@ from fc_firmware.control import rate as rate_mod
 from fc_firmware.control.quat import from_euler
 from fc_firmware.failsafe import Failsafe
 from fc_firmware.modes import MODE_NAMES, Mode
+from fc_firmware.navigator import rtl as rtl_mod
 from fc_firmware.params import ParamDef, ParamRegistry
 from fc_firmware.scheduler import Scheduler
 from fc_firmware.setpoints import H_ANGLES, H_ATTITUDE, H_POS, H_RATES, V_ALT, V_VZ, Setpoints
@@ -62,7 +63,8 @@ TASK_PARAMS: tuple[ParamDef, ...] = (
 # (the order is the parameter protocol's param_index order)
 ALL_PARAMS: tuple[ParamDef, ...] = (SYS_PARAMS + sp_mod.PARAMS + rate_mod.PARAMS + att_mod.PARAMS + alt_mod.PARAMS
                                     + pos_mod.PARAMS + mix_mod.PARAMS + est_mod.PARAMS + BAT_PARAMS
-                                    + cmd_mod.PARAMS + fs_mod.PARAMS + TASK_PARAMS + cd_mod.PARAMS)
+                                    + cmd_mod.PARAMS + fs_mod.PARAMS + TASK_PARAMS + cd_mod.PARAMS
+                                    + rtl_mod.PARAMS)
 
 
 def make_registry() -> ParamRegistry:
@@ -93,6 +95,7 @@ class Firmware:
         self.failsafe = Failsafe(self)
         self.crash = cd_mod.CrashDetector()
         self.sp = Setpoints(self)
+        self.rtl = rtl_mod.Rtl(self)  # AUTO.RTL's phases
         self.messages: deque[tuple[int, str]] = deque(maxlen=64)  # (severity, text): STATUSTEXT
         self.events: deque[tuple[int, str]] = deque(maxlen=256)  # (time_us, text) for recorders
         # the loop
@@ -102,6 +105,7 @@ class Firmware:
         self.ticks = 0
         self.bad_inputs = 0  # frames refused (time going backwards, non-finite IMU)
         self.rejected_setpoints = 0  # setpoints and takeoff altitudes refused
+        self._repos_limit = None  # (x_sp, y_sp, m/s): a DO_REPOSITION's ground speed limit
         self._sensor = None  # this tick's HIL_SENSOR (None: stale tick)
         # the vehicle
         self.armed = False
@@ -307,7 +311,10 @@ class Firmware:
         # horizontal
         if sp.h_kind == H_POS:
             if e.xy_valid:
-                r, p = self.pos.update(sp.x, sp.y, e.x, e.y, e.vx, e.vy, e.yaw, dt)
+                lim = self._repos_limit  # only while AUTO.LOITER holds that reposition's target
+                vmax = lim[2] if lim is not None and self.mode == Mode.AUTO_LOITER and sp.x == lim[0] \
+                    and sp.y == lim[1] else None
+                r, p = self.pos.update(sp.x, sp.y, e.x, e.y, e.vx, e.vy, e.yaw, dt, vel_max=vmax)
             else:
                 r = p = 0.0
             sp.q = from_euler(r, p, sp.yaw)
@@ -382,6 +389,38 @@ class Firmware:
     def land_now(self) -> tuple[bool, str]:
         """NAV_LAND: AUTO.LAND here; (accepted, reason)."""
         return self.commander.land_now()
+
+    def reposition(self, x_m: float | None, y_m: float | None, alt_m: float | None, yaw: float | None,
+                   speed: float | None = None) -> tuple[bool, str]:
+        """DO_REPOSITION (go-to): fly to NED (x_m, y_m) m from the navigation origin
+        (:attr:`nav_origin`) at alt_m m above home, heading yaw rad, and hold there in AUTO.LOITER
+        (entered if not already, as PX4 does).  None keeps the current position (its stop point),
+        altitude or heading setpoint; speed (m/s, None: cruise POS_VEL_MAX, capped at it) limits the
+        ground speed of this move.  Armed only.  (accepted, reason)."""
+        if not self.armed:
+            return False, "Reposition denied: disarmed"
+        if self.mode != Mode.AUTO_LOITER:
+            ok, why = self.set_mode(Mode.AUTO_LOITER)
+            if not ok:
+                return False, why
+        e = self.est.status
+        if x_m is None or y_m is None:
+            x_m, y_m = sp_mod.stop_point(e)
+        z = -float(alt_m) if alt_m is not None else min(e.z, 0.0)
+        self.sp.loiter_target(float(x_m), float(y_m), z, yaw)
+        self._repos_limit = (self.sp.x, self.sp.y, float(speed)) if speed is not None else None
+        return True, ""
+
+    @property
+    def nav_origin(self) -> tuple[float, float] | None:
+        """(lat, lon) degrees that the estimate's NED x, y are relative to: the estimator's first
+        GPS fix (within the fix's noise of home), the truth's datum with EKF_USE_TRUTH; None before."""
+        st = self.est.status
+        if st.using_truth and self._truth_home is not None:
+            return self._truth_home[0], self._truth_home[1]
+        if self.est.state.origin_set:
+            return st.origin_lat_deg, st.origin_lon_deg
+        return None
 
     def offboard_lost(self) -> None:
         """The shell saw OFFBOARD setpoints stop (wall clock): hold, then land."""

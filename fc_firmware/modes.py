@@ -12,6 +12,7 @@ and MAVSDK decode the heartbeat as they do for PX4.
 | AUTO_TAKEOFF | climb to the takeoff altitude (at most MPC_TKO_SPEED), level, then AUTO_LOITER | altitude controller |
 | AUTO_LOITER  | hold altitude and position                      | altitude controller      |
 | AUTO_LAND    | descend at ALT_VEL_DN (LND_SPEED below LND_ALT_SLOW), level, disarm when landed | altitude controller |
+| AUTO_RTL     | climb to RTL_RETURN_ALT, fly home, descend to RTL_DESCEND_ALT, land (``fc_firmware.navigator.rtl``) | altitude controller |
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ class Mode(IntEnum):
     AUTO_TAKEOFF = 5
     AUTO_LOITER = 6
     AUTO_LAND = 7
+    AUTO_RTL = 8
 
 
 # PX4 main modes / AUTO sub modes
@@ -38,7 +40,7 @@ _ENCODE = {  # Mode -> (main mode, sub mode)
     Mode.MANUAL: (_M["MANUAL"], 0), Mode.ALTCTL: (_M["ALTCTL"], 0), Mode.ACRO: (_M["ACRO"], 0),
     Mode.OFFBOARD: (_M["OFFBOARD"], 0), Mode.STABILIZED: (_M["STABILIZED"], 0),
     Mode.AUTO_TAKEOFF: (_M["AUTO"], _A["TAKEOFF"]), Mode.AUTO_LOITER: (_M["AUTO"], _A["LOITER"]),
-    Mode.AUTO_LAND: (_M["AUTO"], _A["LAND"]),
+    Mode.AUTO_LAND: (_M["AUTO"], _A["LAND"]), Mode.AUTO_RTL: (_M["AUTO"], _A["RTL"]),
 }
 _DECODE = {v: k for k, v in _ENCODE.items()}
 
@@ -46,7 +48,7 @@ _DECODE = {v: k for k, v in _ENCODE.items()}
 MODE_NAMES = {
     Mode.MANUAL: "MANUAL", Mode.ACRO: "ACRO", Mode.STABILIZED: "STABILIZED", Mode.ALTCTL: "ALTCTL",
     Mode.OFFBOARD: "OFFBOARD", Mode.AUTO_TAKEOFF: "AUTO.TAKEOFF", Mode.AUTO_LOITER: "AUTO.LOITER",
-    Mode.AUTO_LAND: "AUTO.LAND",
+    Mode.AUTO_LAND: "AUTO.LAND", Mode.AUTO_RTL: "AUTO.RTL",
 }
 
 
@@ -69,7 +71,8 @@ def mode_from_name(name: str) -> Mode | None:
     n = name.strip().upper().replace(".", "_").replace("-", "_")
     aliases = {"LAND": Mode.AUTO_LAND, "TAKEOFF": Mode.AUTO_TAKEOFF, "LOITER": Mode.AUTO_LOITER,
                "HOLD": Mode.AUTO_LOITER, "AUTO_HOLD": Mode.AUTO_LOITER, "STAB": Mode.STABILIZED,
-               "ALTITUDE": Mode.ALTCTL, "ALT_HOLD": Mode.ALTCTL}
+               "ALTITUDE": Mode.ALTCTL, "ALT_HOLD": Mode.ALTCTL, "RTL": Mode.AUTO_RTL,
+               "RETURN": Mode.AUTO_RTL}
     if n in aliases:
         return aliases[n]
     try:

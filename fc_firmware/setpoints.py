@@ -18,6 +18,7 @@ H_RATES body rates ``rates`` rad/s FRD).  ``q`` is the attitude setpoint the out
 | AUTO.TAKEOFF      | hold position                        | altitude MIS_TAKEOFF_ALT (or commanded)  |
 | AUTO.LOITER       | hold position                        | hold altitude                            |
 | AUTO.LAND         | hold position                        | descend ALT_VEL_DN, below LND_ALT_SLOW at LND_SPEED |
+| AUTO.RTL          | hold, then home (``navigator.rtl``)  | RTL_RETURN_ALT, RTL_DESCEND_ALT, then as AUTO.LAND |
 | OFFBOARD          | attitude, else rates, else x/y, else hold | thrust, else vz, else z, else hold  |
 """
 from __future__ import annotations
@@ -153,9 +154,17 @@ class Setpoints:
             self.v_kind = V_ALT
         elif m == Mode.AUTO_LAND:
             self.h_kind = H_POS
-            self.v_kind = V_VZ
-            fast = e.alt > fw.params["LND_ALT_SLOW"]
-            self.vz = fw.alt.params.vel_dn if fast else fw.params["LND_SPEED"]
+            self.land_descent()
+        elif m == Mode.AUTO_RTL:  # the phases: fc_firmware.navigator.rtl
+            r = fw.rtl
+            r.update(dt)
+            self.h_kind = H_POS
+            self.x, self.y = r.x, r.y
+            if r.landing:
+                self.land_descent()
+            else:
+                self.v_kind = V_ALT
+                self.z = r.z
         elif m == Mode.OFFBOARD:
             if self.ob_q is not None:
                 self.h_kind = H_ATTITUDE
@@ -178,6 +187,12 @@ class Setpoints:
                 self.v_kind = V_ALT
                 if self.ob_z is not None:
                     self.z = self.ob_z
+
+    def land_descent(self) -> None:
+        """AUTO.LAND's descent (and AUTO.RTL's last phase): ALT_VEL_DN, below LND_ALT_SLOW at LND_SPEED."""
+        fw = self.fw
+        self.v_kind = V_VZ
+        self.vz = fw.alt.params.vel_dn if fw.est.status.alt > fw.params["LND_ALT_SLOW"] else fw.params["LND_SPEED"]
 
     def throttle_curve(self, thr: float) -> float:
         """Stick 0..1 → collective, stick centre = hover (PX4's MPC_THR_CURVE default)."""
@@ -203,6 +218,12 @@ class Setpoints:
             self.yaw = e.yaw
 
     # ------------------------------------------------------------------ inputs
+    def loiter_target(self, x: float, y: float, z: float, yaw: float | None = None) -> None:
+        """A new AUTO.LOITER hold point (DO_REPOSITION): NED x, y, z m; heading yaw rad (None: keep)."""
+        self.x, self.y, self.z = x, y, z
+        if yaw is not None:
+            self.yaw = wrap_pi(yaw)
+
     def set_attitude_target(self, type_mask: int, q, body_rates, thrust: float) -> bool:
         """SET_ATTITUDE_TARGET: returns False (counted) if rejected.
 

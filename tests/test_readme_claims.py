@@ -337,7 +337,7 @@ def test_battery_emergency_lands_and_refuses_every_other_mode():
     assert fw.set_position_target(0b111111111011, 0, 0, -20.0, 0, 0, 0)
     assert fw.manual_control(0, 0, 500, 0)
     others = [m for m in Mode if m != Mode.AUTO_LAND]
-    assert len(others) == 7
+    assert len(others) == 8  # AUTO.RTL included
 
     def refused_all():
         for m in others:

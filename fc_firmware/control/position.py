@@ -76,7 +76,9 @@ class PositionController:
         self.pid_y.reset()
 
     def update(self, x_sp: float, y_sp: float, x: float, y: float, vx: float, vy: float,
-               yaw: float, dt: float, vx_ff: float = 0.0, vy_ff: float = 0.0) -> tuple[float, float]:
+               yaw: float, dt: float, vx_ff: float = 0.0, vy_ff: float = 0.0,
+               vel_max: float | None = None) -> tuple[float, float]:
+        """vel_max (m/s): a lower speed limit for this target (None: POS_VEL_MAX, never above it)."""
         pr = self.params
         st = self.status
         if not all(math.isfinite(v) for v in (x_sp, y_sp, x, y, vx, vy, yaw)):
@@ -84,8 +86,9 @@ class PositionController:
         vxs = pr.p * (x_sp - x) + vx_ff
         vys = pr.p * (y_sp - y) + vy_ff
         sp = math.hypot(vxs, vys)
-        if sp > pr.vel_max:
-            k = pr.vel_max / sp
+        vm = pr.vel_max if vel_max is None else min(vel_max, pr.vel_max)
+        if sp > vm:
+            k = vm / sp
             vxs *= k
             vys *= k
         ax = self.pid_x.update(vxs, vx, dt)

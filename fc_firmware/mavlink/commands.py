@@ -1,8 +1,10 @@
 """The command protocol on the ground links: COMMAND_LONG and COMMAND_INT, each answered by a
-COMMAND_ACK (ARM_DISARM with PX4's force magic, NAV_TAKEOFF, NAV_LAND, DO_SET_MODE and SET_MODE,
+COMMAND_ACK (ARM_DISARM with PX4's force magic, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_SET_MODE and SET_MODE,
 SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, DO_SET_MISSION_CURRENT,
 and the simulator's SIM_CLOCK and SIM_FAULT, checked here and forwarded to the plant; anything
 else UNSUPPORTED).
+DO_REPOSITION (go-to, COMMAND_INT and COMMAND_LONG) is parsed here (frame, degE7 / degrees, NaN and
+INT32_MAX "keep") and flown by ``Firmware.reposition`` in AUTO.LOITER.
 A command refused for its values is counted (SYS_STATUS errors_count1) and said as a STATUSTEXT."""
 from __future__ import annotations
 
@@ -12,7 +14,11 @@ from fc_firmware.modes import mode_from_px4
 from fc_firmware.params import ParamError
 from fc_firmware.mavlink.link import DEFAULT_RATES
 from simlink import mavlink
+from simlink.geo import latlon_to_ned
 from simlink.protocol import FAULT_KINDS, FAULT_MOTOR, FORCE_MAGIC, SIM_CLOCK, SIM_FAULT
+
+_NO_POSITION = 0x7FFFFFFF  # COMMAND_INT x = y = INT32_MAX: no position given
+REPOS_MAX_M = 100_000.0  # m: DO_REPOSITION targets (horizontal, and altitude above home) within this
 
 
 class CommandProtocol:
@@ -32,6 +38,11 @@ class CommandProtocol:
             res = self._takeoff(link, addr, alt)
             self._ack(link, addr, msg, c, res)
             return
+        if c == mavlink.MAV_CMD_DO_REPOSITION:  # p5/p6 lat/lon degrees (NaN: keep), p7 m AMSL (as PX4)
+            lat, lon = p[4], p[5]
+            pos = None if math.isnan(lat) or math.isnan(lon) else (lat, lon)
+            self._ack(link, addr, msg, c, self._reposition(link, addr, mavlink.MAV_FRAME_GLOBAL, pos, p))
+            return
         self._command(link, addr, msg, c, p)
 
     def _command_int(self, link, addr, msg, now) -> None:
@@ -47,11 +58,50 @@ class CommandProtocol:
                 return
             self._ack(link, addr, msg, c, self._takeoff(link, addr, alt))
             return
+        if c == mavlink.MAV_CMD_DO_REPOSITION:  # x, y degE7 (both INT32_MAX: keep the position), z m
+            p = (msg.param1, msg.param2, msg.param3, msg.param4, 0.0, 0.0, msg.z)
+            pos = None if msg.x == msg.y == _NO_POSITION else (msg.x * 1e-7, msg.y * 1e-7)
+            self._ack(link, addr, msg, c, self._reposition(link, addr, msg.frame, pos, p))
+            return
         if c == SIM_CLOCK:  # the clock is a COMMAND_LONG service
             self._ack(link, addr, msg, c, mavlink.MAV_RESULT_UNSUPPORTED)
             return
         p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
         self._command(link, addr, msg, c, p)
+
+    def _reposition(self, link, addr, frame: int, pos, p) -> int:
+        """DO_REPOSITION (MAVSDK goto_location, MAVProxy guided): pos (lat, lon) degrees or None
+        (keep the position); p7 the altitude in frame (0/5 AMSL, 3/6 above home; NaN keeps it);
+        p1 ground speed m/s (<= 0 or NaN: cruise); p4 yaw rad (NaN: keep).  Values out of range
+        or non-finite and other frames are refused and counted; the firmware refuses disarmed."""
+        speed, yaw, alt = p[0], p[3], p[6]
+        if frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+            alt_rel = alt - self.home[2]
+        elif frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            alt_rel = alt
+        else:
+            return self._bad_value(link, addr, f"Reposition denied: frame {frame} not supported")
+        if pos is not None and not (math.isfinite(pos[0]) and math.isfinite(pos[1])
+                                    and -90.0 <= pos[0] <= 90.0 and -180.0 <= pos[1] <= 180.0):
+            return self._bad_value(link, addr, f"Reposition denied: lat/lon {pos[0]:g}, {pos[1]:g} out of range")
+        if math.isinf(alt) or math.isinf(speed) or math.isinf(yaw):
+            return self._bad_value(link, addr, "Reposition denied: infinite speed, yaw or altitude")
+        if not math.isnan(alt_rel) and not -REPOS_MAX_M <= alt_rel <= REPOS_MAX_M:
+            return self._bad_value(link, addr, f"Reposition denied: altitude {alt_rel:g} m above home out of range")
+        x = y = None
+        if pos is not None:
+            origin = self.fw.nav_origin or self.home[:2]  # the datum the estimate's x, y are from
+            x, y = latlon_to_ned(pos[0], pos[1], origin[0], origin[1])
+            if math.hypot(x, y) > REPOS_MAX_M:
+                return self._bad_value(link, addr, f"Reposition denied: target {math.hypot(x, y) / 1000:.0f} km away")
+        ok, why = self.fw.reposition(x, y, None if math.isnan(alt_rel) else alt_rel,
+                                     None if math.isnan(yaw) else yaw,
+                                     speed if math.isfinite(speed) and speed > 0.0 else None)
+        if ok:
+            self._flush_fw_messages()
+            return mavlink.MAV_RESULT_ACCEPTED
+        self._refused(link, addr, why)
+        return mavlink.MAV_RESULT_DENIED
 
     def _takeoff(self, link, addr, alt: float) -> int:
         ok, why = self.fw.takeoff(None if math.isnan(alt) else float(alt))
@@ -80,6 +130,14 @@ class CommandProtocol:
             self._ack(link, addr, msg, c, A if ok else D)
         elif c == mavlink.MAV_CMD_NAV_LAND:
             ok, why = fw.land_now()
+            if ok:
+                self._flush_fw_messages()
+            else:
+                self._refused(link, addr, why)
+            self._ack(link, addr, msg, c, A if ok else D)
+        elif c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:  # AUTO.RTL (refused disarmed or without a home)
+            from fc_firmware.modes import Mode
+            ok, why = fw.set_mode(Mode.AUTO_RTL)
             if ok:
                 self._flush_fw_messages()
             else:
