@@ -16,6 +16,7 @@ limits are generous hang guards only.
 """
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import queue
@@ -121,17 +122,15 @@ def _mavsdk4():
     return mavsdk
 
 
-def test_mavsdk_takeoff_hold_land(tmp_path):
-    _mavsdk4()
-    from mavsdk import Autopilot, ComponentType, Configuration, ConnectionResult, Mavsdk
-    from mavsdk.plugins.action import Action
-    from mavsdk.plugins.param import Param
-    from mavsdk.plugins.telemetry import FixType, FlightMode, Telemetry
+@contextlib.contextmanager
+def mavsdk_system(sitl: "Sitl", guard_s: float):
+    """MAVSDK on the vehicle's API link: yields its first autopilot (a ``mavsdk.System``).  A guard
+    stops the vehicle after ``guard_s`` wall seconds, so a blocking MAVSDK call cannot outlive it;
+    on the way out MAVSDK is destroyed and the vehicle stopped, failure or not."""
+    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
 
-    reg = _registry()
-    sitl = Sitl(str(tmp_path))
     m = None
-    guard = threading.Timer(100.0, sitl.stop)  # a blocking MAVSDK call cannot outlive the vehicle
+    guard = threading.Timer(guard_s, sitl.stop)
     guard.daemon = True
     guard.start()
     try:
@@ -142,6 +141,24 @@ def test_mavsdk_takeoff_hold_land(tmp_path):
         while system is None and time.monotonic() < deadline and sitl.alive():
             system = m.first_autopilot(2.0)
         assert system is not None, f"MAVSDK discovered no autopilot; log:\n{sitl.log_tail()}"
+        yield system
+    finally:
+        guard.cancel()
+        if m is not None:
+            m.destroy()
+        sitl.stop()
+
+
+def test_mavsdk_takeoff_hold_land(tmp_path):
+    _mavsdk4()
+    from mavsdk import Autopilot
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.param import Param
+    from mavsdk.plugins.telemetry import FixType, FlightMode, Telemetry
+
+    reg = _registry()
+    sitl = Sitl(str(tmp_path))
+    with mavsdk_system(sitl, 100.0) as system:
         assert system.get_system_id() == 1
         assert system.autopilot_type() == Autopilot.PX4
 
@@ -214,11 +231,6 @@ def test_mavsdk_takeoff_hold_land(tmp_path):
         _wait(lambda: not tel.armed(), 60.0, "auto disarm", state)
         assert abs(tel.position().relative_altitude_m) < 0.5
         assert any("Takeoff detected" in t for t in texts) and any("Landing detected" in t for t in texts), texts
-    finally:
-        guard.cancel()
-        if m is not None:
-            m.destroy()
-        sitl.stop()
 
 
 def test_mavsdk_arms_the_moment_health_all_ok(tmp_path):
@@ -226,23 +238,11 @@ def test_mavsdk_arms_the_moment_health_all_ok(tmp_path):
     The clock starts held at power-on and runs once MAVSDK watches, so the ARM goes out at the
     first instant the health shows (the vehicle then at 1/SPEED of that instant's wall time)."""
     _mavsdk4()
-    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
     sitl = Sitl(str(tmp_path), hold=True)
-    m = None
-    guard = threading.Timer(100.0, sitl.stop)
-    guard.daemon = True
-    guard.start()
-    try:
-        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        assert m.add_any_connection(f"udpin://127.0.0.1:{sitl.api}") == ConnectionResult.SUCCESS
-        system = None
-        deadline = time.monotonic() + 60.0
-        while system is None and time.monotonic() < deadline and sitl.alive():
-            system = m.first_autopilot(2.0)
-        assert system is not None, f"MAVSDK discovered no autopilot; log:\n{sitl.log_tail()}"
+    with mavsdk_system(sitl, 100.0) as system:
         tel, act = Telemetry(system), Action(system)
         texts: list[str] = []
         tel.subscribe_status_text(lambda st, _ud: texts.append(st.text))
@@ -272,11 +272,6 @@ def test_mavsdk_arms_the_moment_health_all_ok(tmp_path):
         act.land()
         _wait(lambda: not tel.in_air(), 90.0, "on the ground", state)
         _wait(lambda: not tel.armed(), 60.0, "auto disarm", state)
-    finally:
-        guard.cancel()
-        if m is not None:
-            m.destroy()
-        sitl.stop()
 
 
 # ====================================================================== MAVProxy

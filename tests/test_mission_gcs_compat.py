@@ -4,12 +4,11 @@ tests/test_gcs_compat.py (``quad-sitl up`` free-running on free ports; MAVSDK on
 MAVProxy on the GCS link).  Wall-clock limits are hang guards."""
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
 
-from test_gcs_compat import Sitl, _mavsdk4, mavproxy  # noqa: F401  (mavproxy: the module's MAVProxy fixture)
+from test_gcs_compat import Sitl, _mavsdk4, mavproxy, mavsdk_system  # noqa: F401  (mavproxy: the module's MAVProxy fixture)
 
 RALLY = 2
 
@@ -19,25 +18,13 @@ def test_mavsdk_mission_geofence_and_rally_upload_and_download(tmp_path):
     """MAVSDK's own mission, geofence and raw rally plugins against the vehicle (the harness of
     tests/test_gcs_compat.py: ``quad-sitl up`` free-running, MAVSDK on the API link)."""
     _mavsdk4()
-    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
     from mavsdk.plugins import mission_raw
     from mavsdk.plugins.geofence import Circle, FenceType, Geofence, GeofenceData, Point, Polygon
     from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
     from mavsdk.plugins.mission_raw import MissionRaw
 
     sitl = Sitl(str(tmp_path))
-    m = None
-    guard = threading.Timer(120.0, sitl.stop)  # a blocking MAVSDK call cannot outlive the vehicle
-    guard.daemon = True
-    guard.start()
-    try:
-        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        assert m.add_any_connection(f"udpin://127.0.0.1:{sitl.api}") == ConnectionResult.SUCCESS
-        system = None
-        deadline = time.monotonic() + 60.0
-        while system is None and time.monotonic() < deadline and sitl.alive():
-            system = m.first_autopilot(2.0)
-        assert system is not None, f"MAVSDK discovered no autopilot; log:\n{sitl.log_tail()}"
+    with mavsdk_system(sitl, 120.0) as system:
         lat0, lon0 = 47.397742, 8.545594
         wps = [MissionItem(lat0 + 1e-4 * k, lon0 + 2e-4 * k, 10.0 + k, speed_m_s=(4.0 if k == 2 else float("nan")),
                            is_fly_through=(k % 2 == 0), loiter_time_s=(2.0 if k == 3 else float("nan")),
@@ -86,11 +73,6 @@ def test_mavsdk_mission_geofence_and_rally_upload_and_download(tmp_path):
         assert len(mis.download_mission().mission_items) == 4
         mis.clear_mission()
         assert mis.download_mission().mission_items == []
-    finally:
-        guard.cancel()
-        if m is not None:
-            m.destroy()
-        sitl.stop()
 
 
 # ====================================================================== MAVProxy

@@ -7,7 +7,6 @@ the mode becomes AUTO.LOITER and the vehicle flies to the target and holds there
 The raw-message tests share one vehicle and run in order (each starts where the last one left
 it); MAVSDK's ``goto_location`` and MAVProxy's ``guided`` each fly their own vehicle."""
 import math
-import threading
 import time
 
 import pytest
@@ -242,25 +241,13 @@ def test_bad_frame_and_latitude_are_denied_and_counted(vehicle, frame, lat_e7, w
 def test_mavsdk_goto_location_flies_there_and_holds(tmp_path):
     """MAVSDK 4's ``action.goto_location(lat, lon, alt AMSL, yaw deg)``: DO_SET_MODE 4/3, then
     COMMAND_INT DO_REPOSITION frame 0, p4 yaw rad (navigation.md), on a freely running clock."""
-    from test_gcs_compat import Sitl, _mavsdk4, _wait
+    from test_gcs_compat import Sitl, _mavsdk4, _wait, mavsdk_system
     _mavsdk4()
-    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
     sitl = Sitl(str(tmp_path))
-    m = None
-    guard = threading.Timer(150.0, sitl.stop)  # a blocking MAVSDK call cannot outlive the vehicle
-    guard.daemon = True
-    guard.start()
-    try:
-        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        assert m.add_any_connection(f"udpin://127.0.0.1:{sitl.api}") == ConnectionResult.SUCCESS
-        system = None
-        deadline = time.monotonic() + 60.0
-        while system is None and time.monotonic() < deadline and sitl.alive():
-            system = m.first_autopilot(2.0)
-        assert system is not None, f"MAVSDK discovered no autopilot; log:\n{sitl.log_tail()}"
+    with mavsdk_system(sitl, 150.0) as system:
         tel, act = Telemetry(system), Action(system)
 
         def state() -> str:
@@ -287,11 +274,6 @@ def test_mavsdk_goto_location_flies_there_and_holds(tmp_path):
         assert there(), state()
         assert tel.flight_mode() == FlightMode.HOLD, state()
         assert abs(tel.heading().heading_deg - 90.0) < 5.0, tel.heading().heading_deg
-    finally:
-        guard.cancel()
-        if m is not None:
-            m.destroy()
-        sitl.stop()
 
 
 def test_mavproxy_guided_lat_lon_alt_is_a_relative_altitude(tmp_path_factory):

@@ -220,29 +220,15 @@ def test_rtl_over_the_two_processes(vehicle_factory):
 def test_mavsdk_return_to_launch(tmp_path):
     """MAVSDK 4.x: set_return_to_launch_altitude (PARAM_SET RTL_RETURN_ALT), return_to_launch
     (DO_SET_MODE 4/5): RETURN_TO_LAUNCH reported, climbs, lands at home and disarms."""
-    import threading
-    import time
 
-    from test_gcs_compat import Sitl, _mavsdk4, _wait
+    from test_gcs_compat import Sitl, _mavsdk4, _wait, mavsdk_system
     _mavsdk4()
-    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.param import Param
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
     sitl = Sitl(str(tmp_path))
-    m = None
-    guard = threading.Timer(150.0, sitl.stop)  # a blocking MAVSDK call cannot outlive the vehicle
-    guard.daemon = True
-    guard.start()
-    try:
-        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        assert m.add_any_connection(f"udpin://127.0.0.1:{sitl.api}") == ConnectionResult.SUCCESS
-        system = None
-        deadline = time.monotonic() + 60.0
-        while system is None and time.monotonic() < deadline and sitl.alive():
-            system = m.first_autopilot(2.0)
-        assert system is not None, f"MAVSDK discovered no autopilot; log:\n{sitl.log_tail()}"
+    with mavsdk_system(sitl, 150.0) as system:
         tel, act, par = Telemetry(system), Action(system), Param(system)
         texts: list[str] = []
         modes: list = []
@@ -272,8 +258,3 @@ def test_mavsdk_return_to_launch(tmp_path):
         assert 14.0 <= max_alt <= 15.8, f"max altitude {max_alt:.2f} m; {state()}"
         assert abs(tel.position().relative_altitude_m) < 0.5, state()
         print(f"MAVSDK return_to_launch: max altitude {max_alt:.2f} m, modes {[f.name for f in modes]}")
-    finally:
-        guard.cancel()
-        if m is not None:
-            m.destroy()
-        sitl.stop()
