@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.client import LinkTimeout, Vehicle, launch
 from simlink.signing import SigningKeyError, load_signing_key, signing_timestamp
+from test_record import read_rrd
 
 ROOT = Path(__file__).resolve().parents[1]
 REFUSED = "Unsigned or wrongly signed message refused"
@@ -270,21 +271,6 @@ def test_gcs_command_line_with_the_key(signed):
     assert errors_count2(v) - n0 >= 1  # its requests (as many as the client's tries) refused
 
 
-def _rrd_rows(path) -> tuple[dict[str, int], list[str]]:
-    """(rows per entity, /events texts) of a .rrd file."""
-    import rerun.chunk as rc
-    rows: dict[str, int] = {}
-    texts: list[str] = []
-    for ch in rc.RrdReader(str(path)).stream():
-        e = str(ch.entity_path)
-        rows[e] = rows.get(e, 0) + ch.num_rows
-        if e == "/events":
-            b = ch.to_record_batch()
-            if "TextLog:text" in b.schema.names:
-                texts += [t for row in b.column("TextLog:text").to_pylist() for t in (row or [])]
-    return rows, texts
-
-
 def _record(*args) -> list[str]:
     return [sys.executable, "-m", "gcs_tools.cli", "record", *map(str, args)]
 
@@ -321,7 +307,7 @@ def test_record_with_the_key(signed, tmp_path):
         if rec.poll() is None:
             rec.kill()
             rec.wait()
-    rows, texts = _rrd_rows(rrd)
+    rows, texts = read_rrd(rrd)
     assert not [t for t in texts if "refused" in t], texts
     for e in ("/world/vehicle", "/altitude/true", "/rates/roll/measured", "/motors/1/command", "/attitude/roll/estimate"):
         # 50 Hz streams over the simulated time recorded (±20 %)
