@@ -1,8 +1,7 @@
 """Command-line option syntax shared by every quad-sitl command: each parser raises ValueError
-with a message that names the option, and :func:`argtype` turns one into an argparse type."""
+with a message that names the option."""
 from __future__ import annotations
 
-import argparse
 import math
 import socket
 
@@ -71,14 +70,3 @@ def home(s: str | None) -> tuple[float, float, float]:
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
         raise ValueError(f"--home {s!r}: latitude/longitude out of range")
     return lat, lon, alt
-
-
-def argtype(parse, **kw):
-    """An argparse ``type=`` from one of these parsers (its ValueError becomes argparse's error)."""
-    def convert(s: str):
-        try:
-            return parse(s, **kw)
-        except ValueError as e:
-            raise argparse.ArgumentTypeError(str(e)) from None
-    convert.__name__ = getattr(parse, "__name__", "value")
-    return convert

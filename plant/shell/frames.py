@@ -30,7 +30,7 @@ class Frames:
             seq = mav.seq
         parts.append(HIL_STATE_QUATERNION.frame(pl.hil_state_quaternion_fields(), seq, sysid, compid))
         mav.seq = (seq + 1) & 0xFF
-        dropped = self.stats.rx_bad + self.stats.rx_foreign
+        dropped = self.stats.dropped
         if dropped != self._dropped_said:
             # the simulator port's dropped datagrams (malformed, or not from the FC), for the FC to
             # publish in its own SYS_STATUS errors_comm: only in a frame after the count changed
