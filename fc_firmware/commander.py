@@ -60,7 +60,9 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("MPC_TKO_SPEED", 3.0, 0.3, 10.0, "m/s", "Takeoff climb speed (AUTO.TAKEOFF, at most ALT_VEL_UP)"),
 )
 
-MODES_NEED_ALT = (Mode.ALTCTL, Mode.OFFBOARD, Mode.AUTO_TAKEOFF, Mode.AUTO_LOITER, Mode.AUTO_LAND, Mode.AUTO_RTL)
+MODES_NEED_ALT = (Mode.ALTCTL, Mode.OFFBOARD, Mode.AUTO_TAKEOFF, Mode.AUTO_LOITER, Mode.AUTO_LAND, Mode.AUTO_RTL,
+                  Mode.POSCTL, Mode.POSCTL_ORBIT, Mode.AUTO_MISSION)
+MODES_NEED_POS = (Mode.POSCTL, Mode.POSCTL_ORBIT, Mode.AUTO_MISSION)  # need a horizontal position estimate
 MANUAL_THROTTLE_MODES = (Mode.MANUAL, Mode.ACRO, Mode.STABILIZED)
 
 
@@ -116,9 +118,10 @@ def prearm_failures(c: ArmContext) -> list[str]:
 
 
 def mode_denied(target: Mode, *, alt_ok: bool, have_offboard_sp: bool, armed: bool, landed: bool,
-                battery_emergency: bool, via_command: bool = False, pos_ok: bool = False) -> str | None:
+                battery_emergency: bool, via_command: bool = False, pos_ok: bool = False,
+                have_mission: bool = False) -> str | None:
     """None if the transition to ``target`` is allowed, else the reason.  ``pos_ok``: a horizontal
-    position estimate (and so a home, the estimator's origin) exists."""
+    position estimate (and so a home, the estimator's origin) exists; ``have_mission``: a mission is stored."""
     if battery_emergency and target != Mode.AUTO_LAND:
         return "battery emergency: only AUTO.LAND"
     if target in MODES_NEED_ALT and not alt_ok:
@@ -128,6 +131,10 @@ def mode_denied(target: Mode, *, alt_ok: bool, have_offboard_sp: bool, armed: bo
             return "not armed"
         if not pos_ok:
             return "no position estimate (no home)"
+    if target in MODES_NEED_POS and not pos_ok:
+        return "no position estimate"
+    if target == Mode.AUTO_MISSION and not have_mission:
+        return "no mission uploaded"
     if target == Mode.OFFBOARD and not have_offboard_sp:
         return "no offboard setpoint received"
     if target == Mode.AUTO_TAKEOFF and not via_command:
@@ -253,7 +260,8 @@ class Commander:
                                  else mavlink.MAV_LANDED_STATE_TAKEOFF)
         elif fw.mode == Mode.AUTO_TAKEOFF:
             self.landed_state = mavlink.MAV_LANDED_STATE_TAKEOFF
-        elif fw.mode == Mode.AUTO_LAND or (fw.mode == Mode.AUTO_RTL and fw.rtl.landing):
+        elif fw.mode == Mode.AUTO_LAND or (fw.mode == Mode.AUTO_RTL and fw.rtl.landing) \
+                or (fw.mode == Mode.AUTO_MISSION and fw.mission.landing):
             self.landed_state = mavlink.MAV_LANDED_STATE_LANDING
         else:
             self.landed_state = mavlink.MAV_LANDED_STATE_IN_AIR
@@ -308,6 +316,8 @@ class Commander:
         sp.x, sp.y = e.x, e.y
         sp.yaw = e.yaw
         fw.say(mavlink.MAV_SEVERITY_INFO, "Armed" + (" (forced)" if fails else "") + f" in {MODE_NAMES[fw.mode]}")
+        if fw.mode == Mode.AUTO_MISSION:  # arming in AUTO.MISSION starts the mission
+            fw.mission.start()
         return True, "armed"
 
     def disarm(self, force: bool = False) -> tuple[bool, str]:
@@ -330,6 +340,7 @@ class Commander:
         m = fw.motor
         m[0] = m[1] = m[2] = m[3] = 0.0
         fw.say(mavlink.MAV_SEVERITY_INFO, f"Disarmed: {why}")
+        fw.mission.landed_disarmed()
         prev = fw.mode
         if prev in (Mode.AUTO_LAND, Mode.AUTO_TAKEOFF, Mode.AUTO_RTL):
             fw.mode = Mode.AUTO_LOITER
@@ -343,7 +354,7 @@ class Commander:
             return True, "mode unchanged"
         e = fw.est.status
         why = mode_denied(mode, alt_ok=e.alt_valid, have_offboard_sp=fw.sp.ob_have_sp, armed=fw.armed,
-                          landed=fw.land.status.landed, pos_ok=e.xy_valid,
+                          landed=fw.land.status.landed, pos_ok=e.xy_valid, have_mission=bool(fw.plans.mission.items),
                           battery_emergency=fw.batt.status.level >= BatteryLevel.EMERGENCY and fw.armed)
         if why is not None:
             reason = f"Mode {MODE_NAMES[mode]} denied: {why}"
@@ -366,6 +377,10 @@ class Commander:
         fw.say(mavlink.MAV_SEVERITY_INFO, f"Mode {MODE_NAMES[mode]} ({why})")
         if mode == Mode.AUTO_RTL:
             fw.rtl.start()  # after the mode's own text: "RTL: climbing to 60 m"
+        if prev == Mode.AUTO_MISSION and mode != prev:
+            fw.mission.pause()
+        if mode == Mode.AUTO_MISSION and fw.armed:
+            fw.mission.start()
 
     def altitude_params(self, reg: ParamRegistry) -> AltitudeParams:
         """The altitude controller's parameters: ALT_*, and in AUTO.TAKEOFF the climb limited to

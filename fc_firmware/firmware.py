@@ -45,10 +45,13 @@ from fc_firmware.control import rate as rate_mod
 from fc_firmware.control.quat import from_euler
 from fc_firmware.failsafe import Failsafe
 from fc_firmware.modes import MODE_NAMES, Mode
+from fc_firmware.control import trajectory as traj_mod
+from fc_firmware.navigator import mission as mis_mod
 from fc_firmware.navigator import rtl as rtl_mod
+from fc_firmware.navigator.plan import PlanSet
 from fc_firmware.params import ParamDef, ParamRegistry
 from fc_firmware.scheduler import Scheduler
-from fc_firmware.setpoints import H_ANGLES, H_ATTITUDE, H_POS, H_RATES, V_ALT, V_VZ, Setpoints
+from fc_firmware.setpoints import H_ANGLES, H_ATTITUDE, H_POS, H_RATES, H_VEL, V_ALT, V_VZ, Setpoints
 from simlink import mavlink
 from simlink.geo import latlon_to_ned
 from simlink.protocol import HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG
@@ -64,7 +67,7 @@ TASK_PARAMS: tuple[ParamDef, ...] = (
 ALL_PARAMS: tuple[ParamDef, ...] = (SYS_PARAMS + sp_mod.PARAMS + rate_mod.PARAMS + att_mod.PARAMS + alt_mod.PARAMS
                                     + pos_mod.PARAMS + mix_mod.PARAMS + est_mod.PARAMS + BAT_PARAMS
                                     + cmd_mod.PARAMS + fs_mod.PARAMS + TASK_PARAMS + cd_mod.PARAMS
-                                    + rtl_mod.PARAMS)
+                                    + rtl_mod.PARAMS + traj_mod.PARAMS + mis_mod.PARAMS)
 
 
 def make_registry() -> ParamRegistry:
@@ -79,9 +82,12 @@ def _names(defs) -> list[str]:
 class Firmware:
     """See the module docstring.  ``tick(hil_sensor) -> HIL_ACTUATOR_CONTROLS``."""
 
-    def __init__(self, registry: ParamRegistry | None = None, timer=None) -> None:
+    def __init__(self, registry: ParamRegistry | None = None, timer=None, plans: PlanSet | None = None,
+                 home_amsl: float = 0.0) -> None:
         reg = registry if registry is not None else make_registry()
         self.params = reg
+        self.plans = plans if plans is not None else PlanSet()  # mission, fence, rally (the shell's stores)
+        self.home_amsl = float(home_amsl)  # m AMSL of home: the altitude frames 0/5 are relative to
         # blocks
         self.est = est_mod.Estimator()
         self.rate = rate_mod.RateController()
@@ -96,6 +102,8 @@ class Firmware:
         self.crash = cd_mod.CrashDetector()
         self.sp = Setpoints(self)
         self.rtl = rtl_mod.Rtl(self)  # AUTO.RTL's phases
+        self.mission = mis_mod.Mission(self)  # AUTO.MISSION's progress
+        self.mission.refresh_state()
         self.messages: deque[tuple[int, str]] = deque(maxlen=64)  # (severity, text): STATUSTEXT
         self.events: deque[tuple[int, str]] = deque(maxlen=256)  # (time_us, text) for recorders
         # the loop
@@ -136,6 +144,7 @@ class Firmware:
         reg.subscribe(lambda r: self.land.set_params(LandParams.from_registry(r)), ["LND_TIME", "LND_VZ_MAX"])
         reg.subscribe(self.sp.set_params, _names(sp_mod.PARAMS))
         reg.subscribe(lambda r: self.crash.set_params(cd_mod.CrashParams.from_registry(r)), _names(cd_mod.PARAMS))
+        reg.subscribe(self.mission.set_params, _names(traj_mod.PARAMS))
         # the task table, run in this order on every tick
         self.sched = s = Scheduler(timer)
         s.add("estimator", self._task_estimator)
@@ -153,7 +162,7 @@ class Firmware:
         simulated world restarts): every block, estimate and state is new."""
         reg = self.params
         reg.unsubscribe_all()
-        self.__init__(reg, timer=self.sched.timer)
+        self.__init__(reg, timer=self.sched.timer, plans=self.plans, home_amsl=self.home_amsl)
 
     # ------------------------------------------------------------------ messages out
     def say(self, severity: int, text: str) -> None:
@@ -308,15 +317,23 @@ class Firmware:
     def _task_outer(self, dt: float) -> None:
         e = self.est.status
         sp = self.sp
+        in_mission = self.mode == Mode.AUTO_MISSION
+        if in_mission:
+            self.mission.reference(dt)  # the path's reference → sp.x, y, z and feed-forward
         # horizontal
         if sp.h_kind == H_POS:
             if e.xy_valid:
                 lim = self._repos_limit  # only while AUTO.LOITER holds that reposition's target
                 vmax = lim[2] if lim is not None and self.mode == Mode.AUTO_LOITER and sp.x == lim[0] \
                     and sp.y == lim[1] else None
-                r, p = self.pos.update(sp.x, sp.y, e.x, e.y, e.vx, e.vy, e.yaw, dt, vel_max=vmax)
+                r, p = self.pos.update(sp.x, sp.y, e.x, e.y, e.vx, e.vy, sp.yaw, dt, sp.vx_ff, sp.vy_ff,
+                                       vel_max=vmax, ax_ff=sp.ax_ff, ay_ff=sp.ay_ff,
+                                       vel_limit=self.mission.traj.params.vel_max if in_mission else None)
             else:
                 r = p = 0.0
+            sp.q = from_euler(r, p, sp.yaw)
+        elif sp.h_kind == H_VEL:
+            r, p = self.pos.update_velocity(sp.vx, sp.vy, e.vx, e.vy, sp.yaw, dt) if e.xy_valid else (0.0, 0.0)
             sp.q = from_euler(r, p, sp.yaw)
         elif sp.h_kind == H_ANGLES:
             sp.q = from_euler(sp.roll, sp.pitch, sp.yaw)
@@ -326,7 +343,7 @@ class Firmware:
         tilt_cos = 1.0 - 2.0 * (e.qx * e.qx + e.qy * e.qy)
         sat = self.mixer.status
         if sp.v_kind == V_ALT:
-            self.collective = self.alt.update(sp.z, e.z, e.vz, dt, tilt_cos, sat)
+            self.collective = self.alt.update(sp.z, e.z, e.vz, dt, tilt_cos, sat, sp.vz_ff)
         elif sp.v_kind == V_VZ:
             self.collective = self.alt.update_vz(sp.vz, e.vz, dt, tilt_cos, sat)
         else:

@@ -5,9 +5,10 @@ Inputs: MANUAL_CONTROL sticks (:meth:`Setpoints.manual_control`), OFFBOARD setpo
 refused (counted in ``Firmware.rejected_setpoints``) when out of range or non-finite.
 
 Output (read by the outer, attitude and rate tasks): a vertical kind ``v_kind`` (V_ALT hold NED z
-``z`` m, V_VZ follow NED climb rate ``vz`` m/s, V_THRUST collective ``thrust`` in the mixer's thrust
-space) and a horizontal kind ``h_kind`` (H_POS hold NED ``x``, ``y`` m with heading ``yaw`` rad;
-H_ANGLES ``roll``, ``pitch``, ``yaw`` rad; H_ATTITUDE quaternion ``q_att`` (w, x, y, z) body to NED;
+``z`` m with the climb-rate feed-forward ``vz_ff`` m/s NED, V_VZ follow NED climb rate ``vz`` m/s, V_THRUST collective ``thrust`` in the mixer's thrust
+space) and a horizontal kind ``h_kind`` (H_POS hold NED ``x``, ``y`` m with heading ``yaw`` rad, plus
+the feed-forward velocity ``vx_ff``, ``vy_ff`` m/s and acceleration ``ax_ff``, ``ay_ff`` m/s² NED of a
+moving target, zero for a fixed one; H_VEL follow NED velocity ``vx``, ``vy`` m/s; H_ANGLES ``roll``, ``pitch``, ``yaw`` rad; H_ATTITUDE quaternion ``q_att`` (w, x, y, z) body to NED;
 H_RATES body rates ``rates`` rad/s FRD).  ``q`` is the attitude setpoint the outer task made.
 
 | mode              | horizontal                           | vertical                                 |
@@ -19,6 +20,7 @@ H_RATES body rates ``rates`` rad/s FRD).  ``q`` is the attitude setpoint the out
 | AUTO.LOITER       | hold position                        | hold altitude                            |
 | AUTO.LAND         | hold position                        | descend ALT_VEL_DN, below LND_ALT_SLOW at LND_SPEED |
 | AUTO.RTL          | hold, then home (``navigator.rtl``)  | RTL_RETURN_ALT, RTL_DESCEND_ALT, then as AUTO.LAND |
+| AUTO.MISSION      | the path's reference (``navigator.mission``) | the reference's altitude; LAND items as AUTO.LAND |
 | OFFBOARD          | attitude, else rates, else x/y, else hold | thrust, else vz, else z, else hold  |
 """
 from __future__ import annotations
@@ -55,7 +57,7 @@ class StickParams(RegistryParams):
 # vertical setpoint kinds
 V_ALT, V_VZ, V_THRUST = 0, 1, 2
 # horizontal / attitude setpoint kinds
-H_LEVEL, H_POS, H_ANGLES, H_RATES, H_ATTITUDE = 0, 1, 2, 3, 4
+H_LEVEL, H_POS, H_ANGLES, H_RATES, H_ATTITUDE, H_VEL = 0, 1, 2, 3, 4, 5
 
 BRAKE_ACC = 2.5  # m/s², the deceleration the stop point assumes
 BRAKE_D_MAX = 10.0  # m, the stop point at most this far ahead
@@ -80,7 +82,7 @@ class Setpoints:
     commander rate."""
 
     __slots__ = ("fw", "sticks_p", "v_kind", "h_kind", "z", "vz", "thrust", "x", "y", "yaw", "roll", "pitch",
-                 "rates", "q", "q_att", "ob_q", "ob_rates", "ob_thrust", "ob_z", "ob_vz", "ob_xy", "ob_have_sp",
+                 "rates", "q", "q_att", "vx", "vy", "vx_ff", "vy_ff", "ax_ff", "ay_ff", "vz_ff", "ob_q", "ob_rates", "ob_thrust", "ob_z", "ob_vz", "ob_xy", "ob_have_sp",
                  "sticks", "have_sticks")
 
     def __init__(self, fw: Firmware) -> None:
@@ -94,6 +96,10 @@ class Setpoints:
         self.x = 0.0  # m NED
         self.y = 0.0
         self.yaw = 0.0  # rad
+        self.vx = self.vy = 0.0  # m/s NED (H_VEL)
+        self.vx_ff = self.vy_ff = 0.0  # m/s NED, feed-forward of a moving H_POS target
+        self.ax_ff = self.ay_ff = 0.0  # m/s² NED
+        self.vz_ff = 0.0  # m/s NED, feed-forward of a moving V_ALT target
         self.roll = 0.0
         self.pitch = 0.0
         self.rates = [0.0, 0.0, 0.0]  # rad/s FRD
@@ -120,6 +126,7 @@ class Setpoints:
         m = fw.mode
         sx, sy, thr, syaw = self.sticks
         sp = self.sticks_p
+        self.vx_ff = self.vy_ff = self.ax_ff = self.ay_ff = self.vz_ff = 0.0  # a mode with a moving target sets them
         if m in (Mode.MANUAL, Mode.ACRO):
             self.h_kind = H_RATES
             self.rates[0] = sx * sp.rate
@@ -165,6 +172,14 @@ class Setpoints:
             else:
                 self.v_kind = V_ALT
                 self.z = r.z
+        elif m == Mode.AUTO_MISSION:  # the items: fc_firmware.navigator.mission (its reference: the outer task)
+            n = fw.mission
+            n.update(dt)
+            self.h_kind = H_POS
+            if n.landing:
+                self.land_descent()
+            else:
+                self.v_kind = V_ALT
         elif m == Mode.OFFBOARD:
             if self.ob_q is not None:
                 self.h_kind = H_ATTITUDE

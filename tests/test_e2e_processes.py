@@ -404,8 +404,8 @@ def test_set_mode_changes_the_heartbeat_custom_mode(vehicle):
     ack, _ = v.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 7, 0)
     assert ack.result == M.MAV_RESULT_ACCEPTED
     v.wait("HEARTBEAT", lambda m: m.custom_mode == PX4_STABILIZED, since=v.mark())
-    # a mode this firmware does not have (POSCTL) is denied with a reason
-    ack, i = v.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0)
+    # a mode this firmware does not have (AUTO.FOLLOW_TARGET) is denied with a reason
+    ack, i = v.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 7)
     assert ack.result == M.MAV_RESULT_DENIED
     v.wait("STATUSTEXT", lambda s: "mode" in s.text.lower(), since=i)
 

@@ -77,22 +77,28 @@ class PositionController:
 
     def update(self, x_sp: float, y_sp: float, x: float, y: float, vx: float, vy: float,
                yaw: float, dt: float, vx_ff: float = 0.0, vy_ff: float = 0.0,
-               vel_max: float | None = None) -> tuple[float, float]:
-        """vel_max (m/s): a lower speed limit for this target (None: POS_VEL_MAX, never above it)."""
+               vel_max: float | None = None, ax_ff: float = 0.0, ay_ff: float = 0.0,
+               vel_limit: float | None = None) -> tuple[float, float]:
+        """Follow the target (x_sp, y_sp) m NED moving at (vx_ff, vy_ff) m/s with acceleration
+        (ax_ff, ay_ff) m/s² (zero: a fixed target); yaw (rad) is the heading the tilt is built in.
+        vel_max (m/s): a lower speed limit for this target (None: POS_VEL_MAX, never above it);
+        vel_limit (m/s) replaces POS_VEL_MAX (a mission's MPC_XY_VEL_MAX)."""
         pr = self.params
         st = self.status
-        if not all(math.isfinite(v) for v in (x_sp, y_sp, x, y, vx, vy, yaw)):
+        if not all(math.isfinite(v) for v in (x_sp, y_sp, x, y, vx, vy, yaw, vx_ff, vy_ff, ax_ff, ay_ff)):
             return st.roll_sp, st.pitch_sp
         vxs = pr.p * (x_sp - x) + vx_ff
         vys = pr.p * (y_sp - y) + vy_ff
         sp = math.hypot(vxs, vys)
-        vm = pr.vel_max if vel_max is None else min(vel_max, pr.vel_max)
+        vm = pr.vel_max if vel_limit is None else vel_limit
+        if vel_max is not None:
+            vm = min(vm, vel_max)
         if sp > vm:
             k = vm / sp
             vxs *= k
             vys *= k
-        ax = self.pid_x.update(vxs, vx, dt)
-        ay = self.pid_y.update(vys, vy, dt)
+        ax = self.pid_x.update(vxs, vx, dt) + ax_ff
+        ay = self.pid_y.update(vys, vy, dt) + ay_ff
         return self._tilt(vxs, vys, ax, ay, yaw)
 
     def update_velocity(self, vx_sp: float, vy_sp: float, vx: float, vy: float, yaw: float,

@@ -1,6 +1,6 @@
 """The command protocol on the ground links: COMMAND_LONG and COMMAND_INT, each answered by a
 COMMAND_ACK (ARM_DISARM with PX4's force magic, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_SET_MODE and SET_MODE,
-SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, DO_SET_MISSION_CURRENT,
+SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, DO_SET_MISSION_CURRENT, MISSION_START,
 and the simulator's SIM_CLOCK and SIM_FAULT, checked here and forwarded to the plant; anything
 else UNSUPPORTED).
 DO_REPOSITION (go-to, COMMAND_INT and COMMAND_LONG) is parsed here (frame, degE7 / degrees, NaN and
@@ -185,12 +185,36 @@ class CommandProtocol:
             link.send(self.build(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), addr)
         elif c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:  # MAVProxy's `wp set N` (mission_protocol)
             self._ack(link, addr, msg, c, self._do_set_mission_current(link, addr, p[0]))
+        elif c == mavlink.MAV_CMD_MISSION_START:  # p1 first item (0 or NaN: the current one), p2 last (ignored)
+            self._ack(link, addr, msg, c, self._mission_start(link, addr, p[0]))
         elif c == SIM_CLOCK:
             self._sim_clock(link, addr, msg, p)
         elif c == SIM_FAULT:
             self._sim_fault(link, addr, msg, p)
         else:
             self._ack(link, addr, msg, c, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def _mission_start(self, link, addr, first: float) -> int:
+        """MISSION_START (ArduPilot-style scripts): the mission from item ``first`` (a valid item
+        number > 0; 0 or NaN: from the current item) in AUTO.MISSION."""
+        from fc_firmware.modes import Mode
+        fw = self.fw
+        n = self.plans.mission.count
+        if math.isfinite(first) and first != 0.0:
+            if not (first == int(first) and 0 < first < n):
+                return self._bad_value(link, addr, f"Mission start: no item {first:g} (of {n})")
+            self.plans.mission.set_current(int(first))
+        if fw.mode == Mode.AUTO_MISSION:
+            fw.mission.plan_changed() if fw.armed else None
+            self.mission_changed()
+            return mavlink.MAV_RESULT_ACCEPTED
+        ok, why = fw.set_mode(Mode.AUTO_MISSION)
+        if ok:
+            self._flush_fw_messages()
+            self.mission_changed()
+            return mavlink.MAV_RESULT_ACCEPTED
+        self._refused(link, addr, why)
+        return mavlink.MAV_RESULT_DENIED
 
     def _set_mode(self, base: float, main: float, sub: float) -> tuple[bool, str]:
         """DO_SET_MODE's finite param1..3 (base mode, PX4 main and sub mode) to a firmware mode."""

@@ -34,7 +34,6 @@ GIVE_UP_S = 5.0  # wall: an upload without progress this long is abandoned
 ALL_TYPES = mavlink.MAV_MISSION_TYPE_ALL
 MISSION_CURRENT_PERIOD_US = 1_000_000
 NO_MISSION_TOTAL = 0xFFFF
-_AUTO_MISSION = getattr(Mode, "AUTO_MISSION", None)  # the mode flying the mission (once there is one)
 
 
 def _result_name(r: int) -> str:
@@ -68,7 +67,8 @@ class MissionProtocol:
         self._upload: _Upload | None = None
         self._upload_done: tuple | None = None  # (link, addr, sysid, compid, type, last seq): its ack again
         self.next_mission_current_us = 0
-        self.mission_state: int | None = None  # set by the navigator once it flies missions
+        self.fw.plans = self.plans  # the navigator flies these
+        self.fw.mission.refresh_state()
 
     # ------------------------------------------------------------------ answers
     def _mission_ack(self, link, addr, sysid: int, compid: int, result: int, mission_type: int) -> None:
@@ -95,14 +95,24 @@ class MissionProtocol:
     def mission_current(self):
         """MISSION_CURRENT as of now (total 0xFFFF and NO_MISSION when there is no mission)."""
         plan = self.plans.mission
-        in_mission = _AUTO_MISSION is not None and self.fw.mode == _AUTO_MISSION
+        in_mission = self.fw.mode == Mode.AUTO_MISSION
         if not plan.items:
             return mavlink.MAVLink_mission_current_message(0, NO_MISSION_TOTAL, mavlink.MISSION_STATE_NO_MISSION,
                                                            1 if in_mission else 2)
-        state = self.mission_state
-        if state is None:
-            state = mavlink.MISSION_STATE_ACTIVE if in_mission else mavlink.MISSION_STATE_NOT_STARTED
-        return mavlink.MAVLink_mission_current_message(plan.current, plan.count, state, 1 if in_mission else 2)
+        return mavlink.MAVLink_mission_current_message(plan.current, plan.count, self.fw.mission.state,
+                                                       1 if in_mission else 2)
+
+    def mission_progress(self) -> None:
+        """After a tick: what the navigator did (items reached, a new current item) goes out."""
+        ev = self.fw.mission.events
+        changed = False
+        while ev:
+            kind, seq = ev.popleft()
+            if kind == "reached":
+                self.mission_item_reached(seq)
+            changed = True
+        if changed:
+            self.mission_changed()
 
     def mission_changed(self) -> None:
         """The mission or its current item changed: MISSION_CURRENT to every peer now."""
@@ -116,6 +126,8 @@ class MissionProtocol:
     def _plans_changed(self, mission_type: int) -> None:
         self.persist_plans(self.plans)
         if mission_type in (MISSION, ALL_TYPES):
+            self.fw.mission.plan_changed()
+            self.fw.mission.events.clear()
             self.mission_changed()
 
     # ------------------------------------------------------------------ upload
@@ -294,6 +306,8 @@ class MissionProtocol:
         ok = self.plans.mission.set_current(seq)
         if ok:
             self.persist_plans(self.plans)
+            self.fw.mission.plan_changed()
+            self.fw.mission.events.clear()
         self.mission_changed()
         return ok
 

@@ -47,6 +47,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self.links = links
         self.sysid = sysid
         self.home = home
+        fw.home_amsl = home[2]
         self.realtime = realtime
         self.persist = persist or (lambda name, value: None)
         self.forward_clock = forward_clock or (lambda msg: None)
@@ -186,6 +187,8 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self._ticked = True
         if self.fw.messages:
             self._flush_fw_messages()
+        if self.fw.mission.events:
+            self.mission_progress()
         if t_us >= self.next_hb_us:
             self.next_hb_us = t_us + 1_000_000
             self._send_heartbeat()
