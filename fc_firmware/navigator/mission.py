@@ -16,7 +16,8 @@ Started on entering AUTO.MISSION armed (DO_SET_MODE 4/4, MISSION_START, or armin
 On the ground it first climbs vertically to max(MIS_TAKEOFF_ALT, the first position item's
 altitude) unless the current item is a takeoff.  After the last item it holds position (state
 COMPLETE), unless that item landed or returned.  A mission started again after it completed
-starts from item 0.
+starts from item 0.  Item 0 a waypoint at home's position and altitude (AMSL frame) is the home row
+ArduPilot-style tools upload first (MAVProxy's ``wp load``): taken as reached, not flown to.
 
 Positions: item latitude/longitude → NED m from the navigation origin (``Firmware.nav_origin``);
 altitude frames 3/6 above home, 0/5 AMSL (home AMSL ``Firmware.home_amsl``).  The path is flown by
@@ -75,7 +76,7 @@ class Mission:
         self.events: deque[tuple[str, int]] = deque(maxlen=64)
         self.yaw_target: float | None = None  # rad
         self.x = self.y = self.z = 0.0  # m NED: the hold point when the reference is not moving
-        self.landing = False  # the LAND item's descent: Setpoints uses AUTO.LAND's
+        self.landing = False  # the LAND item's descent (and on the ground after it): Setpoints uses AUTO.LAND's
         self._climb_z = 0.0  # m NED, the implicit takeoff's altitude
         self._item_yaw: float | None = None
 
@@ -142,6 +143,9 @@ class Mission:
         self.z = min(e.z, 0.0)
         self.traj.reset((self.x, self.y, self.z))
         self.seq = min(fw.plans.mission.current, len(items) - 1)
+        if self.seq == 0 and self._is_home_row(items[0]) and len(items) > 1:
+            self._reached(0)
+            self._set_current(1)
         self.yaw_target = None
         if fw.armed and fw.land.status.landed and items[self.seq].command != C.MAV_CMD_NAV_TAKEOFF:
             alt = fw.params["MIS_TAKEOFF_ALT"]
@@ -207,6 +211,10 @@ class Mission:
                 from fc_firmware.modes import Mode
                 fw.commander.enter_mode(Mode.AUTO_RTL, "mission: return to launch")
                 return
+            if seq == 0 and self._is_home_row(it):  # MAVProxy's `wp load`: row 0 of a WPL file is home
+                self._reached(seq)
+                seq += 1
+                continue
             if c == C.MAV_CMD_NAV_DELAY:
                 self.phase = HOLDING
                 self.x, self.y, self.z = self.traj.p
@@ -215,6 +223,14 @@ class Mission:
             return
         self._say("jumps without an end: stopped", C.MAV_SEVERITY_WARNING)
         self._complete()
+
+    def _is_home_row(self, it) -> bool:
+        """Item 0 a waypoint at home, AMSL frame, at home's altitude (within 1 m): the home row that
+        ArduPilot-style ground stations upload as item 0; it is taken as reached, not flown to."""
+        if it.command != C.MAV_CMD_NAV_WAYPOINT or it.frame not in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT):
+            return False
+        x, y, z = self._ned(it)
+        return math.hypot(x, y) < 1.0 and abs(z) < 1.0
 
     def _fly_to(self, it) -> None:
         x, y, z = self._ned(it)
@@ -301,9 +317,8 @@ class Mission:
                     self._reached(self.seq)
                 self._begin(self.seq + 1)
         elif self.phase == LANDING:
-            if fw.land.status.landed:
+            if fw.land.status.landed:  # the descent goes on (idle on the ground) until the auto-disarm
                 self._reached(self.seq)
-                self.landing = False
                 self._complete(quiet=True)
                 self._say("landed, finished")
 
@@ -311,7 +326,6 @@ class Mission:
         """Disarmed: a mission landing ends there."""
         if self.phase == LANDING:
             self._reached(self.seq)
-            self.landing = False
             self._complete(quiet=True)
 
     def reference(self, dt: float) -> None:

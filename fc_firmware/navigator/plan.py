@@ -152,8 +152,8 @@ def check_item(mission_type: int, it: Item, count: int) -> int:
     elif c == _C.MAV_CMD_NAV_LOITER_TIME:  # p1 time s
         if not (math.isfinite(p1) and p1 >= 0.0):
             return R.MAV_MISSION_INVALID_PARAM1
-    elif c == _C.MAV_CMD_NAV_DELAY:  # p1 delay s (-1: until the time of day in p2..p4)
-        if not (math.isfinite(p1) and p1 >= -1.0):
+    elif c == _C.MAV_CMD_NAV_DELAY:  # p1 delay s (-1, a time of day in p2..p4, is not flown: refused)
+        if not (math.isfinite(p1) and p1 >= 0.0):
             return R.MAV_MISSION_INVALID_PARAM1
     elif c == _C.MAV_CMD_DO_JUMP:  # p1 target item, p2 repeat count (-1 for ever)
         if not (_is_int(p1) and 0 <= p1 < count and p1 != it.seq):
