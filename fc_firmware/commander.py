@@ -137,6 +137,8 @@ def mode_denied(target: Mode, *, alt_ok: bool, have_offboard_sp: bool, armed: bo
         return "no mission uploaded"
     if target == Mode.OFFBOARD and not have_offboard_sp:
         return "no offboard setpoint received"
+    if target == Mode.POSCTL_ORBIT and not via_command:
+        return "an orbit is started by DO_ORBIT"
     if target == Mode.AUTO_TAKEOFF and not via_command:
         if not armed:
             return "takeoff needs the vehicle armed"
@@ -347,13 +349,15 @@ class Commander:
             self._takeoff_climb(prev, fw.mode)
 
     # ------------------------------------------------------------------ modes
-    def set_mode(self, mode: Mode) -> tuple[bool, str]:
-        """A mode request from a GCS: (accepted, reason)."""
+    def set_mode(self, mode: Mode, via_command: bool = False) -> tuple[bool, str]:
+        """A mode request from a GCS (``via_command``: from the command that starts the mode,
+        DO_ORBIT): (accepted, reason)."""
         fw = self.fw
         if mode == fw.mode:
             return True, "mode unchanged"
         e = fw.est.status
         why = mode_denied(mode, alt_ok=e.alt_valid, have_offboard_sp=fw.sp.ob_have_sp, armed=fw.armed,
+                          via_command=via_command,
                           landed=fw.land.status.landed, pos_ok=e.xy_valid, have_mission=bool(fw.plans.mission.items),
                           battery_emergency=fw.batt.status.level >= BatteryLevel.EMERGENCY and fw.armed)
         if why is not None:

@@ -46,7 +46,9 @@ from fc_firmware.control.quat import from_euler
 from fc_firmware.failsafe import Failsafe
 from fc_firmware.modes import MODE_NAMES, Mode
 from fc_firmware.control import trajectory as traj_mod
+from fc_firmware.navigator import geofence as gf_mod
 from fc_firmware.navigator import mission as mis_mod
+from fc_firmware.navigator import orbit as orbit_mod
 from fc_firmware.navigator import rtl as rtl_mod
 from fc_firmware.navigator.plan import PlanSet
 from fc_firmware.params import ParamDef, ParamRegistry
@@ -67,7 +69,7 @@ TASK_PARAMS: tuple[ParamDef, ...] = (
 ALL_PARAMS: tuple[ParamDef, ...] = (SYS_PARAMS + sp_mod.PARAMS + rate_mod.PARAMS + att_mod.PARAMS + alt_mod.PARAMS
                                     + pos_mod.PARAMS + mix_mod.PARAMS + est_mod.PARAMS + BAT_PARAMS
                                     + cmd_mod.PARAMS + fs_mod.PARAMS + TASK_PARAMS + cd_mod.PARAMS
-                                    + rtl_mod.PARAMS + traj_mod.PARAMS + mis_mod.PARAMS)
+                                    + rtl_mod.PARAMS + traj_mod.PARAMS + mis_mod.PARAMS + gf_mod.PARAMS + orbit_mod.PARAMS)
 
 
 def make_registry() -> ParamRegistry:
@@ -103,6 +105,8 @@ class Firmware:
         self.sp = Setpoints(self)
         self.rtl = rtl_mod.Rtl(self)  # AUTO.RTL's phases
         self.mission = mis_mod.Mission(self)  # AUTO.MISSION's progress
+        self.orbit_nav = orbit_mod.Orbit(self)  # POSCTL.ORBIT's circle (DO_ORBIT)
+        self.geofence = gf_mod.Geofence(self)  # the fence: breach check, target check
         self.mission.refresh_state()
         self.messages: deque[tuple[int, str]] = deque(maxlen=64)  # (severity, text): STATUSTEXT
         self.events: deque[tuple[int, str]] = deque(maxlen=256)  # (time_us, text) for recorders
@@ -310,6 +314,7 @@ class Firmware:
     def _task_commander(self, dt: float) -> None:
         self.commander.update(dt)  # land detector, auto-disarm, landed state
         cd_mod.check(self, dt)  # crash detected: disarm
+        self.geofence.update(dt)  # geofence breach: GF_ACTION
         self.failsafe.offboard_hold(dt)  # OFFBOARD lost: hold, then land
         self.commander.takeoff_progress()  # AUTO.TAKEOFF → AUTO.LOITER at the takeoff altitude
         self.sp.update(dt)  # mode → setpoints
@@ -428,6 +433,13 @@ class Firmware:
         self._repos_limit = (self.sp.x, self.sp.y, float(speed)) if speed is not None else None
         return True, ""
 
+    def orbit(self, x_m: float | None, y_m: float | None, radius: float | None, speed: float | None,
+              yaw_mode: int | None, alt_m: float | None) -> tuple[bool, str]:
+        """DO_ORBIT: circle NED (x_m, y_m) m from the navigation origin at radius m (+ clockwise),
+        speed m/s, yaw_mode, alt_m m above home in POSCTL.ORBIT; None keeps or defaults a value
+        (``Orbit.command``, ``fc_firmware.navigator.orbit``).  (accepted, reason)."""
+        return self.orbit_nav.command(x_m, y_m, radius, speed, yaw_mode, alt_m)
+
     @property
     def nav_origin(self) -> tuple[float, float] | None:
         """(lat, lon) degrees that the estimate's NED x, y are relative to: the estimator's first
@@ -442,6 +454,22 @@ class Firmware:
     def offboard_lost(self) -> None:
         """The shell saw OFFBOARD setpoints stop (wall clock): hold, then land."""
         self.failsafe.offboard_lost()
+
+    def gcs_link_lost(self, lost: bool = True) -> None:
+        """The shell sees no GCS HEARTBEAT for COM_DL_LOSS_T s (called while so): NAV_DLL_ACT;
+        ``lost=False``: heartbeats again (see ``Failsafe.gcs_lost`` / ``gcs_regained``)."""
+        if lost:
+            self.failsafe.gcs_lost()
+        else:
+            self.failsafe.gcs_regained()
+
+    def rc_link_lost(self, lost: bool = True) -> None:
+        """The shell sees no MANUAL_CONTROL for COM_RC_LOSS_T s (called while so): NAV_RCL_ACT;
+        ``lost=False``: sticks again (see ``Failsafe.rc_lost`` / ``rc_regained``)."""
+        if lost:
+            self.failsafe.rc_lost()
+        else:
+            self.failsafe.rc_regained()
 
     # ------------------------------------------------------------------ setpoints (from the shell)
     def set_attitude_target(self, type_mask: int, q, body_rates, thrust: float) -> bool:

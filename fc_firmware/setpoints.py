@@ -21,7 +21,9 @@ H_RATES body rates ``rates`` rad/s FRD).  ``q`` is the attitude setpoint the out
 | AUTO.LAND         | hold position                        | descend ALT_VEL_DN, below LND_ALT_SLOW at LND_SPEED |
 | AUTO.RTL          | hold, then home (``navigator.rtl``)  | RTL_RETURN_ALT, RTL_DESCEND_ALT, then as AUTO.LAND |
 | AUTO.MISSION      | the path's reference (``navigator.mission``) | the reference's altitude; LAND items as AUTO.LAND |
-| OFFBOARD          | attitude, else rates, else x/y, else hold | thrust, else vz, else z, else hold  |
+| POSCTL            | sticks → velocity (MPC_VEL_MANUAL, heading frame); centred: brake, hold | as ALTCTL |
+| POSCTL.ORBIT      | the circle of DO_ORBIT (``navigator.orbit``) | its altitude                     |
+| OFFBOARD          | attitude, else rates, else x/y (+ velocity feed-forward), else vx/vy, else hold | thrust, else z (+ vz feed-forward), else vz, else hold |
 """
 from __future__ import annotations
 
@@ -40,6 +42,7 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("MAN_RATE_MAX", 220.0, 10.0, 1000.0, "deg/s", "Full-stick body rate in MANUAL/ACRO"),
     ParamDef("MAN_TILT_MAX", 35.0, 5.0, 70.0, "deg", "Full-stick tilt in STABILIZED/ALTCTL"),
     ParamDef("MAN_YAW_MAX", 150.0, 10.0, 400.0, "deg/s", "Full-stick yaw rate"),
+    ParamDef("MPC_VEL_MANUAL", 10.0, 1.0, 20.0, "m/s", "POSCTL: full-stick horizontal speed"),
 )
 
 _P = ParamFields(PARAMS)
@@ -47,11 +50,12 @@ _P = ParamFields(PARAMS)
 
 @dataclass(frozen=True, slots=True)
 class StickParams(RegistryParams):
-    """Full-stick body rate (rad/s), tilt (rad) and yaw rate (rad/s)."""
+    """Full-stick body rate (rad/s), tilt (rad), yaw rate (rad/s) and POSCTL speed (m/s)."""
 
     rate: float = _P("MAN_RATE_MAX", math.radians)
     tilt: float = _P("MAN_TILT_MAX", math.radians)
     yaw: float = _P("MAN_YAW_MAX", math.radians)
+    vel_manual: float = _P("MPC_VEL_MANUAL")
 
 
 # vertical setpoint kinds
@@ -61,9 +65,21 @@ H_LEVEL, H_POS, H_ANGLES, H_RATES, H_ATTITUDE, H_VEL = 0, 1, 2, 3, 4, 5
 
 BRAKE_ACC = 2.5  # m/s², the deceleration the stop point assumes
 BRAKE_D_MAX = 10.0  # m, the stop point at most this far ahead
+STICK_DZ = 0.1  # POSCTL: stick deadzone (fraction of full stick, PX4's MPC_HOLD_DZ)
+POSCTL_ACC = 4.0  # m/s², POSCTL: the velocity setpoint's acceleration towards the sticks'
+POSCTL_DEC = 4.0  # m/s², POSCTL: ... and its deceleration when they are centred
+BRAKE_TAU = 0.8  # s, POSCTL: the time constant the brake ends with
+HOLD_V = 0.3  # m/s, POSCTL: below this (setpoint at rest) the position is held
 
 # modes that hold where they are entered (bumpless): altitude, stop point, heading
 _HOLD_MODES = (Mode.AUTO_LOITER, Mode.AUTO_LAND, Mode.ALTCTL, Mode.OFFBOARD)
+
+
+def _deadzone(v: float, dz: float = STICK_DZ) -> float:
+    """A stick −1..1 with the deadzone dz taken out (0 inside it, full stick still 1)."""
+    if abs(v) <= dz:
+        return 0.0
+    return math.copysign((abs(v) - dz) / (1.0 - dz), v)
 
 
 def stop_point(e, a_brake: float = BRAKE_ACC, d_max: float = BRAKE_D_MAX) -> tuple[float, float]:
@@ -83,7 +99,8 @@ class Setpoints:
 
     __slots__ = ("fw", "sticks_p", "v_kind", "h_kind", "z", "vz", "thrust", "x", "y", "yaw", "roll", "pitch",
                  "rates", "q", "q_att", "vx", "vy", "vx_ff", "vy_ff", "ax_ff", "ay_ff", "vz_ff", "ob_q", "ob_rates", "ob_thrust", "ob_z", "ob_vz", "ob_xy", "ob_have_sp",
-                 "sticks", "have_sticks")
+                 "sticks", "have_sticks", "pc_vx", "pc_vy", "pc_hold", "ob_vel", "ob_vff", "ob_aff", "ob_vz_ff",
+                 "ob_yaw", "ob_yaw_rate")
 
     def __init__(self, fw: Firmware) -> None:
         self.fw = fw
@@ -112,6 +129,14 @@ class Setpoints:
         self.ob_vz = None
         self.ob_xy = None
         self.ob_have_sp = False
+        self.ob_vel = None  # offboard (vx, vy) m/s NED (H_VEL) or None
+        self.ob_vff = None  # offboard (vx, vy) m/s NED feed-forward of the x/y target or None
+        self.ob_aff = None  # offboard (ax, ay) m/s² NED feed-forward of the x/y target or None
+        self.ob_vz_ff = 0.0  # m/s NED, feed-forward of the offboard z target
+        self.ob_yaw = None  # offboard heading rad or None
+        self.ob_yaw_rate = None  # offboard yaw rate rad/s or None
+        self.pc_vx = self.pc_vy = 0.0  # m/s NED, POSCTL's (slewed) velocity setpoint
+        self.pc_hold = True  # POSCTL holds the position (sticks centred, stopped)
         self.sticks = [0.0, 0.0, 0.0, 0.0]  # roll, pitch, throttle 0..1, yaw  (normalised)
         self.have_sticks = False
 
@@ -180,6 +205,16 @@ class Setpoints:
                 self.land_descent()
             else:
                 self.v_kind = V_ALT
+        elif m == Mode.POSCTL:  # centred sticks without any MANUAL_CONTROL yet
+            self.posctl(dt, *(self.sticks if self.have_sticks else (0.0, 0.0, 0.5, 0.0)))
+        elif m == Mode.POSCTL_ORBIT:  # the circle: fc_firmware.navigator.orbit (idle: hold)
+            o = fw.orbit_nav
+            self.h_kind = H_POS
+            self.v_kind = V_ALT
+            if o.active:
+                o.update(dt)
+                self.x, self.y, self.z, self.yaw = o.x, o.y, o.z, o.yaw
+                self.vx_ff, self.vy_ff, self.ax_ff, self.ay_ff = o.vx, o.vy, o.ax, o.ay
         elif m == Mode.OFFBOARD:
             if self.ob_q is not None:
                 self.h_kind = H_ATTITUDE
@@ -190,8 +225,22 @@ class Setpoints:
             elif self.ob_xy is not None:
                 self.h_kind = H_POS
                 self.x, self.y = self.ob_xy
+                if self.ob_vff is not None:
+                    self.vx_ff, self.vy_ff = self.ob_vff
+                if self.ob_aff is not None:
+                    self.ax_ff, self.ay_ff = self.ob_aff
+            elif self.ob_vel is not None:  # at most POS_VEL_MAX
+                self.h_kind = H_VEL
+                vx, vy = self.ob_vel
+                k = min(1.0, fw.pos.params.vel_max / max(math.hypot(vx, vy), 1e-9))
+                self.vx, self.vy = vx * k, vy * k
             else:
                 self.h_kind = H_POS
+            if self.h_kind in (H_POS, H_VEL):
+                if self.ob_yaw is not None:
+                    self.yaw = self.ob_yaw
+                elif self.ob_yaw_rate is not None:
+                    self.yaw = wrap_pi(self.yaw + self.ob_yaw_rate * dt)
             if self.ob_thrust is not None:
                 self.v_kind = V_THRUST
                 self.thrust = self.ob_thrust
@@ -202,6 +251,55 @@ class Setpoints:
                 self.v_kind = V_ALT
                 if self.ob_z is not None:
                     self.z = self.ob_z
+                    self.vz_ff = self.ob_vz_ff
+
+    def posctl(self, dt: float, right: float, back: float, thr: float, yaw_st: float) -> None:
+        """POSCTL from the normalised sticks (roll right +, pitch back +, throttle 0..1, yaw):
+        horizontal velocity in the heading frame up to MPC_VEL_MANUAL (past STICK_DZ), slewed at
+        POSCTL_ACC / POSCTL_DEC; centred: brake, then hold the position where it stopped.
+        Throttle as ALTCTL (centred ±10 %: hold the altitude); yaw stick → MAN_YAW_MAX."""
+        e = self.fw.est.status
+        sp = self.sticks_p
+        self.yaw = wrap_pi(self.yaw + yaw_st * sp.yaw * dt)
+        fwd, rgt = _deadzone(-back), _deadzone(right)
+        c, s = math.cos(e.yaw), math.sin(e.yaw)
+        tvx = (c * fwd - s * rgt) * sp.vel_manual
+        tvy = (s * fwd + c * rgt) * sp.vel_manual
+        moving = fwd != 0.0 or rgt != 0.0
+        if moving and self.pc_hold:  # from the hold: start at the velocity it has (bumpless)
+            self.pc_hold = False
+            self.pc_vx, self.pc_vy = e.vx, e.vy
+        if not self.pc_hold:
+            dvx, dvy = tvx - self.pc_vx, tvy - self.pc_vy
+            dv = math.hypot(dvx, dvy)
+            # centred: the deceleration eases off near rest (at most POSCTL_DEC, then ~1/BRAKE_TAU)
+            step = (POSCTL_ACC if moving else min(POSCTL_DEC, max(dv / BRAKE_TAU, 0.3))) * dt
+            if dv > step:
+                dvx, dvy = dvx * step / dv, dvy * step / dv
+            self.pc_vx += dvx
+            self.pc_vy += dvy
+            if not moving and self.pc_vx == self.pc_vy == 0.0 and math.hypot(e.vx, e.vy) < HOLD_V:
+                self.pc_hold = True
+                self.x, self.y = stop_point(e)
+        if self.pc_hold:
+            self.h_kind = H_POS
+        else:
+            self.h_kind = H_VEL
+            self.vx, self.vy = self.pc_vx, self.pc_vy
+        self.alt_stick(thr)
+
+    def alt_stick(self, thr: float) -> None:
+        """ALTCTL's throttle (0..1): centred ±10 % holds the altitude, else a climb rate up to
+        ALT_VEL_UP / ALT_VEL_DN."""
+        st = (thr - 0.5) * 2.0
+        if abs(st) < 0.1:
+            if self.v_kind != V_ALT:
+                self.z = self.fw.est.status.z
+            self.v_kind = V_ALT
+        else:
+            a = self.fw.alt.params
+            self.v_kind = V_VZ
+            self.vz = -st * (a.vel_up if st > 0 else a.vel_dn)
 
     def land_descent(self) -> None:
         """AUTO.LAND's descent (and AUTO.RTL's last phase): ALT_VEL_DN, below LND_ALT_SLOW at LND_SPEED."""
@@ -231,6 +329,15 @@ class Setpoints:
             self.z = -self.fw.commander.takeoff_alt
         if mode in (Mode.STABILIZED, Mode.ALTCTL):
             self.yaw = e.yaw
+        if mode != prev and Mode.POSCTL_ORBIT in (mode, prev):
+            self.fw.orbit_nav.stop()  # a DO_ORBIT (Firmware.orbit) starts it after the switch
+        if mode != prev and mode in (Mode.POSCTL, Mode.POSCTL_ORBIT):  # brake, hold, as _HOLD_MODES
+            self.z = min(e.z, 0.0)
+            self.v_kind = V_ALT
+            self.x, self.y = stop_point(e)
+            self.yaw = e.yaw
+            self.pc_vx, self.pc_vy = e.vx, e.vy
+            self.pc_hold = False
 
     # ------------------------------------------------------------------ inputs
     def loiter_target(self, x: float, y: float, z: float, yaw: float | None = None) -> None:
@@ -282,35 +389,48 @@ class Setpoints:
         return True
 
     def set_position_target(self, type_mask: int, x: float, y: float, z: float, vx: float, vy: float,
-                            vz: float) -> bool:
-        """SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame): z or vz (and x, y) are followed.
+                            vz: float, afx: float = 0.0, afy: float = 0.0, yaw: float = math.nan,
+                            yaw_rate: float = math.nan) -> bool:
+        """SET_POSITION_TARGET_LOCAL_NED (and _GLOBAL_INT, converted): returns False if refused (counted).
 
-        type_mask bits (POSITION_TARGET_TYPEMASK): 1 x, 2 y, 4 z, 8 vx, 16 vy, 32 vz ignored.
-        z and x, y in m NED from home; vz m/s NED.
+        type_mask bits (POSITION_TARGET_TYPEMASK) ignore: 1 x, 2 y, 4 z, 8 vx, 16 vy, 32 vz,
+        64/128 afx/afy, 1024 yaw, 2048 yaw rate (MAVSDK: 2552 position + yaw, 2503 velocity + yaw).
+        x, y, z m NED from home; vx, vy, vz m/s, afx, afy m/s² NED; yaw rad, yaw_rate rad/s.
+        x, y given: hold that point, vx, vy (afx, afy) its feed-forward; only vx, vy: follow that
+        velocity (H_VEL).  z given: hold it, vz its feed-forward; only vz: that climb rate.  Yaw is
+        followed, else the yaw rate, else the heading kept.  What a message leaves out stays.
         """
-        use_z = not type_mask & 4
-        use_vz = not type_mask & 32
-        use_xy = not type_mask & 3
-        vals = []
-        if use_z:
-            vals.append(z)
-        if use_vz:
-            vals.append(vz)
-        if use_xy:
-            vals += [x, y]
-        if not vals or not all(math.isfinite(v) for v in vals) or (use_z and not -1000.0 <= z <= 0.5) \
-                or (use_vz and abs(vz) > 20.0) or (use_xy and (abs(x) > 1e5 or abs(y) > 1e5)):
+        use_z, use_vz = not type_mask & 4, not type_mask & 32
+        use_xy, use_vxy, use_axy = not type_mask & 3, not type_mask & 24, not type_mask & 192
+        use_yaw, use_rate = not type_mask & 1024, not type_mask & 2048
+        checks = ((use_z, (z,), -1000.0, 0.5), (use_vz, (vz,), -20.0, 20.0), (use_xy, (x, y), -1e5, 1e5),
+                  (use_vxy, (vx, vy), -20.0, 20.0), (use_axy and use_xy, (afx, afy), -20.0, 20.0),
+                  (use_yaw, (yaw,), -2.0 * math.pi, 2.0 * math.pi),
+                  (use_rate, (yaw_rate,), -4.0 * math.pi, 4.0 * math.pi))
+        used = [c for c in checks if c[0]]
+        if not used or not all(math.isfinite(v) and lo <= v <= hi for _, vals, lo, hi in used for v in vals):
             self.fw.rejected_setpoints += 1
             return False
         if use_z:
             self.ob_z = float(z)
             self.ob_vz = None
+            self.ob_vz_ff = float(vz) if use_vz else 0.0
         elif use_vz:
             self.ob_vz = float(vz)
         if use_xy:
             self.ob_xy = (float(x), float(y))
+            self.ob_vel = None
+            self.ob_vff = (float(vx), float(vy)) if use_vxy else None
+            self.ob_aff = (float(afx), float(afy)) if use_axy else None
+        elif use_vxy:
+            self.ob_xy = None
+            self.ob_vel = (float(vx), float(vy))
+        if use_yaw:
+            self.ob_yaw, self.ob_yaw_rate = wrap_pi(float(yaw)), None
+        elif use_rate:
+            self.ob_yaw, self.ob_yaw_rate = None, float(yaw_rate)
         self.ob_thrust = None
-        if use_xy:
+        if use_xy or use_vxy:
             self.ob_q = None
             self.ob_rates = None
         self.ob_have_sp = True

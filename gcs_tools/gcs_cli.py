@@ -10,6 +10,9 @@
     rates R P Y [--for S]               OFFBOARD body rates (deg/s) with altitude hold for S
                                         simulated seconds, then back to the previous mode
     param list [PATTERN] | get NAME | set NAME VALUE | save FILE | load FILE
+    mission upload FILE | download [FILE] | clear | start [--wait]
+    fence upload FILE | clear          rally upload FILE | clear
+    goto LAT LON ALT [--wait]          rtl [--wait]     (gcs_tools.gcs_mission_cli)
 
 The link: ``--listen`` (default 127.0.0.1:14550, where the FC sends by default) binds the port
 and waits for the FC's telemetry; ``--connect HOST:PORT`` writes to the FC's GCS port
@@ -334,8 +337,9 @@ def _conn_opts(p: argparse.ArgumentParser, suppress: bool) -> None:
 
 
 def add_subcommand(sub) -> None:
-    g = sub.add_parser("gcs", help="command a running vehicle: status, arm, takeoff, mode, rates, param ...",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    g = sub.add_parser("gcs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                       help="command a running vehicle: status, arm, takeoff, mode, rates, param, "
+                            "mission, goto, rtl ...")
     _conn_opts(g, suppress=False)
     gs = g.add_subparsers(dest="gcs_cmd", required=True, metavar="COMMAND")
 
@@ -380,15 +384,20 @@ def add_subcommand(sub) -> None:
     q.add_argument("file", metavar="FILE")
     for q in ps.choices.values():
         _conn_opts(q, suppress=True)
+    from gcs_tools import gcs_mission_cli
+    gcs_mission_cli.add_subcommands(cmd, _conn_opts)
 
 
 def run(args: argparse.Namespace) -> int:
     from gcs_tools.client import VehicleError
 
-    name = "quad-sitl gcs " + args.gcs_cmd + (f" {args.param_cmd}" if args.gcs_cmd == "param" else "")
+    op = getattr(args, "param_cmd", None) or getattr(args, "plan_cmd", None)
+    name = "quad-sitl gcs " + args.gcs_cmd + (f" {op}" if op else "")
     v = None
     try:
         _, desc = _link(args)
+        if getattr(args, "gcs_pre", None) is not None:
+            args.gcs_pre(args)  # what can fail before connecting (reading a file)
         v = open_vehicle(args)
         return args.gcs_fn(v, args, desc)
     except GcsError as e:

@@ -43,3 +43,45 @@ def flight_figure(log, path: str, title: str = "") -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def track_figure(log, plan_ned, fence, path: str, title: str = "") -> None:
+    """Top-down view (east right, north up) of the true track (``/world/vehicle``, m from home),
+    the plan's waypoints in order (``plan_ned``: (north, east, alt) m) and the fence (``fence``:
+    ("circle", north, east, radius) or ("polygon", [(north, east), ...]))."""
+    import math
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ts, ps, _ = log.poses.get("/world/vehicle", ([], [], []))
+    if ps:
+        ax.plot([p[1] for p in ps], [p[0] for p in ps], lw=1.0, label="track (true)")
+    if plan_ned:
+        ax.plot([p[1] for p in plan_ned], [p[0] for p in plan_ned], "o--", color="tab:orange", lw=0.8, ms=6,
+                label="plan")
+        for k, p in enumerate(plan_ned):
+            ax.annotate(str(k + 1), (p[1], p[0]), textcoords="offset points", xytext=(6, 6), fontsize=8)
+    for f in fence:
+        if f[0] == "circle":
+            _, n, e, r = f
+            a = [2 * math.pi * k / 128 for k in range(129)]
+            ax.plot([e + r * math.sin(x) for x in a], [n + r * math.cos(x) for x in a], color="tab:green",
+                    label="fence")
+        else:
+            pts = list(f[1]) + [f[1][0]]
+            ax.plot([p[1] for p in pts], [p[0] for p in pts], color="tab:green", label="fence")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    if ax.lines:
+        ax.legend(loc="best", fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

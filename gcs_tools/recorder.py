@@ -8,7 +8,9 @@ Message → entity (time from each message's own time_boot_ms / time_usec):
   ATTITUDE             → /attitude/*/estimate, /rates/*/measured
   ATTITUDE (or ATTITUDE_QUATERNION) + LOCAL_POSITION_NED → /world/estimate, /altitude/estimate
   ATTITUDE_TARGET      → /rates/*/setpoint, /attitude/*/setpoint
-  POSITION_TARGET_LOCAL_NED → /altitude/setpoint
+  POSITION_TARGET_LOCAL_NED → /altitude/setpoint, /navigation/setpoint/*, /world/setpoint
+  MISSION_ITEM_REACHED, MISSION_CURRENT → /events, /navigation/mission_seq; a plan given to
+  ``set_plan`` → /world/mission/*, /world/fence, /navigation/cross_track (``gcs_tools.nav_view``)
   SERVO_OUTPUT_RAW     → /motors/N/command;  RAW_RPM (index 0..3) → /motors/N/rpm
   NAMED_VALUE_FLOAT MIXSAT → /mixer/saturated
   DEBUG_VECT PIDR/PIDP/PIDY/PIDZ (x = P, y = I, z = D) → /pid/{roll,pitch,yaw,climb}/{p,i,d}
@@ -30,6 +32,7 @@ from simlink import mavlink
 from simlink.geo import latlon_to_ned
 
 from gcs_tools.client import TextJoiner
+from gcs_tools.nav_view import PlanView
 from gcs_tools.recording import FlightLog
 
 AXES = ("roll", "pitch", "yaw")
@@ -66,6 +69,12 @@ class MavlinkRecorder:
         self._q_est = (1.0, 0.0, 0.0, 0.0)
         self._hb = None
         self._texts = TextJoiner()
+        self.plan = PlanView(self.log)  # the mission and fence drawn, and the cross-track error
+
+    def set_plan(self, mission=(), fence=()) -> None:
+        """Draw the mission's path and the fence (items as MISSION_ITEM_INT carries them) and log
+        the true cross-track error to that path from now on (``gcs_tools.nav_view``)."""
+        self.plan.set_plan(mission, fence)
 
     def request_streams(self, vehicle, wall_timeout: float = 2.0) -> None:
         """Ask the FC for the telemetry this recorder needs (SET_MESSAGE_INTERVAL).
@@ -139,6 +148,7 @@ class MavlinkRecorder:
         lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt / 1000.0
         if self._origin is None:
             self._origin = (lat, lon, alt + 0.0)
+            self.plan.set_origin(*self._origin)
         lat0, lon0, alt0 = self._origin
         x, y = latlon_to_ned(lat, lon, lat0, lon0)
         z = -(alt - alt0)
@@ -147,6 +157,8 @@ class MavlinkRecorder:
         for k, a in enumerate(quat_to_euler(*q)):
             self.log.scalar(f"/attitude/{AXES[k]}/true", t, math.degrees(a))
         self.log.scalar("/altitude/true", t, -z)
+        if self.plan.path:
+            self.plan.cross_track(t, x, y)
 
     def _on_ATTITUDE(self, m) -> None:
         t = self._time_ms(m)
@@ -162,6 +174,8 @@ class MavlinkRecorder:
         t = self._time_ms(m)
         self.log.pose("/world/estimate", t, (m.x, m.y, m.z), self._q_est)
         self.log.scalar("/altitude/estimate", t, -m.z)
+        self.log.scalar("/navigation/estimate/north", t, m.x)
+        self.log.scalar("/navigation/estimate/east", t, m.y)
 
     def _on_ATTITUDE_TARGET(self, m) -> None:
         t = self._time_ms(m)
@@ -171,7 +185,18 @@ class MavlinkRecorder:
             self.log.scalar(f"/attitude/{AXES[k]}/setpoint", t, math.degrees(a))
 
     def _on_POSITION_TARGET_LOCAL_NED(self, m) -> None:
-        self.log.scalar("/altitude/setpoint", self._time_ms(m), -m.z)
+        t = self._time_ms(m)
+        self.log.scalar("/altitude/setpoint", t, -m.z)
+        self.log.scalar("/navigation/setpoint/north", t, m.x)
+        self.log.scalar("/navigation/setpoint/east", t, m.y)
+        self.log.pose("/world/setpoint", t, (m.x, m.y, m.z), (1.0, 0.0, 0.0, 0.0))
+
+    def _on_MISSION_ITEM_REACHED(self, m) -> None:
+        self.log.event(self._t, f"Mission item {m.seq} reached")
+
+    def _on_MISSION_CURRENT(self, m) -> None:
+        if m.total != 0xFFFF:
+            self.log.scalar("/navigation/mission_seq", self._t, m.seq)
 
     def _on_SERVO_OUTPUT_RAW(self, m) -> None:
         t = m.time_usec * 1e-6

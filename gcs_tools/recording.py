@@ -8,6 +8,12 @@ Entity layout (units in brackets):
   /world/vehicle/body       Boxes3D + arms model of the airframe (FRD)
   /world/trail              Points3D, the true positions
   /world/estimate           Transform3D of the firmware's estimated pose
+  /world/mission            LineStrips3D + Points3D of the mission's path and waypoints (NED, m)
+  /world/fence              LineStrips3D of the fence: inclusion green, exclusion red (NED, m)
+  /world/setpoint           Transform3D of the position setpoint (the firmware's NED, m)
+  /navigation/cross_track                            [m] to the mission's path (truth)
+  /navigation/setpoint/{north,east}, /navigation/estimate/{north,east}  [m NED]
+  /navigation/mission_seq                            the current mission item
   /rates/{roll,pitch,yaw}/{setpoint,measured}        [deg/s]
   /attitude/{roll,pitch,yaw}/{setpoint,estimate,true} [deg]
   /altitude/{setpoint,estimate,true}                 [m above home]
@@ -24,7 +30,7 @@ from collections import defaultdict
 
 import numpy as np
 
-SCALAR_GROUPS = ("rates", "attitude", "altitude", "motors", "mixer", "battery", "pid")
+SCALAR_GROUPS = ("rates", "attitude", "altitude", "motors", "mixer", "battery", "pid", "navigation")
 
 
 class FlightLog:
@@ -38,6 +44,8 @@ class FlightLog:
         self.flushed: dict[str, int] = defaultdict(int)  # rows already sent and dropped by flush()
         self._static_sent: set[int] = set()  # id()s of the streams that have the static entities
         self._trail_n = 0  # /world/vehicle samples seen by flush() (the trail takes every 10th)
+        self.statics: dict[str, tuple[int, str, dict]] = {}  # path -> (version, kind, args): plan geometry
+        self._statics_sent: set[tuple[int, str, int]] = set()  # (id(rec), path, version)
 
     def scalar(self, path: str, t: float, v: float) -> None:
         if not math.isfinite(v):
@@ -53,6 +61,12 @@ class FlightLog:
         ps.append(tuple(xyz))
         w, x, y, z = q_wxyz
         qs.append((x, y, z, w))  # rerun wants xyzw
+
+    def static(self, path: str, kind: str, **args) -> None:
+        """Static geometry (kind "strips": strips, colors; "points": positions, labels, colors), sent
+        to every stream once per change (a new plan replaces the old one)."""
+        version = self.statics[path][0] + 1 if path in self.statics else 0
+        self.statics[path] = (version, kind, args)
 
     def event(self, t: float, text: str, level: str = "INFO") -> None:
         self.events.append((t, text, level))
@@ -90,9 +104,26 @@ class FlightLog:
             colors=[[60, 60, 220], [60, 60, 220], [230, 60, 60]]), static=True)
         rec.log("/world/vehicle/props", rr.Points3D([[-a, a, 0], [a, a, 0], [a, -a, 0], [-a, -a, 0]],
                                                      radii=0.05, labels=["1", "2", "3", "4"]), static=True)
+        rec.log("/world/setpoint/marker", rr.Points3D([[0, 0, 0]], radii=0.15, colors=[[250, 120, 0]]), static=True)
+
+    def _send_statics(self, rec) -> None:
+        import rerun as rr
+
+        for path, (version, kind, args) in self.statics.items():
+            key = (id(rec), path, version)
+            if key in self._statics_sent:
+                continue
+            self._statics_sent.add(key)
+            if kind == "strips":
+                rec.log(path, rr.LineStrips3D(args["strips"], colors=args.get("colors")), static=True)
+            else:
+                rec.log(path, rr.Points3D(args["positions"], labels=args.get("labels"), colors=args.get("colors"),
+                                          radii=args.get("radii", 0.3)), static=True)
 
     def _send_rows(self, rec, trail_stride: int | None = None) -> None:
         import rerun as rr
+
+        self._send_statics(rec)
 
         for path, (ts, vs) in self.scalars.items():
             if ts:
@@ -170,6 +201,7 @@ def default_blueprint():
                 rrb.TimeSeriesView(origin="/altitude", name="altitude [m]"),
                 rrb.TimeSeriesView(origin="/motors", name="motors"),
                 rrb.TimeSeriesView(origin="/battery", name="battery"),
+                rrb.TimeSeriesView(origin="/navigation", name="navigation [m]"),
             ),
             column_shares=[2, 3],
         ),

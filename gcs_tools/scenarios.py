@@ -11,7 +11,6 @@ import json
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from gcs_tools.recorder import MavlinkRecorder
 from gcs_tools.recording import FlightLog
+from gcs_tools.scenario_kit import Context, Scenario
 
 # the report's section 6.3 gains, entered as they were (Simulink parallel form P, I, D, N)
 REPORT_63_GAINS = {
@@ -27,38 +27,6 @@ REPORT_63_GAINS = {
     "RATE_PIT_P": 10.0, "RATE_PIT_I": 5.0, "RATE_PIT_D": 0.1, "RATE_PIT_N": 20.0,
     "RATE_YAW_P": 5.0, "RATE_YAW_I": 0.5, "RATE_YAW_D": 0.1, "RATE_YAW_N": 20.0,
 }
-
-
-@dataclass
-class Scenario:
-    name: str
-    description: str
-    fly: Callable  # fly(vehicle, ctx) -> None
-    params: dict = field(default_factory=dict)
-    airframe_toml: str | None = None
-    extra_args: tuple = ()
-    expect: Callable | None = None  # expect(metrics) -> [(ok, text)]
-
-
-@dataclass
-class Context:
-    """What a scenario script records besides telemetry: its phases and checks."""
-
-    marks: dict = field(default_factory=dict)  # name -> sim time (s)
-    checks: list = field(default_factory=list)  # (ok, text)
-    info: dict = field(default_factory=dict)
-
-    progress: Callable[[str], None] | None = None
-
-    def mark(self, v, name: str) -> None:
-        self.marks[name] = v.clock_time_s
-
-    def say(self, v, text: str) -> None:
-        if self.progress is not None:
-            self.progress(f"[{v.clock_time_s:6.1f} s] {text}")
-
-    def check(self, ok: bool, text: str) -> None:
-        self.checks.append((bool(ok), text))
 
 
 # ---------------------------------------------------------------------- scripts
@@ -201,8 +169,8 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
              _rate_case(70, 30, 0, 10.0), params=REPORT_63_GAINS, expect=_expect_finite),
     Scenario("step-response", "90 deg/s rate steps on each axis, then a 20 → 25 m altitude step", _fly_step,
              expect=_expect_step),
-    Scenario("battery-endurance", "hover at 5 m on a 1.0 Ah pack until the battery failsafe lands it",
-             _fly_battery, params={"BAT_CAPACITY": 1000.0},
+    Scenario("battery-endurance", "hover at 5 m on a 1.0 Ah pack until the battery failsafe lands it (COM_LOW_BAT_ACT 2)",
+             _fly_battery, params={"BAT_CAPACITY": 1000.0, "COM_LOW_BAT_ACT": 2},
              airframe_toml="[battery]\ncapacity_ah = 1.0\n", expect=_expect_battery),
     Scenario("gust", "hold 20 m in AUTO.LOITER through an 8 m/s 1 − cos gust from the west at 40 s",
              _fly_gust, extra_args=("--gust", "40,3,0,8,0"), expect=_expect_gust),
@@ -318,6 +286,11 @@ def metrics(log: FlightLog, ctx: Context, rec: MavlinkRecorder) -> dict:
 
 
 # ---------------------------------------------------------------------- running
+from gcs_tools.nav_scenarios import NAV_SCENARIOS  # noqa: E402  (they use this module's metrics)
+
+SCENARIOS.update({s.name: s for s in NAV_SCENARIOS})
+
+
 def run_scenario(name: str, out_dir: str | Path, speed: str = "max", seed: int = 1,
                  progress: Callable[[str], None] | None = None) -> dict:
     """Fly scenario ``name``; write NAME.rrd, NAME.png, NAME.json into out_dir; return the metrics."""
@@ -342,7 +315,7 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
     say = progress or (lambda s: None)
     log = FlightLog()
     rec = MavlinkRecorder(log)
-    ctx = Context(progress=progress)
+    ctx = Context(progress=progress, recorder=rec)
     t_wall = time.perf_counter()
     say(f"{name}: starting the vehicle (seed {seed}, speed {speed})")
     v = launch(seed=seed, speed=speed, hold=True, params=sc.params or None, state_dir=str(tmp),
@@ -359,6 +332,11 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
         v.shutdown()
     wall = time.perf_counter() - t_wall
     m = metrics(log, ctx, rec)
+    if sc.extra_metrics is not None:
+        try:
+            m.update(sc.extra_metrics(log, ctx))
+        except Exception as e:  # a flight too short to measure: say so in the JSON
+            m["metrics_error"] = f"{type(e).__name__}: {e}"
     m.update({"scenario": name, "description": sc.description, "seed": seed, "params": sc.params,
               "wall_s": wall, "error": error})
     if sc.expect is not None:
@@ -371,6 +349,10 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
     m["fail_reasons"] = reasons
     log.write(str(out / f"{name}.rrd"))
     flight_figure(log, str(out / f"{name}.png"), f"{name}: {sc.description}")
+    if "plan_ned" in ctx.info:  # a navigation scenario: the top-down track beside the panels
+        from gcs_tools.plots import track_figure
+        track_figure(log, ctx.info["plan_ned"], ctx.info.get("fence_ned", []), str(out / f"{name}-track.png"),
+                     f"{name}: track (true) and plan")
     (out / f"{name}.json").write_text(json.dumps(m, indent=2, default=float))
     say(f"{name}: wrote {out / name}.rrd/.png/.json ({wall:.1f} s wall)")
     return m

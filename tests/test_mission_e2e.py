@@ -103,6 +103,14 @@ def test_do_set_mode_mission_in_the_air_restarts_a_completed_mission(vehicle):
     v.wait_until(lambda vv: vv.custom_mode == PX4_LOITER, 5.0, what="AUTO.LOITER")
     prog = Progress(v)
     v.set_mode("AUTO.MISSION")  # DO_SET_MODE 4/4, as MAVSDK's start_mission sends it
+    t_mode = v.clock_time_s
+    v.run_for(0.05)  # MISSION_CURRENT at once on the change, not at the next 1 Hz one
+    assert prog.current and prog.current[-1] == (0, M.MISSION_STATE_ACTIVE), (t_mode, prog.current)
+    v.run_for(2.0)
+    v.set_mode("AUTO.LOITER")  # paused: said at once too
+    v.run_for(0.05)
+    assert prog.current[-1][1] == M.MISSION_STATE_PAUSED, prog.current
+    v.set_mode("AUTO.MISSION")
     v.wait_until(lambda vv: prog.complete and prog.reached, 90.0, what=f"mission again ({prog.reached})")
     assert prog.reached == [0, 1, 2], prog.reached  # completed before: from item 0 again
     v.remove_listener(prog)

@@ -260,3 +260,27 @@ def test_nav_delay_until_a_time_of_day_is_refused_at_upload():
     from fc_firmware.navigator.plan import check_item
     assert check_item(0, cmd(0, M.MAV_CMD_NAV_DELAY, -1.0), 1) == M.MAV_MISSION_INVALID_PARAM1
     assert check_item(0, cmd(0, M.MAV_CMD_NAV_DELAY, 2.0), 1) == M.MAV_MISSION_ACCEPTED
+
+
+@pytest.mark.parametrize("turn_deg", [30, 90, 143, 170])
+def test_a_rounded_corner_passes_within_half_the_acceptance_radius(turn_deg):
+    from fc_firmware.control.trajectory import Arc, Trajectory
+    tr = Trajectory()
+    tr.reset((0.0, 0.0, -8.0))
+    a = math.radians(180 - turn_deg)
+    tr.go((20.0, 0.0, -8.0), after=(20.0 - 20 * math.cos(a), 20 * math.sin(a), -8.0), acc_rad=1.0)
+    arc = next(p for p in tr.pieces if isinstance(p, Arc))
+    mid, _, _ = arc.at(0.5 * arc.length, 0.0, 0.0)
+    assert math.hypot(mid[0] - 20.0, mid[1]) <= 0.5 + 1e-9
+
+
+def test_a_sharp_fly_through_corner_is_reached():
+    items = [wp(0, 20, 15, 8.0, hold=0.5, rad=1.0), wp(0, 0, 0, 8.0, hold=0.0, rad=1.0),
+             wp(0, 20, 0, 8.0, hold=0.5, rad=1.0)]
+    f = Flight(items)
+    f.start()
+    assert f.run(90.0, until=lambda f: f.state == M.MISSION_STATE_COMPLETE), f.reached
+    assert [q for _, q in f.reached] == [0, 1, 2]
+    t, pos = f.arrays
+    # within the 1 m acceptance radius of the estimate, plus the GPS's own error in the truth
+    assert np.hypot(pos[:, 0], pos[:, 1])[t > f.t_reached(0)].min() <= 2.0

@@ -321,7 +321,7 @@ def test_battery_emergency_lands_and_refuses_every_other_mode():
     still switch away (AUTO.LOITER accepted: the control).  At EMERGENCY the mode goes to AUTO.LAND
     from AUTO.LOITER, and every other mode request, a takeoff command included, is refused with the
     battery reason while the mode stays AUTO.LAND; it lands and disarms without a crash."""
-    s = _hover(20.0, params={"BAT_CAPACITY": 150.0})
+    s = _hover(20.0, params={"BAT_CAPACITY": 150.0, "COM_LOW_BAT_ACT": 2})  # CRITICAL → AUTO.LAND
     fw = s.fw
     lvl = lambda: fw.batt.status.level  # noqa: E731
     assert s.run_until(lambda s: lvl() >= BatteryLevel.CRITICAL, 120.0)
@@ -337,7 +337,7 @@ def test_battery_emergency_lands_and_refuses_every_other_mode():
     assert fw.set_position_target(0b111111111011, 0, 0, -20.0, 0, 0, 0)
     assert fw.manual_control(0, 0, 500, 0)
     others = [m for m in Mode if m != Mode.AUTO_LAND]
-    assert len(others) == 8  # AUTO.RTL included
+    assert len(others) == 11  # AUTO.RTL, AUTO.MISSION, POSCTL and POSCTL.ORBIT included
 
     def refused_all():
         for m in others:

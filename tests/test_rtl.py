@@ -69,7 +69,7 @@ def test_mode_encoding_and_names():
     assert px4_custom_mode(Mode.AUTO_RTL) == 84148224 == (4 << 16) | (5 << 24)
     assert mode_from_px4(84148224) == Mode.AUTO_RTL
     assert mode_from_name("AUTO.RTL") == Mode.AUTO_RTL == mode_from_name("rtl")
-    assert mode_from_px4(3 << 16) is None  # POSCTL stays not provided
+    assert mode_from_px4(3 << 16) == Mode.POSCTL
 
 
 def test_mode_rules():

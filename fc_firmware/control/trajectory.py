@@ -4,7 +4,8 @@ its velocity and acceleration as feed-forward.
 
 The path is a chain of pieces, straight lines (3-D) and, at a fly-through waypoint between two
 level legs, a horizontal circular arc tangent to both legs (its tangent points at most the
-waypoint's acceptance radius, :data:`FILLET_MAX_M` and half of either leg from the corner), so the
+waypoint's acceptance radius, :data:`FILLET_MAX_M` and half of either leg from the corner, and its
+middle within half the acceptance radius of the waypoint), so the
 reference turns the corner at a speed its lateral acceleration allows instead of stopping.  A
 stop waypoint ends the chain at rest.
 
@@ -179,7 +180,8 @@ class Trajectory:
         theta = math.acos(dot)  # turn angle
         if theta < 1e-3 or theta > math.pi - 1e-3:
             return [Line(a, b, self._line_vmax(d1, cruise))]
-        t = min(acc_rad, FILLET_MAX_M, 0.5 * l1, 0.5 * l2)
+        # the arc's middle is t·tan(θ/4) from the corner: at most half the acceptance radius
+        t = min(acc_rad, FILLET_MAX_M, 0.5 * l1, 0.5 * l2, 0.5 * acc_rad / math.tan(0.25 * theta))
         r = t / math.tan(0.5 * theta)
         z = b[2]
         p1 = (b[0] - u1[0] * t, b[1] - u1[1] * t, z)
@@ -299,12 +301,12 @@ class Trajectory:
         else:
             self.heading = None
 
-    @property
-    def corner_ahead(self) -> tuple[float, float, float] | None:
-        """The waypoint the current arc rounds (None off an arc)."""
-        if not self.pieces:
-            return None
-        return self.pieces[self.k].corner
+    def past_corner(self, corner) -> bool:
+        """The reference has rounded the fly-through corner at ``corner`` (NED m)."""
+        for i, pc in enumerate(self.pieces):
+            if pc.corner is not None and _close(pc.corner, corner):
+                return i < self.k or (i == self.k and self.s >= pc.length)
+        return False
 
 
 def _tangent(pc, s: float) -> tuple[float, float]:

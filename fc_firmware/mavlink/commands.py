@@ -3,6 +3,7 @@ COMMAND_ACK (ARM_DISARM with PX4's force magic, NAV_TAKEOFF, NAV_LAND, NAV_RETUR
 SET/GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES, DO_SET_MISSION_CURRENT, MISSION_START,
 and the simulator's SIM_CLOCK and SIM_FAULT, checked here and forwarded to the plant; anything
 else UNSUPPORTED).
+DO_ORBIT (COMMAND_INT and COMMAND_LONG) is parsed here and flown by ``Firmware.orbit`` in POSCTL.ORBIT.
 DO_REPOSITION (go-to, COMMAND_INT and COMMAND_LONG) is parsed here (frame, degE7 / degrees, NaN and
 INT32_MAX "keep") and flown by ``Firmware.reposition`` in AUTO.LOITER.
 A command refused for its values is counted (SYS_STATUS errors_count1) and said as a STATUSTEXT."""
@@ -11,6 +12,7 @@ from __future__ import annotations
 import math
 
 from fc_firmware.modes import mode_from_px4
+from fc_firmware.navigator.orbit import check as orbit_check
 from fc_firmware.params import ParamError
 from fc_firmware.mavlink.link import DEFAULT_RATES
 from simlink import mavlink
@@ -43,6 +45,11 @@ class CommandProtocol:
             pos = None if math.isnan(lat) or math.isnan(lon) else (lat, lon)
             self._ack(link, addr, msg, c, self._reposition(link, addr, mavlink.MAV_FRAME_GLOBAL, pos, p))
             return
+        if c == mavlink.MAV_CMD_DO_ORBIT:  # p5/p6 centre lat/lon degrees (NaN: none), p7 m AMSL
+            lat, lon = p[4], p[5]
+            pos = None if math.isnan(lat) or math.isnan(lon) else (lat, lon)
+            self._ack(link, addr, msg, c, self._orbit(link, addr, mavlink.MAV_FRAME_GLOBAL, pos, p))
+            return
         self._command(link, addr, msg, c, p)
 
     def _command_int(self, link, addr, msg, now) -> None:
@@ -63,6 +70,11 @@ class CommandProtocol:
             pos = None if msg.x == msg.y == _NO_POSITION else (msg.x * 1e-7, msg.y * 1e-7)
             self._ack(link, addr, msg, c, self._reposition(link, addr, msg.frame, pos, p))
             return
+        if c == mavlink.MAV_CMD_DO_ORBIT:  # x, y degE7 centre (both INT32_MAX: none), z m AMSL
+            p = (msg.param1, msg.param2, msg.param3, msg.param4, 0.0, 0.0, msg.z)
+            pos = None if msg.x == msg.y == _NO_POSITION else (msg.x * 1e-7, msg.y * 1e-7)
+            self._ack(link, addr, msg, c, self._orbit(link, addr, msg.frame, pos, p))
+            return
         if c == SIM_CLOCK:  # the clock is a COMMAND_LONG service
             self._ack(link, addr, msg, c, mavlink.MAV_RESULT_UNSUPPORTED)
             return
@@ -73,7 +85,8 @@ class CommandProtocol:
         """DO_REPOSITION (MAVSDK goto_location, MAVProxy guided): pos (lat, lon) degrees or None
         (keep the position); p7 the altitude in frame (0/5 AMSL, 3/6 above home; NaN keeps it);
         p1 ground speed m/s (<= 0 or NaN: cruise); p4 yaw rad (NaN: keep).  Values out of range
-        or non-finite and other frames are refused and counted; the firmware refuses disarmed."""
+        or non-finite, other frames and targets outside the geofence are refused and counted;
+        the firmware refuses disarmed."""
         speed, yaw, alt = p[0], p[3], p[6]
         if frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
             alt_rel = alt - self.home[2]
@@ -89,14 +102,53 @@ class CommandProtocol:
         if not math.isnan(alt_rel) and not -REPOS_MAX_M <= alt_rel <= REPOS_MAX_M:
             return self._bad_value(link, addr, f"Reposition denied: altitude {alt_rel:g} m above home out of range")
         x = y = None
+        origin = self.fw.nav_origin or self.home[:2]  # the datum the estimate's x, y are from
         if pos is not None:
-            origin = self.fw.nav_origin or self.home[:2]  # the datum the estimate's x, y are from
             x, y = latlon_to_ned(pos[0], pos[1], origin[0], origin[1])
             if math.hypot(x, y) > REPOS_MAX_M:
                 return self._bad_value(link, addr, f"Reposition denied: target {math.hypot(x, y) / 1000:.0f} km away")
+        fence = self.fw.geofence.check_target(x, y, None if math.isnan(alt_rel) else alt_rel, origin)
+        if fence is not None:  # outside the geofence (GF_ACTION 2..5)
+            return self._bad_value(link, addr, f"Reposition denied: {fence}")
         ok, why = self.fw.reposition(x, y, None if math.isnan(alt_rel) else alt_rel,
                                      None if math.isnan(yaw) else yaw,
                                      speed if math.isfinite(speed) and speed > 0.0 else None)
+        if ok:
+            self._flush_fw_messages()
+            return mavlink.MAV_RESULT_ACCEPTED
+        self._refused(link, addr, why)
+        return mavlink.MAV_RESULT_DENIED
+
+    def _orbit(self, link, addr, frame: int, pos, p) -> int:
+        """DO_ORBIT (MAVSDK do_orbit): p1 radius m (sign: + clockwise), p2 speed m/s (a negative
+        one reverses), p3 yaw behaviour (0 front to the centre, 1 initial heading, 3 tangent, 5
+        unchanged; 2 and 4 refused), p4 ignored, NaN keeps or defaults each; pos (lat, lon) degrees
+        of the centre or None (the vehicle's position, or the centre flown); p7 the altitude m AMSL
+        whatever the global frame (0/3/5/6: PX4 reads it so, and MAVSDK sends frame 3 with an AMSL
+        altitude), NaN keeps it.  Bad values and other frames are refused and counted; the
+        firmware refuses disarmed, landed or without a position estimate."""
+        fw = self.fw
+        if frame not in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_INT,
+                         mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            return self._bad_value(link, addr, f"Orbit denied: frame {frame} not supported")
+        why = orbit_check(p[0], p[1], p[2], fw.params["MC_ORBIT_RAD_MAX"], fw.params["POS_VEL_MAX"])
+        if why is not None:
+            return self._bad_value(link, addr, why)
+        if pos is not None and not (math.isfinite(pos[0]) and math.isfinite(pos[1])
+                                    and -90.0 <= pos[0] <= 90.0 and -180.0 <= pos[1] <= 180.0):
+            return self._bad_value(link, addr, f"Orbit denied: centre {pos[0]:g}, {pos[1]:g} out of range")
+        alt_rel = p[6] - self.home[2]
+        if math.isinf(alt_rel) or (not math.isnan(alt_rel) and not -REPOS_MAX_M <= alt_rel <= REPOS_MAX_M):
+            return self._bad_value(link, addr, f"Orbit denied: altitude {p[6]:g} m AMSL out of range")
+        x = y = None
+        if pos is not None:
+            origin = fw.nav_origin or self.home[:2]
+            x, y = latlon_to_ned(pos[0], pos[1], origin[0], origin[1])
+            if math.hypot(x, y) > REPOS_MAX_M:
+                return self._bad_value(link, addr, f"Orbit denied: centre {math.hypot(x, y) / 1000:.0f} km away")
+        nan = math.isnan
+        ok, why = fw.orbit(x, y, None if nan(p[0]) else p[0], None if nan(p[1]) else p[1],
+                           None if nan(p[2]) else int(p[2]), None if nan(alt_rel) else alt_rel)
         if ok:
             self._flush_fw_messages()
             return mavlink.MAV_RESULT_ACCEPTED

@@ -214,6 +214,11 @@ class MissionProtocol:
         if r != OK:
             self._end_upload(r)
             return
+        if up.mission_type == MISSION:  # a position item outside the geofence (GF_ACTION 2..5)
+            why = self.fw.geofence.check_mission(up.items, self.fw.nav_origin or self.home[:2])
+            if why is not None:
+                self._end_upload(mavlink.MAV_MISSION_DENIED, why)
+                return
         self.plans[up.mission_type].replace(up.items)
         self._upload_done = (up.link, up.addr, up.sysid, up.compid, up.mission_type, up.count - 1)
         self.log(f"fc: {PLAN_NAMES[up.mission_type]} of {up.count} items uploaded from {up.addr[0]}:{up.addr[1]}")

@@ -4,12 +4,12 @@ What a ground station or an offboard script sees: heartbeat, telemetry streams (
 simulated time), the parameter protocol, the command protocol, setpoints, TIMESYNC, the mission
 protocol (mission, fence, rally), and the simulator-clock command SIM_CLOCK (31010) that is
 forwarded to the plant.  ``Services`` puts the protocol mixins together (``params_protocol``,
-``mission_protocol``, ``commands``, ``setpoints``, ``telemetry``) and owns what they share: the
-links, STATUSTEXT, the dispatch of incoming messages and the per-tick / per-wall-step pacing.
+``mission_protocol``, ``commands``, ``setpoints``, ``telemetry``, ``link_loss``) and owns what they
+share: the links, STATUSTEXT, the dispatch of incoming messages and the per-tick / per-wall-step pacing.
 
 Not part of the pure core: it reads the wall clock only where the ground is watched (peer
-time-outs, OFFBOARD setpoint staleness, parameter download pacing, mission upload re-requests
-and time-outs, a heartbeat fallback while the simulated clock stands still).
+time-outs, OFFBOARD setpoint staleness, GCS and RC link loss, parameter download pacing, mission
+upload re-requests and time-outs, a heartbeat fallback while the simulated clock stands still).
 """
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from typing import Callable
 
 from fc_firmware.mavlink.commands import CommandProtocol
 from fc_firmware.mavlink.link import PEER_TIMEOUT_S, Link
+from fc_firmware.mavlink.link_loss import LinkLossWatch
 from fc_firmware.mavlink.mission_protocol import MISSION_CURRENT_PERIOD_US, MissionProtocol
 from fc_firmware.mavlink.params_protocol import ParamProtocol
 from fc_firmware.mavlink.setpoints import SetpointInput
@@ -29,13 +30,14 @@ from simlink.codec import RawFrame
 from simlink.protocol import FC_COMPID, SIM_CLOCK
 
 
-class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, Telemetry):
+class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, Telemetry, LinkLossWatch):
     """All MAVLink services of the FC on its ground links.
 
     ``handle(link, addr, msg)`` acts on a message from a peer; ``on_tick(t_us)`` after every
     firmware tick sends the due streams and STATUSTEXTs; ``on_wall(now)`` (often, wall clock)
-    paces parameter downloads and mission uploads, watches OFFBOARD setpoint staleness and forgets
-    silent peers.  ``plans`` are the stored plans (``persist_plans(plans)`` after every change).
+    paces parameter downloads and mission uploads, watches OFFBOARD setpoint staleness and the GCS
+    and RC links, and forgets silent peers.  ``plans`` are the stored plans
+    (``persist_plans(plans)`` after every change).
     """
 
     def __init__(self, fw, links: list[Link], sysid: int, home: tuple[float, float, float],
@@ -68,8 +70,9 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self.refused_values = 0  # commands DENIED for their values (errors_count1, with the setpoints)
         self._reject_said: dict[str, float] = {}  # sim time (s) a rejection was last reported, per kind
         self._mission_init(plans, persist_plans)
+        self._link_loss_init()
         self._dispatch = {
-            "HEARTBEAT": None,
+            "HEARTBEAT": self._heartbeat_in,
             "PARAM_REQUEST_LIST": self._param_request_list,
             "PARAM_REQUEST_READ": self._param_request_read,
             "PARAM_SET": self._param_set,
@@ -78,6 +81,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
             "SET_MODE": self._set_mode_msg,
             "SET_ATTITUDE_TARGET": self._set_attitude_target,
             "SET_POSITION_TARGET_LOCAL_NED": self._set_position_target,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._set_position_target_global,
             "MANUAL_CONTROL": self._manual_control,
             "MISSION_COUNT": self._mission_count,
             "MISSION_ITEM_INT": self._mission_item_int,
@@ -234,13 +238,15 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         if now - self.last_hb_wall >= 1.0:  # the simulated clock stands still (held, no plant)
             self._send_heartbeat()
         fw = self.fw
-        if self._ticked:
+        ran = self._ticked  # link time-outs count wall time only while the simulated clock runs
+        if ran:
             self._ticked = False
             self.offboard_run_s += dt_wall
         if fw.mode == Mode.OFFBOARD and self.offboard_run_s > self.offboard_loss_s:
             self.log(f"fc: no OFFBOARD setpoint for {self.offboard_run_s:.1f} s (wall, clock running)")
             fw.offboard_lost()
             self._flush_fw_messages()
+        self._watch_links(dt_wall, ran)
 
     def expire_peers(self, now: float) -> None:
         for ln in self.links:

@@ -1,11 +1,12 @@
 """Setpoint and housekeeping messages on the ground links: SET_ATTITUDE_TARGET,
-SET_POSITION_TARGET_LOCAL_NED and MANUAL_CONTROL (refused ones counted by the firmware and said
+SET_POSITION_TARGET_LOCAL_NED, SET_POSITION_TARGET_GLOBAL_INT and MANUAL_CONTROL (refused ones counted by the firmware and said
 at most once per simulated second per kind), TIMESYNC and PING."""
 from __future__ import annotations
 
 import time
 
 from simlink import mavlink
+from simlink.geo import latlon_to_ned
 
 
 class SetpointInput:
@@ -35,16 +36,47 @@ class SetpointInput:
             self.fw.rejected_setpoints += 1
             self._rejected(link, addr, "SET_POSITION_TARGET_LOCAL_NED (frame)", now)
             return
-        if self.fw.set_position_target(msg.type_mask, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
+        if self.fw.sp.set_position_target(msg.type_mask, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz,
+                                          msg.afx, msg.afy, msg.yaw, msg.yaw_rate):
             self._setpoint_ok(link, addr, "position")
         else:
             self._rejected(link, addr, "SET_POSITION_TARGET_LOCAL_NED", now)
+
+    def _set_position_target_global(self, link, addr, msg, now) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT: lat_int, lon_int degE7 to NED x, y m from the navigation
+        origin; alt m AMSL (frame 5, GLOBAL_INT) or above home (6, GLOBAL_RELATIVE_ALT_INT); other
+        frames and latitudes/longitudes out of range are refused (counted).  The type_mask,
+        velocities, accelerations and yaw as SET_POSITION_TARGET_LOCAL_NED's."""
+        what = "SET_POSITION_TARGET_GLOBAL_INT"
+        fw = self.fw
+        f, m = msg.coordinate_frame, msg.type_mask
+        if f not in (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            fw.rejected_setpoints += 1
+            self._rejected(link, addr, what + " (frame)", now)
+            return
+        x = y = z = 0.0
+        if not m & 3:
+            lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                fw.rejected_setpoints += 1
+                self._rejected(link, addr, what, now)
+                return
+            origin = fw.nav_origin or self.home[:2]  # the datum the estimate's x, y are from
+            x, y = latlon_to_ned(lat, lon, origin[0], origin[1])
+        if not m & 4:
+            z = -(msg.alt - self.home[2]) if f == mavlink.MAV_FRAME_GLOBAL_INT else -msg.alt
+        if fw.sp.set_position_target(m, x, y, z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.yaw, msg.yaw_rate):
+            self._setpoint_ok(link, addr, "position")
+        else:
+            self._rejected(link, addr, what, now)
 
     def _manual_control(self, link, addr, msg, now) -> None:
         if msg.target not in (0, self.sysid):
             link.stats.rx_ignored += 1
             return
-        if not self.fw.manual_control(msg.x, msg.y, msg.z, msg.r):
+        if self.fw.manual_control(msg.x, msg.y, msg.z, msg.r):
+            self._sticks_in()  # the RC link's watchdog (link_loss)
+        else:
             self._rejected(link, addr, "MANUAL_CONTROL", now)
 
     def _timesync(self, link, addr, msg, now) -> None:

@@ -179,12 +179,19 @@ class Telemetry:
             if not checks:
                 health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
         errors = sum(ln.stats.rx_bad for ln in self.links) + self.extra_errors + self.plant_errors
-        present = _SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        present = enabled = _SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        gf = fw.geofence  # the fence bit: present when one exists, enabled if acted on, healthy unless breached
+        if gf.exists:
+            present |= mavlink.MAV_SYS_STATUS_GEOFENCE
+            if gf.enabled:
+                enabled |= mavlink.MAV_SYS_STATUS_GEOFENCE
+            if gf.breach is None:
+                health |= mavlink.MAV_SYS_STATUS_GEOFENCE
         # errors_count1: setpoints, parameter writes and commands refused for their values
         refused = fw.rejected_setpoints + fw.params.rejected + self.refused_values
         unsigned = sum(ln.stats.rx_unsigned for ln in self.links)  # errors_count2
         return mavlink.MAVLink_sys_status_message(
-            present, present, health, 0,
+            present, enabled, health, 0,
             min(65534, int(round(b.voltage_filt * 1000))) if b.valid else 65535,
             _i16(b.current_filt * 100) if b.valid else -1,
             int(round(max(0.0, min(1.0, b.remaining)) * 100)) if b.valid else -1,

@@ -23,7 +23,8 @@ Positions: item latitude/longitude → NED m from the navigation origin (``Firmw
 altitude frames 3/6 above home, 0/5 AMSL (home AMSL ``Firmware.home_amsl``).  The path is flown by
 :class:`fc_firmware.control.trajectory.Trajectory`; its reference becomes the position setpoint
 with feed-forward (:meth:`Mission.reference`, at the outer loop's rate).  ``events`` tells the
-MAVLink side what to say: ("reached", seq) and ("current", seq).
+MAVLink side what to say: ("reached", seq), ("current", seq) and ("state", seq); each sends
+MISSION_CURRENT at once.
 """
 from __future__ import annotations
 
@@ -50,6 +51,7 @@ POSITION_ITEMS = frozenset((C.MAV_CMD_NAV_WAYPOINT, C.MAV_CMD_NAV_LOITER_TIME, C
 RELATIVE_FRAMES = frozenset((C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
 TAKEOFF_V = 0.5  # m/s, the implicit takeoff is done when the climb has slowed below this ...
 LAND_ABOVE_M = 0.5  # m: a LAND item's approach is flown at the present altitude, at least this high
+CORNER_SLACK_M = 2.0  # m: a fly-through corner whose reference is past counts as reached this much beyond its radius
 
 # phases of the current item
 GOING, HOLDING, CLIMBING, LANDING, DONE = "GOING", "HOLDING", "CLIMBING", "LANDING", "DONE"
@@ -110,6 +112,10 @@ class Mission:
         return None
 
     # ------------------------------------------------------------------ progress
+    def _state_changed(self) -> None:
+        """MISSION_CURRENT goes out at once (the MAVLink side sends one for any event)."""
+        self.events.append(("state", self.seq))
+
     def _say(self, text: str, severity: int = C.MAV_SEVERITY_INFO) -> None:
         self.fw.say(severity, f"Mission: {text}")
 
@@ -137,6 +143,7 @@ class Mission:
             self.jumps.clear()
             self._set_current(0)
         self.state = C.MISSION_STATE_ACTIVE
+        self._state_changed()
         self.landing = False
         e = fw.est.status
         self.x, self.y = e.x, e.y
@@ -163,6 +170,7 @@ class Mission:
         """Left AUTO.MISSION: the current item is kept (resumed on the next start)."""
         if self.state == C.MISSION_STATE_ACTIVE:
             self.state = C.MISSION_STATE_PAUSED
+            self._state_changed()
         self.landing = False
 
     def plan_changed(self) -> None:
@@ -263,6 +271,7 @@ class Mission:
 
     def _complete(self, quiet: bool = False) -> None:
         self.state = C.MISSION_STATE_COMPLETE
+        self._state_changed()
         self.phase = DONE
         self.x, self.y, self.z = self.traj.p
         if not quiet:
@@ -293,9 +302,12 @@ class Mission:
             if c == C.MAV_CMD_NAV_TAKEOFF:
                 ok = dz <= p["NAV_MC_ALT_RAD"] and self.traj.done
             else:
-                ok = dxy <= self._acc_rad(it) and dz <= p["NAV_MC_ALT_RAD"]
+                rad = self._acc_rad(it)
                 if self.traj.after is None:  # a stop: the reference at rest there too
-                    ok = ok and self.traj.done
+                    ok = dxy <= rad and dz <= p["NAV_MC_ALT_RAD"] and self.traj.done
+                else:  # a corner flown through: or its reference past it and the vehicle near
+                    ok = dz <= p["NAV_MC_ALT_RAD"] and (
+                        dxy <= rad or (dxy <= rad + CORNER_SLACK_M and self.traj.past_corner((self.x, self.y, self.z))))
             if not ok:
                 return
             if c == C.MAV_CMD_NAV_LAND:

@@ -111,9 +111,8 @@ class CommandsMixin:
         ack = self.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
                                 what=f"set mode {name}")
         self.custom_mode = cm
-        if isinstance(m, Mode):
-            if m != Mode.OFFBOARD:
-                self.clear_setpoints()
+        if isinstance(m, Mode) and m != Mode.OFFBOARD:  # offboard streams end; the sticks stay
+            self.clear_setpoints(keep=("manual",))
         return ack
 
     @staticmethod
@@ -202,10 +201,12 @@ class CommandsMixin:
                 s()
             self._last_sp_send = time.monotonic()
 
-    def clear_setpoints(self) -> None:
-        """Stop streaming offboard setpoints (the vehicle leaves OFFBOARD after 1 s wall)."""
+    def clear_setpoints(self, keep: tuple[str, ...] = ()) -> None:
+        """Stop streaming offboard setpoints (the vehicle leaves OFFBOARD after 1 s wall); the
+        streams named in ``keep`` ("manual": the sticks) go on."""
         with self._send_lock:
-            self._setpoints.clear()
+            for k in [k for k in self._setpoints if k not in keep]:
+                del self._setpoints[k]
 
     @property
     def setpoint_active(self) -> bool:
@@ -265,6 +266,19 @@ class CommandsMixin:
             self._send(mavlink.MAVLink_set_position_target_local_ned_message(
                 int(self.sim_time_s * 1000) & 0xFFFFFFFF, ts, tc, mavlink.MAV_FRAME_LOCAL_NED, mask,
                 vals[0], vals[1], vals[2], 0.0, 0.0, vals[3], 0.0, 0.0, 0.0, 0.0, 0.0))
+        self._set_setpoint("position", send)
+
+    def send_velocity_target(self, vn: float, ve: float, vd: float, yaw: float | None = None) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED velocity (m/s NED), as MAVSDK's VelocityNedYaw sends it
+        (type_mask 2503; yaw rad, None: yaw ignored too)."""
+        ts, tc = self._tgt()
+        mask = 2503 | (mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE if yaw is None else 0)
+        vals = [float(vn), float(ve), float(vd), 0.0 if yaw is None else float(yaw)]
+
+        def send() -> None:
+            self._send(mavlink.MAVLink_set_position_target_local_ned_message(
+                int(self.sim_time_s * 1000) & 0xFFFFFFFF, ts, tc, mavlink.MAV_FRAME_LOCAL_NED, mask,
+                0.0, 0.0, 0.0, vals[0], vals[1], vals[2], 0.0, 0.0, 0.0, vals[3], 0.0))
         self._set_setpoint("position", send)
 
     def send_altitude_target(self, alt_m: float) -> None:

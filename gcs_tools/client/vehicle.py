@@ -30,6 +30,7 @@ from pymavlink import mavutil  # after simlink: MAVLink 2
 from gcs_tools.client.clock import ClockMixin
 from gcs_tools.client.commands import CommandsMixin
 from gcs_tools.client.errors import LinkTimeout, VehicleError
+from gcs_tools.client.mission import MissionMixin
 from gcs_tools.client.params import ParamsMixin
 
 if TYPE_CHECKING:
@@ -74,9 +75,9 @@ class StatusText:
         return self.text
 
 
-class Vehicle(CommandsMixin, ParamsMixin, ClockMixin):
-    """A connection to one vehicle: its link and state here, commands, parameters and the
-    simulated clock from the mixins.
+class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
+    """A connection to one vehicle: its link and state here, commands, plans and navigation,
+    parameters and the simulated clock from the mixins.
 
     ``Vehicle.connect("127.0.0.1:14550")`` binds the UDP port and waits for a heartbeat.
     """
@@ -95,6 +96,8 @@ class Vehicle(CommandsMixin, ParamsMixin, ClockMixin):
         self._closed = False
         self._listeners: list[Callable[[object], None]] = []
         self._setpoints: dict[str, Callable[[], None]] = {}  # kind → sender (insertion order)
+        self._hb_silent = False  # go_silent(): no keep-alive heartbeats
+        self._last_hb_wall = time.monotonic()  # wall time of the last keep-alive heartbeat
         self._last_sp_send = 0.0
         # telemetry state
         self.heartbeat = None
@@ -127,6 +130,7 @@ class Vehicle(CommandsMixin, ParamsMixin, ClockMixin):
         self.param_types: dict[str, int] = {}
         self.param_cache: dict[str, float | int] = {}
         self.param_count = -1
+        self._mission_state_init()
         # clock
         self.clock_held = False
         self._clock_target_s: float | None = None
@@ -450,12 +454,23 @@ class Vehicle(CommandsMixin, ParamsMixin, ClockMixin):
         """One GCS HEARTBEAT (the keep-alive thread sends one every wall second)."""
         self._send(self._gcs_heartbeat())
 
+    def go_silent(self) -> Callable[[], float]:
+        """Stop the keep-alive GCS HEARTBEATs (a ground station gone silent; telemetry is still
+        read).  Returns a function giving the wall seconds since the last heartbeat sent."""
+        self._hb_silent = True
+        last = self._last_hb_wall
+        return lambda: time.monotonic() - last
+
+    def resume_heartbeats(self) -> None:
+        self._hb_silent = False
+
     def _keepalive(self) -> None:
         next_hb = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
             try:
-                if now >= next_hb:
+                if now >= next_hb and not self._hb_silent:
+                    self._last_hb_wall = now
                     next_hb = now + 1.0
                     self.send_heartbeat()
                 if self._setpoints and now - self._last_sp_send >= 0.2 and self.target_system is not None:
