@@ -111,3 +111,27 @@ def test_mavproxy_wp_load_list_and_set(mavproxy, tmp_path):  # noqa: F811 (the i
             break
         time.sleep(0.3)
     assert (int(mc[1]), int(mc[2])) == (2, 5), mp.tail()
+
+
+RALLY_WPL = [  # QGC WPL 110 rally points (NAV_RALLY_POINT, frame 3: altitude above home)
+    (0, 0, 3, 5100, 0, 0, 0, 0, 47.398742, 8.545594, 20.0, 1),
+    (1, 0, 3, 5100, 0, 0, 0, 0, 47.397742, 8.547094, 25.0, 1),
+]
+
+
+def test_mavproxy_rally_load_and_list(mavproxy, tmp_path):  # noqa: F811 (the imported fixture)
+    """MAVProxy's rally module (the mission protocol with mission_type 2): ``rally load`` of a
+    WPL file, then ``rally list`` reads the same points back from the vehicle."""
+    mp = mavproxy
+    path = tmp_path / "rally.txt"
+    path.write_text("QGC WPL 110\n" + "".join("\t".join(str(v) for v in row) + "\n" for row in RALLY_WPL))
+    at = mp.send(f"rally load {path}")
+    mp.expect(r"Loaded 2 rally items from", 20.0, since=at)
+    mp.expect(r"Got MISSION_ACK: TYPE_RALLY: ACCEPTED", 30.0, since=at)
+    at = mp.send("rally list")
+    mp.expect(r"Requesting 2 rally items", 20.0, since=at)
+    rows = [mp.expect(r"^(\d+) (\d+) (-?[\d.]+) (-?[\d.]+) (-?[\d.]+) p1=", 30.0) for _ in RALLY_WPL]
+    for got, want in zip(rows, RALLY_WPL):
+        assert (int(got[1]), int(got[2])) == (want[3], want[2]), (got[0], want)
+        assert float(got[3]) == pytest.approx(want[8], abs=1e-6) and float(got[4]) == pytest.approx(want[9], abs=1e-6)
+        assert float(got[5]) == pytest.approx(want[10], abs=1e-3)

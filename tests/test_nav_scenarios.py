@@ -16,6 +16,7 @@ README = {
     "mission-square": {"cross_track_rms_m": 0.44, "cross_track_max_m": 0.93, "altitude_error_max_m": 0.31},
     "mission-square-wind": {"cross_track_rms_m": 0.42, "cross_track_max_m": 0.76, "altitude_error_max_m": 0.30},
     "rtl": {"rtl_to_disarm_s": 74.2},
+    "geofence": {"max_distance_from_home_m": 28.4},
 }
 
 
@@ -49,6 +50,23 @@ def test_rtl_scenario(tmp_path):
     assert n["landing_error_m"] <= 1.5 and abs(n["rtl_max_altitude_m"] - 60.0) <= 1.0
     phases = [e for e in m["events"] if " RTL: " in e]
     assert [p.split("RTL: ")[1].split()[0] for p in phases] == ["climbing", "returning", "descending", "landing"], phases
+
+
+def test_geofence_scenario_holds_inside(tmp_path):
+    m = _fly(tmp_path, "geofence")
+    n = m["navigation"]
+    assert abs(n["max_distance_from_home_m"] - 28.4) <= 0.1 * 28.4 and n["max_outside_m"] == 0.0, n
+    assert any("Geofence: predicted outside the inclusion fence, holding" in e for e in m["events"])
+    rows, _ = _load_rrd(tmp_path / "geofence.rrd")
+    assert rows.get("/world/fence") == 1
+
+
+def test_link_loss_scenario_returns_after_com_dl_loss_t_wall_seconds(tmp_path):
+    m = _fly(tmp_path, "link-loss")
+    n = m["navigation"]
+    # COM_DL_LOSS_T 5 s of wall time with the clock running; the client's clock chunks add a little
+    assert 5.0 <= n["silence_to_rtl_wall_s"] <= 6.5 and n["landing_error_m"] <= 1.5, n
+    assert any("GCS link lost" in e for e in m["events"]), m["events"]
 
 
 def test_the_cross_track_the_recorder_logs_is_the_distance_to_the_path():

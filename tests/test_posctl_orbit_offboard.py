@@ -156,8 +156,9 @@ def test_orbit_in_process_radius_speed_direction_and_yaw():
     assert (sp.vx_ff, sp.vy_ff, sp.ax_ff, sp.ay_ff) == (o.vx, o.vy, o.ax, o.ay)
     assert math.hypot(o.vx, o.vy) == pytest.approx(5.0) and abs(o.vx * ux + o.vy * uy) < 1e-9
     assert o.ax * ux + o.ay * uy == pytest.approx(-25.0 / 10.0)
-    assert _rms(rerr) < 0.35 and max(map(abs, rerr)) < 1.0
-    assert _rms(verr) < 0.3
+    # the README's figures (seed 3, in process): 0.18 m RMS, 0.56 m max, 0.11 m/s RMS, within 10 %
+    assert _rms(rerr) <= 0.2 and max(map(abs, rerr)) <= 0.62
+    assert _rms(verr) <= 0.125
     assert yaw_err < 15.0
     assert abs(s.altitude_m - 12.0) < 0.5
     # a new DO_ORBIT while orbiting: negative speed = counter-clockwise, front along the tangent;
