@@ -226,7 +226,8 @@ def _fly_link_loss(v, ctx) -> None:
     ctx.info["plan_ned"] = [(30.0, 0.0, 15.0), (0.0, 0.0, 0.0)]
     ctx.mark(v, "silent")
     t_wall = v.go_silent()
-    v.wait_until(lambda vv: vv.mode_name == "AUTO.RTL", 60.0, what="AUTO.RTL after the link loss")
+    # COM_DL_LOSS_T counts wall seconds: the simulated time it takes is that × the lockstep speed
+    v.wait_until(lambda vv: vv.mode_name == "AUTO.RTL", 900.0, what="AUTO.RTL after the link loss")
     ctx.mark(v, "rtl")
     ctx.info["silence_to_rtl_wall_s"] = t_wall()
     v.wait_until(lambda vv: not vv.armed, 120.0, what="landed and disarmed at home")
