@@ -149,6 +149,18 @@ def mavsdk_system(sitl: "Sitl", guard_s: float):
         sitl.stop()
 
 
+def mavsdk_takeoff_to_hold(tel, act, alt_m: float, state) -> None:
+    """MAVSDK: once health_all_ok, set the takeoff altitude, arm, take off and wait for HOLD there."""
+    from mavsdk.plugins.telemetry import FlightMode
+
+    _wait(lambda: tel.health_all_ok(), 60.0, "health ok", state)
+    act.set_takeoff_altitude(alt_m)
+    act.arm()
+    act.takeoff()
+    _wait(lambda: tel.flight_mode() == FlightMode.HOLD and abs(tel.position().relative_altitude_m - alt_m) < 0.3,
+          60.0, f"HOLD at {alt_m:g} m", state)
+
+
 def test_mavsdk_takeoff_hold_land(tmp_path):
     _mavsdk4()
     from mavsdk import Autopilot

@@ -380,7 +380,7 @@ def test_local_ned_velocity_type_mask_2503_flies(vehicle):
 
 # ====================================================================== MAVSDK-Python
 def test_mavsdk_offboard_position_velocity_and_do_orbit(tmp_path):
-    from test_gcs_compat import Sitl, _mavsdk4, _wait, mavsdk_system
+    from test_gcs_compat import Sitl, _mavsdk4, _wait, mavsdk_system, mavsdk_takeoff_to_hold
     _mavsdk4()
     from mavsdk.plugins.action import Action, OrbitYawBehavior
     from mavsdk.plugins.offboard import Offboard, PositionGlobalYaw, PositionNedYaw, VelocityNedYaw
@@ -395,13 +395,8 @@ def test_mavsdk_offboard_position_velocity_and_do_orbit(tmp_path):
             return (f"mode {tel.flight_mode().name}, armed {tel.armed()}, NED {p.position.north_m:.2f} "
                     f"{p.position.east_m:.2f} {p.position.down_m:.2f}; log:\n{sitl.log_tail(1500)}")
 
-        _wait(lambda: tel.health_all_ok(), 60.0, "health ok", state)
+        mavsdk_takeoff_to_hold(tel, act, 8.0, state)
         home = tel.home()
-        act.set_takeoff_altitude(8.0)
-        act.arm()
-        act.takeoff()
-        _wait(lambda: tel.flight_mode() == FlightMode.HOLD and abs(tel.position().relative_altitude_m - 8.0) < 0.3,
-              60.0, "HOLD at 8 m", state)
         # Offboard position (type_mask 2552), then velocity (2503)
         off.set_position_ned(PositionNedYaw(15.0, 5.0, -10.0, 90.0))
         off.start()

@@ -241,7 +241,7 @@ def test_bad_frame_and_latitude_are_denied_and_counted(vehicle, frame, lat_e7, w
 def test_mavsdk_goto_location_flies_there_and_holds(tmp_path):
     """MAVSDK 4's ``action.goto_location(lat, lon, alt AMSL, yaw deg)``: DO_SET_MODE 4/3, then
     COMMAND_INT DO_REPOSITION frame 0, p4 yaw rad (navigation.md), on a freely running clock."""
-    from test_gcs_compat import Sitl, _mavsdk4, _wait, mavsdk_system
+    from test_gcs_compat import Sitl, _mavsdk4, _wait, mavsdk_system, mavsdk_takeoff_to_hold
     _mavsdk4()
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
@@ -255,13 +255,8 @@ def test_mavsdk_goto_location_flies_there_and_holds(tmp_path):
             return (f"mode {tel.flight_mode().name}, armed {tel.armed()}, {p.latitude_deg:.7f} "
                     f"{p.longitude_deg:.7f} rel {p.relative_altitude_m:.2f}; log:\n{sitl.log_tail(1500)}")
 
-        _wait(lambda: tel.health_all_ok(), 60.0, "health ok", state)
+        mavsdk_takeoff_to_hold(tel, act, 8.0, state)
         home = tel.home()
-        act.set_takeoff_altitude(8.0)
-        act.arm()
-        act.takeoff()
-        _wait(lambda: tel.flight_mode() == FlightMode.HOLD and abs(tel.position().relative_altitude_m - 8.0) < 0.3,
-              60.0, "HOLD at 8 m", state)
         lat, lon = ned_to_latlon(25.0, 0.0, home.latitude_deg, home.longitude_deg)
         act.goto_location(lat, lon, home.absolute_altitude_m + 12.0, 90.0)
 
