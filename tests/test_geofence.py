@@ -387,3 +387,15 @@ def test_mavproxy_fence_load_and_list(mavproxy, tmp_path):  # noqa: F811 (the im
             break
         time.sleep(0.3)
     assert all(bits), mp.tail()
+
+
+def test_an_orbit_leaving_the_fence_is_refused():
+    s = InProcessSim(seed=2)
+    s.fw.home_amsl = DEFAULT_HOME[2]
+    s.fw.plans[FENCE].replace([circle(0, 30.0)])
+    s.takeoff(8.0)
+    assert s.run_until(lambda s: s.fw.mode == Mode.AUTO_LOITER, 30.0)
+    ok, why = s.fw.orbit(20.0, 0.0, 15.0, 2.0, 0, 8.0)  # reaches 35 m from the fence's centre
+    assert not ok and "outside the geofence" in why and s.fw.mode == Mode.AUTO_LOITER, why
+    ok, why = s.fw.orbit(5.0, 0.0, 15.0, 2.0, 0, 8.0)
+    assert ok and s.fw.mode == Mode.POSCTL_ORBIT, why

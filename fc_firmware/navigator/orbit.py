@@ -36,6 +36,7 @@ PARAMS: tuple[ParamDef, ...] = (
 
 RADIUS_MIN = 1.0  # m, the smallest radius accepted (PX4's)
 RADIUS_DEFAULT = 1.0  # m, a first orbit without a radius (PX4's)
+FENCE_CHECK_POINTS = 16  # points of the circle checked against the geofence
 SPEED_DEFAULT = 1.0  # m/s, a first orbit without a speed (PX4's)
 YAW_CENTRE, YAW_INITIAL, YAW_UNCONTROLLED, YAW_TANGENT, YAW_RC, YAW_UNCHANGED = 0, 1, 2, 3, 4, 5
 YAW_MODES = (YAW_CENTRE, YAW_INITIAL, YAW_TANGENT)
@@ -125,6 +126,11 @@ class Orbit:
         if x_m is None or y_m is None:
             x_m, y_m = (self.cx, self.cy) if going else (e.x, e.y)
         z = -float(alt_m) if alt_m is not None else (self.z if going else min(e.z, 0.0))
+        for k in range(FENCE_CHECK_POINTS):  # the circle inside the geofence, as DO_REPOSITION's target
+            a = 2.0 * math.pi * k / FENCE_CHECK_POINTS
+            why = fw.geofence.check_target(x_m + r * math.cos(a), y_m + r * math.sin(a), -z)
+            if why is not None:
+                return False, f"Orbit denied: circle {why}"
         if fw.mode != Mode.POSCTL_ORBIT:
             ok, why = fw.commander.set_mode(Mode.POSCTL_ORBIT, via_command=True)
             if not ok:
