@@ -63,10 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_cmd_trim)
     from gcs_tools.launcher import add_subcommands  # plant, fc, up
     add_subcommands(sub)
-    from gcs_tools import bench, demo, gcs_cli, record_cmd, scenarios
+    from gcs_tools import bench, demo, gcs_cli, record_cmd, scenarios, sweep
     bench.add_subcommand(sub)
     demo.add_subcommand(sub)
     scenarios.add_subcommand(sub)
+    sweep.add_subcommand(sub)  # sweep SCENARIO over seeds × params × wind × faults
     record_cmd.add_subcommand(sub)  # record
     gcs_cli.add_subcommand(sub)  # gcs status|arm|disarm|takeoff|land|mode|rates|param
     return p

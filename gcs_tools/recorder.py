@@ -1,7 +1,8 @@
 """A MAVLink recorder: turns the flight controller's telemetry (and the plant's ground truth,
 which the FC forwards as HIL_STATE_QUATERNION) into a :class:`FlightLog` on the timeline
 ``sim``, for Rerun.  It is a listener on a :class:`gcs_tools.client.Vehicle` connection:
-``vehicle.add_listener(recorder)``.
+``vehicle.add_listener(recorder)``; :meth:`MavlinkRecorder.request_streams` also has the vehicle
+parse the recorded messages with :mod:`gcs_tools.lean_rx` (no pymavlink objects for them).
 
 Message → entity (time from each message's own time_boot_ms / time_usec):
   HIL_STATE_QUATERNION → /world/vehicle, /attitude/*/true, /altitude/true
@@ -32,26 +33,47 @@ from simlink import mavlink
 from simlink.geo import latlon_to_ned
 
 from gcs_tools.client import TextJoiner
+from gcs_tools.lean_rx import LeanParser
 from gcs_tools.nav_view import PlanView
 from gcs_tools.recording import FlightLog
 
 AXES = ("roll", "pitch", "yaw")
 PID_AXES = {"PIDR": "roll", "PIDP": "pitch", "PIDY": "yaw", "PIDZ": "climb"}
-STREAMS_HZ = {  # what the recorder asks the FC for (simulated-time rates)
+# What the recorder asks the FC for (simulated-time rates).  The FC sends the streams due in one
+# tick as one datagram: every period is a multiple of the 20 ms of the 50 Hz streams (and all
+# are asked for at once), so they travel together, about one datagram per 20 ms.
+STREAMS_HZ = {
     "ATTITUDE": 50, "ATTITUDE_TARGET": 50, "LOCAL_POSITION_NED": 50,
-    "POSITION_TARGET_LOCAL_NED": 20, "SERVO_OUTPUT_RAW": 50, "RAW_RPM": 50, "DEBUG_VECT": 50,
+    "POSITION_TARGET_LOCAL_NED": 25, "SERVO_OUTPUT_RAW": 50, "RAW_RPM": 50, "DEBUG_VECT": 50,
     "NAMED_VALUE_FLOAT": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
 }
-# streams with one message per time stamp: (time field, scale to s)
-_TIMED = {"ATTITUDE": ("time_boot_ms", 1e-3),
-          "ATTITUDE_TARGET": ("time_boot_ms", 1e-3), "LOCAL_POSITION_NED": ("time_boot_ms", 1e-3),
-          "SERVO_OUTPUT_RAW": ("time_usec", 1e-6), "HIL_STATE_QUATERNION": ("time_usec", 1e-6)}
+# streams with one message per time stamp: (time field, scale to s, requested period in s)
+_TIMED = {t: (f, k, 1.0 / STREAMS_HZ[t]) for t, f, k in (
+    ("ATTITUDE", "time_boot_ms", 1e-3), ("ATTITUDE_TARGET", "time_boot_ms", 1e-3),
+    ("LOCAL_POSITION_NED", "time_boot_ms", 1e-3), ("SERVO_OUTPUT_RAW", "time_usec", 1e-6),
+    ("HIL_STATE_QUATERNION", "time_usec", 1e-6))}
+# entity paths, built once
+_P_TRUE = tuple(f"/attitude/{a}/true" for a in AXES)
+_P_EST = tuple(f"/attitude/{a}/estimate" for a in AXES)
+_P_RATE = tuple(f"/rates/{a}/measured" for a in AXES)
+_P_RATE_SP = tuple(f"/rates/{a}/setpoint" for a in AXES)
+_P_ATT_SP = tuple(f"/attitude/{a}/setpoint" for a in AXES)
+_P_CMD = tuple(f"/motors/{i + 1}/command" for i in range(4))
+_P_RPM = tuple(f"/motors/{i + 1}/rpm" for i in range(4))
+_P_PID = {name: tuple(f"/pid/{axis}/{k}" for k in "pid") for name, axis in PID_AXES.items()}
 _SEV = {  # MAV_SEVERITY → Rerun text-log level
     mavlink.MAV_SEVERITY_EMERGENCY: "CRITICAL", mavlink.MAV_SEVERITY_ALERT: "CRITICAL",
     mavlink.MAV_SEVERITY_CRITICAL: "CRITICAL", mavlink.MAV_SEVERITY_ERROR: "ERROR",
     mavlink.MAV_SEVERITY_WARNING: "WARN", mavlink.MAV_SEVERITY_NOTICE: "INFO", mavlink.MAV_SEVERITY_INFO: "INFO",
     mavlink.MAV_SEVERITY_DEBUG: "DEBUG",
 }
+
+
+def use_lean_rx(vehicle) -> None:
+    """Parse the vehicle's datagrams with :class:`gcs_tools.lean_rx.LeanParser` (the recorded
+    messages without pymavlink objects), unless it already has a datagram parser."""
+    if getattr(vehicle, "_parse_datagram", False) is None and hasattr(vehicle, "set_datagram_parser"):
+        vehicle.set_datagram_parser(LeanParser(vehicle.conn.mav))
 
 
 class MavlinkRecorder:
@@ -70,6 +92,7 @@ class MavlinkRecorder:
         self._hb = None
         self._texts = TextJoiner()
         self.plan = PlanView(self.log)  # the mission and fence drawn, and the cross-track error
+        self._handlers = {name[4:]: getattr(self, name) for name in dir(self) if name.startswith("_on_")}
 
     def set_plan(self, mission=(), fence=()) -> None:
         """Draw the mission's path and the fence (items as MISSION_ITEM_INT carries them) and log
@@ -81,7 +104,9 @@ class MavlinkRecorder:
 
         All requests go out at once (one round trip, so that little telemetry passes at the
         default rates); if not every one is ACCEPTED within ``wall_timeout`` they are asked
-        again one by one, which tells which stream was refused (logged as an event)."""
+        again one by one, which tells which stream was refused (logged as an event).  It also
+        gives the vehicle the lean receive path for the recorded messages (:func:`use_lean_rx`)."""
+        use_lean_rx(vehicle)
         ts, tc = vehicle._tgt()
         cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
         acks = []
@@ -116,24 +141,25 @@ class MavlinkRecorder:
         self.received += 1
         key = (m.get_srcSystem(), m.get_srcComponent())
         seq = m.get_seq()
-        last = self._seq.get(key)
+        seqs = self._seq
+        last = seqs.get(key)
         if last is not None:
             gap = (seq - last - 1) % 256
             if gap and gap < 200:  # a large jump is a restarted sender, not loss
                 self.lost += gap
-        self._seq[key] = seq
+        seqs[key] = seq
         st = self._stream_t
-        if st is not None and t in _TIMED:
-            field, scale = _TIMED[t]
-            ts = getattr(m, field) * scale
-            last = st.get(t)
-            st[t] = ts
-            if last is not None:
-                period = 1.0 / STREAMS_HZ[t]
-                n = round((ts - last) / period) - 1
-                if 0 < n < 1000:  # a restart or a rate set by someone else is not a gap we can judge
-                    self.missing += n
-        fn = getattr(self, "_on_" + t, None)
+        if st is not None:
+            timed = _TIMED.get(t)
+            if timed is not None:
+                ts = getattr(m, timed[0]) * timed[1]
+                last = st.get(t)
+                st[t] = ts
+                if last is not None:
+                    n = round((ts - last) / timed[2]) - 1
+                    if 0 < n < 1000:  # a restart or a rate set by someone else is not a gap we can judge
+                        self.missing += n
+        fn = self._handlers.get(t)
         if fn is not None:
             fn(m)
 
@@ -153,43 +179,60 @@ class MavlinkRecorder:
         x, y = latlon_to_ned(lat, lon, lat0, lon0)
         z = -(alt - alt0)
         q = m.attitude_quaternion
-        self.log.pose("/world/vehicle", t, (x, y, z), q)
-        for k, a in enumerate(quat_to_euler(*q)):
-            self.log.scalar(f"/attitude/{AXES[k]}/true", t, math.degrees(a))
-        self.log.scalar("/altitude/true", t, -z)
+        log = self.log
+        log.pose("/world/vehicle", t, (x, y, z), q)
+        scalar = log.scalar
+        for path, a in zip(_P_TRUE, quat_to_euler(*q)):
+            scalar(path, t, math.degrees(a))
+        scalar("/altitude/true", t, -z)
         if self.plan.path:
             self.plan.cross_track(t, x, y)
 
     def _on_ATTITUDE(self, m) -> None:
         t = self._time_ms(m)
-        self._q_est = euler_to_quat(m.roll, m.pitch, m.yaw)  # (ATTITUDE_QUATERNION is not asked for)
-        for k, (a, r) in enumerate(((m.roll, m.rollspeed), (m.pitch, m.pitchspeed), (m.yaw, m.yawspeed))):
-            self.log.scalar(f"/attitude/{AXES[k]}/estimate", t, math.degrees(a))
-            self.log.scalar(f"/rates/{AXES[k]}/measured", t, math.degrees(r))
+        roll, pitch, yaw = m.roll, m.pitch, m.yaw
+        self._q_est = euler_to_quat(roll, pitch, yaw)  # (ATTITUDE_QUATERNION is not asked for)
+        scalar = self.log.scalar
+        deg = math.degrees
+        scalar(_P_EST[0], t, deg(roll))
+        scalar(_P_RATE[0], t, deg(m.rollspeed))
+        scalar(_P_EST[1], t, deg(pitch))
+        scalar(_P_RATE[1], t, deg(m.pitchspeed))
+        scalar(_P_EST[2], t, deg(yaw))
+        scalar(_P_RATE[2], t, deg(m.yawspeed))
 
     def _on_ATTITUDE_QUATERNION(self, m) -> None:
         self._q_est = (m.q1, m.q2, m.q3, m.q4)
 
     def _on_LOCAL_POSITION_NED(self, m) -> None:
         t = self._time_ms(m)
-        self.log.pose("/world/estimate", t, (m.x, m.y, m.z), self._q_est)
-        self.log.scalar("/altitude/estimate", t, -m.z)
-        self.log.scalar("/navigation/estimate/north", t, m.x)
-        self.log.scalar("/navigation/estimate/east", t, m.y)
+        x, y, z = m.x, m.y, m.z
+        log = self.log
+        log.pose("/world/estimate", t, (x, y, z), self._q_est)
+        scalar = log.scalar
+        scalar("/altitude/estimate", t, -z)
+        scalar("/navigation/estimate/north", t, x)
+        scalar("/navigation/estimate/east", t, y)
 
     def _on_ATTITUDE_TARGET(self, m) -> None:
         t = self._time_ms(m)
-        for k, r in enumerate((m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)):
-            self.log.scalar(f"/rates/{AXES[k]}/setpoint", t, math.degrees(r))
-        for k, a in enumerate(quat_to_euler(*m.q)):
-            self.log.scalar(f"/attitude/{AXES[k]}/setpoint", t, math.degrees(a))
+        scalar = self.log.scalar
+        deg = math.degrees
+        scalar(_P_RATE_SP[0], t, deg(m.body_roll_rate))
+        scalar(_P_RATE_SP[1], t, deg(m.body_pitch_rate))
+        scalar(_P_RATE_SP[2], t, deg(m.body_yaw_rate))
+        for path, a in zip(_P_ATT_SP, quat_to_euler(*m.q)):
+            scalar(path, t, deg(a))
 
     def _on_POSITION_TARGET_LOCAL_NED(self, m) -> None:
         t = self._time_ms(m)
-        self.log.scalar("/altitude/setpoint", t, -m.z)
-        self.log.scalar("/navigation/setpoint/north", t, m.x)
-        self.log.scalar("/navigation/setpoint/east", t, m.y)
-        self.log.pose("/world/setpoint", t, (m.x, m.y, m.z), (1.0, 0.0, 0.0, 0.0))
+        x, y, z = m.x, m.y, m.z
+        log = self.log
+        scalar = log.scalar
+        scalar("/altitude/setpoint", t, -z)
+        scalar("/navigation/setpoint/north", t, x)
+        scalar("/navigation/setpoint/east", t, y)
+        log.pose("/world/setpoint", t, (x, y, z), (1.0, 0.0, 0.0, 0.0))
 
     def _on_MISSION_ITEM_REACHED(self, m) -> None:
         self.log.event(self._t, f"Mission item {m.seq} reached")
@@ -200,13 +243,14 @@ class MavlinkRecorder:
 
     def _on_SERVO_OUTPUT_RAW(self, m) -> None:
         t = m.time_usec * 1e-6
-        for i in range(4):
-            pwm = getattr(m, f"servo{i + 1}_raw")
-            self.log.scalar(f"/motors/{i + 1}/command", t, (pwm - 1000) / 1000.0 if pwm else 0.0)
+        scalar = self.log.scalar
+        for path, pwm in zip(_P_CMD, (m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw)):
+            scalar(path, t, (pwm - 1000) / 1000.0 if pwm else 0.0)
 
     def _on_RAW_RPM(self, m) -> None:
-        if 0 <= m.index < 4:
-            self.log.scalar(f"/motors/{m.index + 1}/rpm", self._t, m.frequency)
+        i = m.index
+        if 0 <= i < 4:
+            self.log.scalar(_P_RPM[i], self._t, m.frequency)
 
     def _on_NAMED_VALUE_FLOAT(self, m) -> None:
         name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
@@ -214,14 +258,15 @@ class MavlinkRecorder:
             self.log.scalar("/mixer/saturated", self._time_ms(m), m.value)
 
     def _on_DEBUG_VECT(self, m) -> None:
-        name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
-        axis = PID_AXES.get(name)
-        if axis is None:
+        name = m.name
+        paths = _P_PID.get(name.rstrip("\x00") if isinstance(name, str) else name.decode().rstrip("\x00"))
+        if paths is None:
             return
         t = m.time_usec * 1e-6
-        self.log.scalar(f"/pid/{axis}/p", t, m.x)
-        self.log.scalar(f"/pid/{axis}/i", t, m.y)
-        self.log.scalar(f"/pid/{axis}/d", t, m.z)
+        scalar = self.log.scalar
+        scalar(paths[0], t, m.x)
+        scalar(paths[1], t, m.y)
+        scalar(paths[2], t, m.z)
 
     def _on_BATTERY_STATUS(self, m) -> None:
         t = self._t

@@ -104,6 +104,16 @@ def _fly_gust(v, ctx):
     ctx.mark(v, "end")
 
 
+def _fly_hover(v, ctx):
+    v.run_until(10.0)
+    v.arm_when_ready(sim_timeout_s=20.0)
+    v.takeoff(3.0)
+    v.wait_altitude(3.0, 0.3, sim_timeout_s=20.0)
+    ctx.mark(v, "hover")
+    v.run_for(3.0)
+    ctx.mark(v, "end")
+
+
 def _get(m: dict, *keys, default=None):
     for k in keys:
         if not isinstance(m, dict) or m.get(k) is None:
@@ -152,6 +162,11 @@ def _expect_battery(m):
                                 (m.get("final_altitude_m", 9.0) < 0.2, "on the ground at the end")]
 
 
+def _expect_hover(m):
+    return _common_checks(m) + [(abs(m.get("final_altitude_m", 0.0) - 3.0) <= 0.5, "hovers at 3 m within 0.5 m"),
+                                (not m.get("crashed", True), "no crash")]
+
+
 def _expect_gust(m):
     return _common_checks(m) + [(abs(m.get("final_altitude_m", 0.0) - 20.0) <= 0.5, "back at 20 m after the gust"),
                                 (m.get("gust_max_altitude_error_m", 9.0) <= 1.0, "altitude within 1 m in the gust")]
@@ -174,6 +189,8 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in [
              airframe_toml="[battery]\ncapacity_ah = 1.0\n", expect=_expect_battery),
     Scenario("gust", "hold 20 m in AUTO.LOITER through an 8 m/s 1 − cos gust from the west at 40 s",
              _fly_gust, extra_args=("--gust", "40,3,0,8,0"), expect=_expect_gust),
+    Scenario("hover-short", "take off to 3 m and hover 3 s (the shortest flight: sweeps and tests)", _fly_hover,
+             expect=_expect_hover),
 ]}
 
 
@@ -298,8 +315,9 @@ def run_scenario(name: str, out_dir: str | Path, speed: str = "max", seed: int =
 
 
 def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
-        progress: Callable[[str], None] | None = None) -> dict:
-    """Fly a :class:`Scenario` on a fresh two-process vehicle with the recorder attached."""
+        progress: Callable[[str], None] | None = None, record: bool = True) -> dict:
+    """Fly a :class:`Scenario` on a fresh two-process vehicle with the recorder attached
+    (``record=False``: no NAME.rrd)."""
     from gcs_tools.client import launch
     from gcs_tools.plots import flight_figure
 
@@ -347,14 +365,15 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
     m["checks"] = [{"ok": ok, "check": text} for ok, text in ctx.checks]
     m["pass"] = not reasons
     m["fail_reasons"] = reasons
-    log.write(str(out / f"{name}.rrd"))
+    if record:
+        log.write(str(out / f"{name}.rrd"))
     flight_figure(log, str(out / f"{name}.png"), f"{name}: {sc.description}")
     if "plan_ned" in ctx.info:  # a navigation scenario: the top-down track beside the panels
         from gcs_tools.plots import track_figure
         track_figure(log, ctx.info["plan_ned"], ctx.info.get("fence_ned", []), str(out / f"{name}-track.png"),
                      f"{name}: track (true) and plan")
     (out / f"{name}.json").write_text(json.dumps(m, indent=2, default=float))
-    say(f"{name}: wrote {out / name}.rrd/.png/.json ({wall:.1f} s wall)")
+    say(f"{name}: wrote {out / name}.{'rrd/.' if record else ''}png/.json ({wall:.1f} s wall)")
     return m
 
 

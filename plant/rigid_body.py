@@ -16,7 +16,6 @@ import math
 
 import numpy as np
 
-from simlink.frames import dcm
 
 # indices into the state list
 PX, PY, PZ, VX, VY, VZ, QW, QX, QY, QZ, WX, WY, WZ = range(13)
@@ -106,8 +105,3 @@ def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, 
     return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
-
-def rotate_world_to_body(qw, qx, qy, qz, x, y, z):
-    """Rᵀ(q)·v: a world-NED vector expressed in body FRD."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = dcm(qw, qx, qy, qz)
-    return (r00 * x + r10 * y + r20 * z, r01 * x + r11 * y + r21 * z, r02 * x + r12 * y + r22 * z)

@@ -5,36 +5,56 @@ rest), magnetometer (gauss, body FRD), barometer (absolute pressure in hPa, temp
 pressure altitude in m), GPS (lat/lon deg, alt m AMSL, NED velocity m/s), battery voltage (V)
 and current (A).  Each has white noise and a constant bias drawn once at start from a seeded
 ``numpy.random.Generator``; ``noise=False`` makes them exact.  Noise is drawn in blocks and
-consumed as plain floats, so a sample costs no numpy call.
+consumed in order by the compiled sensors of ``plant.frame`` and the slower Python ones alike.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from plant.airframe import SensorParams
+from plant.frame import NOISE_RESERVE, NS_END, NS_ON, NS_POS, normal
+
+BLOCK = 4096  # standard normals drawn from the Generator at a time
 
 
 
 class NoiseSource:
-    """Standard-normal floats from a seeded Generator, drawn 4096 at a time."""
+    """Standard normals from a seeded Generator, drawn 4096 at a time into a float64 block that
+    the compiled sensors (``plant.frame``) and the Python ones read through one cursor, in one
+    order.  A new block is appended after the unread values as soon as fewer than
+    ``NOISE_RESERVE`` are left, so a compiled step never runs dry; the values come in the same
+    sequence as drawing 4096 each time the previous 4096 are used up."""
 
-    __slots__ = ("rng", "enabled", "_buf", "_i")
+    __slots__ = ("rng", "buf", "ns")
 
     def __init__(self, rng: np.random.Generator, enabled: bool = True) -> None:
         self.rng = rng
-        self.enabled = enabled
-        self._buf: list[float] = []
-        self._i = 0
+        self.buf = np.zeros(BLOCK + NOISE_RESERVE)
+        self.ns = np.zeros(3, dtype=np.int64)  # plant.frame.NS_* layout
+        self.ns[NS_ON] = 1 if enabled else 0
+        if enabled:
+            self.refill()
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.ns[NS_ON])
+
+    def refill(self) -> None:
+        """Move the unread values to the front and append the Generator's next 4096."""
+        ns, buf = self.ns, self.buf
+        pos, end = int(ns[NS_POS]), int(ns[NS_END])
+        left = end - pos
+        buf[:left] = buf[pos:end].copy()
+        self.rng.standard_normal(out=buf[left:left + BLOCK])
+        ns[NS_POS], ns[NS_END] = 0, left + BLOCK
 
     def normal(self, sigma: float) -> float:
-        if not self.enabled or sigma == 0.0:
-            return 0.0
-        if self._i >= len(self._buf):
-            self._buf = self.rng.standard_normal(4096).tolist()
-            self._i = 0
-        v = self._buf[self._i]
-        self._i += 1
-        return sigma * v
+        """sigma × the next standard normal (0, nothing drawn, when off or sigma is 0)."""
+        v = float(normal(self.buf, self.ns, sigma))
+        ns = self.ns
+        if ns[NS_ON] and ns[NS_END] - ns[NS_POS] < NOISE_RESERVE:
+            self.refill()
+        return v
 
 
 class SensorBiases:

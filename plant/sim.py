@@ -4,6 +4,9 @@
 commands set by :meth:`Plant.set_commands` held.  The ``hil_*`` methods return the pymavlink
 message objects that travel to the flight controller (HIL_SENSOR, HIL_GPS, BATTERY_STATUS, and
 HIL_STATE_QUATERNION as ground truth); the same objects are passed in process and over UDP.
+Per frame the work is compiled (``plant.frame``): ``advance`` is one call (substeps, then the
+sensors with their noise), ``pack_frame`` another (HIL_SENSOR and HIL_STATE_QUATERNION written
+into the caller's buffer); HIL_GPS, BATTERY_STATUS and RAW_RPM (10–50 Hz) stay in Python.
 
 Motor commands: 0..1 per motor (order 1..4 of airframe.md).  A NaN or non-finite command is
 taken as 0, an out-of-range one is clamped to 0..1; both are counted in ``bad_commands``.
@@ -18,17 +21,20 @@ import math
 import numpy as np
 from simlink import mavlink
 
+from plant import frame as fr  # noqa: E402
 from plant import kernel  # noqa: E402
-from plant.aero import Wind, isa_pressure_pa  # noqa: E402
+from plant.aero import Wind  # noqa: E402
 from plant.airframe import Airframe  # noqa: E402
 from plant.battery import Battery  # noqa: E402
 from plant.motor import MotorModel  # noqa: E402
-from plant.rigid_body import RigidBody, quat_to_euler, rotate_world_to_body  # noqa: E402
+from plant.rigid_body import RigidBody, quat_to_euler  # noqa: E402
 from plant.sensors import NoiseSource, SensorBiases  # noqa: E402
 from simlink.geo import ned_to_latlon  # noqa: E402
-from simlink.protocol import DEFAULT_HOME, HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG  # noqa: E402
+from simlink.protocol import DEFAULT_HOME  # noqa: E402
 
 ESC_PERIOD_US = 20_000  # ESC telemetry (RAW_RPM: rotor speeds) at 50 Hz
+# the slower messages of a frame by its plant.frame.DUE_* bits: HIL_GPS, BATTERY_STATUS, 4 RAW_RPM
+DUE_COUNT = tuple(bool(d & fr.DUE_GPS) + bool(d & fr.DUE_BATT) + 4 * bool(d & fr.DUE_ESC) for d in range(8))
 
 
 class Plant:
@@ -66,34 +72,37 @@ class Plant:
                              gp.crash_speed_mps, math.cos(math.radians(gp.crash_tilt_deg)),
                              gp.friction_per_s, b.mass_kg * b.g_mps2, mp.tau_up_s, mp.tau_down_s])
         self._wind = {}  # substep count -> (n, 3) wind buffer
-        self.current_a = 0.0
         self.bad_commands = 0
         self.time_us = 0
-        self.accel_world = (0.0, 0.0, 0.0)
-        # sensors
+        # sensors: plant.frame's arrays
         self.noise = NoiseSource(np.random.default_rng(seed), noise)
         self.bias = SensorBiases(af.sensors, self.noise)
-        self.faults = SensorFaults()
-        self.fault_schedule: list = []  # plant.faults.Fault, applied when their time comes
         sp = af.sensors
-        self._baro_period_us = int(round(1e6 / sp.baro_rate_hz))
-        self._mag_period_us = int(round(1e6 / sp.mag_rate_hz))
-        self._gps_period_us = int(round(1e6 / sp.gps_rate_hz))
-        self._batt_period_us = int(round(1e6 / sp.battery_rate_hz))
-        self._next_baro = self._next_mag = self._next_gps = self._next_batt = self._next_esc = 0
-        self.esc_due = False
+        sn = self._sn = np.zeros(fr.SN_SIZE)
+        sn[fr.SN_AZ] = -b.g_mps2
+        sn[fr.SN_BARO_TEMP] = 15.0
+        self.faults = SensorFaults(sn)
+        self.fault_schedule: list = []  # plant.faults.Fault, applied when their time comes
+        c = self._sp = np.zeros(fr.SP_SIZE)
+        c[fr.SP_ACC_NOISE], c[fr.SP_GYRO_NOISE] = sp.accel_noise, sp.gyro_noise
+        c[fr.SP_MAG_NOISE], c[fr.SP_BARO_NOISE] = sp.mag_noise, sp.baro_noise_hpa
+        c[fr.SP_MAG_N:fr.SP_MAG_D + 1] = sp.mag_field_ned
+        c[fr.SP_BA_X:fr.SP_BA_Z + 1] = self.bias.accel
+        c[fr.SP_BG_X:fr.SP_BG_Z + 1] = self.bias.gyro
+        c[fr.SP_B_BARO] = self.bias.baro_hpa
+        c[fr.SP_HOME_LAT], c[fr.SP_HOME_LON], c[fr.SP_HOME_ALT] = home
+        c[fr.SP_G] = b.g_mps2
+        sc = self._sc = np.zeros(fr.SC_SIZE, dtype=np.int64)
+        sc[fr.SC_BARO_US] = int(round(1e6 / sp.baro_rate_hz))
+        sc[fr.SC_MAG_US] = int(round(1e6 / sp.mag_rate_hz))
+        sc[fr.SC_GPS_US] = int(round(1e6 / sp.gps_rate_hz))
+        sc[fr.SC_BATT_US] = int(round(1e6 / sp.battery_rate_hz))
+        sc[fr.SC_ESC_US] = ESC_PERIOD_US
+        self._tq = np.zeros(fr.TQ_SIZE)
+        self.due = 0  # plant.frame.DUE_* bits of this frame's slower messages
         self._gps_a = math.exp(-1.0 / (sp.gps_rate_hz * sp.gps_noise_tau_s))
         self._gps_err = [0.0, 0.0, 0.0]
-        self.gyro = (0.0, 0.0, 0.0)
-        self.accel = (0.0, 0.0, -b.g_mps2)
-        self.mag = (0.0, 0.0, 0.0)
-        self.baro_hpa = 0.0
-        self.baro_temp_c = 15.0
-        self.baro_alt_m = 0.0
-        self.fields_updated = 0
-        self.gps_due = False
-        self.batt_due = False
-        self._sample_sensors(1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self._sample(0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------------ inputs
     def set_commands(self, cmds) -> None:
@@ -120,8 +129,8 @@ class Plant:
         s[10:13] = list(w)
         self.rpm[:] = list(rpm) if isinstance(rpm, (tuple, list)) else [float(rpm)] * 4
         self.on_ground = z >= 0.0 and not any(v)
-        self._next_baro = self._next_mag = self.time_us
-        self._sample_sensors(self.physics_dt, (0.0, 0.0, 0.0), tuple(w))
+        self._sc[fr.SC_NEXT_BARO] = self._sc[fr.SC_NEXT_MAG] = self.time_us
+        self._sample(float(w[0]), float(w[1]), float(w[2]))
 
     # ------------------------------------------------------------------ stepping
     def schedule_fault(self, fault) -> None:
@@ -142,7 +151,6 @@ class Plant:
         n = max(1, int(round(dt / self.physics_dt)))
         h = dt / n
         s = self.state
-        v0x, v0y, v0z = s[3], s[4], s[5]
         wind = self._wind.get(n)
         if wind is None:
             wind = self._wind[n] = np.zeros((n, 3))
@@ -151,15 +159,13 @@ class Plant:
             for i in range(n):
                 wind[i] = self.wind.velocity(t + i * h, h)
         bat = self.battery
-        gx, gy, gz, self.current_a = kernel.advance(
-            s, self.rpm, self.cmd, self.efficiency, self.thrust_n, self.torque_nm, bat.x, bat.c,
-            self.body.c, self._mc, self._gc, self._gs, wind, n, h)
         self.time_us += int(round(dt * 1e6))
-        # IMU: mean rate and delta-velocity over the frame, as a real IMU integrates them
-        g = self.af.body.g_mps2
-        aw = (float(s[3] - v0x) / dt, float(s[4] - v0y) / dt, float(s[5] - v0z) / dt - g)
-        self.accel_world = (aw[0], aw[1], aw[2] + g)
-        self._sample_sensors(dt, aw, (gx / n, gy / n, gz / n))
+        noise = self.noise
+        self.due = due = fr.step(s, self.rpm, self.cmd, self.efficiency, self.thrust_n, self.torque_nm, bat.x,
+                                 bat.c, self.body.c, self._mc, self._gc, self._gs, wind, n, h, dt, self.time_us,
+                                 self._sn, self._sp, self._sc, noise.buf, noise.ns)
+        if due & fr.NOISE_LOW:
+            noise.refill()
 
     # ------------------------------------------------------------------ ground contact
     on_ground = property(lambda self: bool(self._gs[kernel.GS_ON_GROUND]),
@@ -175,51 +181,44 @@ class Plant:
                                    doc="the fastest touchdown so far (m/s, down positive)")
 
     # ------------------------------------------------------------------ sensors
-    def _sample_sensors(self, dt: float, accel_world_minus_g, rates) -> None:
-        sp = self.af.sensors
-        nz = self.noise.normal
-        s = self.state.tolist()
-        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-        f = self.faults
-        fb = rotate_world_to_body(qw, qx, qy, qz, *accel_world_minus_g)
-        ba, bg = self.bias.accel, self.bias.gyro
-        self.accel = (fb[0] + ba[0] + nz(sp.accel_noise), fb[1] + ba[1] + nz(sp.accel_noise),
-                      fb[2] + ba[2] + nz(sp.accel_noise))
-        if not f.gyro_stuck:
-            self.gyro = (rates[0] + bg[0] + nz(sp.gyro_noise), rates[1] + bg[1] + nz(sp.gyro_noise),
-                         rates[2] + bg[2] + nz(sp.gyro_noise))
-        upd = HIL_SENSOR_IMU
-        t = self.time_us
-        if t >= self._next_mag:
-            self._next_mag = t + self._mag_period_us
-            m = rotate_world_to_body(qw, qx, qy, qz, *sp.mag_field_ned)
-            self.mag = (m[0] + nz(sp.mag_noise), m[1] + nz(sp.mag_noise), m[2] + nz(sp.mag_noise))
-            upd |= HIL_SENSOR_MAG
-        if t >= self._next_baro:
-            self._next_baro = t + self._baro_period_us
-            if not f.baro_frozen:
-                alt = self.home[2] - s[2]
-                self.baro_hpa = isa_pressure_pa(alt) / 100.0 + self.bias.baro_hpa + nz(sp.baro_noise_hpa)
-                self.baro_temp_c = 15.0 - 0.0065 * alt + 10.0
-                self.baro_alt_m = 44330.0 * (1.0 - (self.baro_hpa / 1013.25) ** 0.190284)
-            upd |= HIL_SENSOR_BARO
-        self.fields_updated = upd
-        self.gps_due = t >= self._next_gps and not f.gps_lost
-        if t >= self._next_gps:
-            self._next_gps = t + self._gps_period_us
-        self.batt_due = t >= self._next_batt
-        if self.batt_due:
-            self._next_batt = t + self._batt_period_us
-        self.esc_due = t >= self._next_esc
-        if self.esc_due:
-            self._next_esc = t + ESC_PERIOD_US
+    def _sample(self, p: float, q: float, r: float) -> None:
+        """Sample the sensors now with zero acceleration and body rates (p, q, r) rad/s."""
+        noise = self.noise
+        self.due = fr.sample(self.state, self.time_us, 0.0, 0.0, 0.0, p, q, r, self._sn, self._sp, self._sc,
+                             noise.buf, noise.ns)
+        if self.due & fr.NOISE_LOW:
+            noise.refill()
+
+    def _vec(self, i: int) -> tuple[float, float, float]:
+        return tuple(self._sn[i:i + 3].tolist())
+
+    accel = property(lambda self: self._vec(fr.SN_AX), doc="accelerometer (m/s², body FRD, specific force)")
+    gyro = property(lambda self: self._vec(fr.SN_GX), doc="gyro (rad/s, body FRD)")
+    mag = property(lambda self: self._vec(fr.SN_MX), doc="magnetometer (gauss, body FRD)")
+    accel_world = property(lambda self: self._vec(fr.SN_AWX), doc="the last frame's mean acceleration (m/s², NED)")
+    baro_hpa = property(lambda self: float(self._sn[fr.SN_BARO_HPA]), doc="barometer pressure (hPa)")
+    baro_alt_m = property(lambda self: float(self._sn[fr.SN_BARO_ALT]), doc="barometer pressure altitude (m)")
+    baro_temp_c = property(lambda self: float(self._sn[fr.SN_BARO_TEMP]), doc="barometer temperature (°C)")
+    fields_updated = property(lambda self: int(self._sn[fr.SN_FIELDS]), doc="HIL_SENSOR fields_updated bits")
+    current_a = property(lambda self: float(self._sn[fr.SN_CURRENT]), doc="the last substep's motor current (A)")
+    gps_due = property(lambda self: bool(self.due & fr.DUE_GPS), doc="a GPS fix is due this frame")
+    batt_due = property(lambda self: bool(self.due & fr.DUE_BATT), doc="a BATTERY_STATUS is due this frame")
+    esc_due = property(lambda self: bool(self.due & fr.DUE_ESC), doc="ESC telemetry (RAW_RPM) is due this frame")
 
     # ------------------------------------------------------------------ messages
+    def pack_frame(self, buf, seq: int, sysid: int, compid: int) -> int:
+        """HIL_SENSOR (sequence seq) and HIL_STATE_QUATERNION packed into buf (uint8), the second
+        numbered after the :meth:`due_messages` that go between them; returns the bytes written
+        (``plant.frame.pack``)."""
+        return fr.pack(buf, self.state, self._sn, self._sp, self._tq, self.time_us, seq,
+                       (seq + 1 + DUE_COUNT[self.due & 7]) & 0xFF, sysid, compid)
+
     def hil_sensor_fields(self) -> tuple:
         """HIL_SENSOR's fields in wire order (= the constructor's order)."""
-        a, g, m = self.accel, self.gyro, self.mag
-        return (self.time_us, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1], m[2],
-                self.baro_hpa, 0.0, self.baro_alt_m, self.baro_temp_c, self.fields_updated, 0)
+        v = self._sn.tolist()
+        return (self.time_us, v[fr.SN_AX], v[fr.SN_AY], v[fr.SN_AZ], v[fr.SN_GX], v[fr.SN_GY], v[fr.SN_GZ],
+                v[fr.SN_MX], v[fr.SN_MY], v[fr.SN_MZ], v[fr.SN_BARO_HPA], 0.0, v[fr.SN_BARO_ALT],
+                v[fr.SN_BARO_TEMP], int(v[fr.SN_FIELDS]), 0)
 
     def hil_sensor(self) -> mavlink.MAVLink_hil_sensor_message:
         return mavlink.MAVLink_hil_sensor_message(*self.hil_sensor_fields())
@@ -266,16 +265,12 @@ class Plant:
 
     def hil_state_quaternion_fields(self) -> tuple:
         """HIL_STATE_QUATERNION's fields in wire order, the quaternion flattened (w, x, y, z)."""
+        fr.truth(self._tq, self.state, self._sn, self._sp)
         s = self.state.tolist()
-        lat0, lon0, alt0 = self.home
-        lat, lon = ned_to_latlon(s[0], s[1], lat0, lon0)
-        g = self.af.body.g_mps2
-        aw = self.accel_world
-        fb = rotate_world_to_body(s[6], s[7], s[8], s[9], aw[0], aw[1], aw[2] - g)
+        t = [int(v) for v in self._tq.tolist()]
         return (self.time_us, s[6], s[7], s[8], s[9], s[10], s[11], s[12],
-                int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((alt0 - s[2]) * 1000)),
-                _i16(s[3] * 100), _i16(s[4] * 100), _i16(s[5] * 100), 0, 0,
-                _i16(fb[0] / g * 1000), _i16(fb[1] / g * 1000), _i16(fb[2] / g * 1000))
+                t[fr.TQ_LAT], t[fr.TQ_LON], t[fr.TQ_ALT], t[fr.TQ_VX], t[fr.TQ_VY], t[fr.TQ_VZ], 0, 0,
+                t[fr.TQ_XACC], t[fr.TQ_YACC], t[fr.TQ_ZACC])
 
     def hil_state_quaternion(self) -> mavlink.MAVLink_hil_state_quaternion_message:
         """Ground truth: attitude, body rates, position (as lat/lon/alt), velocity, acceleration."""
@@ -313,16 +308,20 @@ class Plant:
         return -float(self.state[2])
 
 
-def _i16(v: float) -> int:
-    return max(-32767, min(32767, int(round(v))))
-
-
 class SensorFaults:
-    """Injected sensor failures: gyro stuck at its last value, baro frozen, GPS lost."""
+    """Injected sensor failures: gyro stuck at its last value, baro frozen, GPS lost (flags in
+    the compiled sensors' state array)."""
 
-    __slots__ = ("gyro_stuck", "baro_frozen", "gps_lost")
+    __slots__ = ("_sn",)
 
-    def __init__(self) -> None:
-        self.gyro_stuck = False
-        self.baro_frozen = False
-        self.gps_lost = False
+    def __init__(self, sn) -> None:
+        self._sn = sn
+
+    def _flag(i: int, doc: str):  # a property factory of the class body
+        return property(lambda self: bool(self._sn[i]), lambda self, v: self._sn.__setitem__(i, 1.0 if v else 0.0),
+                        doc=doc)
+
+    gyro_stuck = _flag(fr.SN_GYRO_STUCK, "the gyro output is frozen at its last value")
+    baro_frozen = _flag(fr.SN_BARO_FROZEN, "the barometer output is frozen")
+    gps_lost = _flag(fr.SN_GPS_LOST, "no GPS samples")
+    del _flag

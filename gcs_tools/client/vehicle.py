@@ -95,6 +95,7 @@ class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
         self._send_lock = threading.RLock()
         self._closed = False
         self._listeners: list[Callable[[object], None]] = []
+        self._parse_datagram: Callable[[bytes], list] | None = None  # None: pymavlink's parse_buffer
         self._setpoints: dict[str, Callable[[], None]] = {}  # kind → sender (insertion order)
         self._hb_silent = False  # go_silent(): no keep-alive heartbeats
         self._last_hb_wall = time.monotonic()  # wall time of the last keep-alive heartbeat
@@ -224,6 +225,12 @@ class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
         if fn in self._listeners:
             self._listeners.remove(fn)
 
+    def set_datagram_parser(self, fn: Callable[[bytes], list] | None) -> None:
+        """Parse each received UDP datagram with ``fn(datagram)`` → its messages instead of
+        pymavlink's ``parse_buffer`` (a lean receive path, e.g. :class:`gcs_tools.lean_rx.LeanParser`);
+        None restores pymavlink's."""
+        self._parse_datagram = fn
+
     # ------------------------------------------------------------------ receiving
     def _recv_one(self, timeout: float):
         """One parsed message (any source), or None after ``timeout`` wall seconds."""
@@ -259,7 +266,8 @@ class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
         if getattr(c, "udp_server", False) and addr not in c.clients:
             c.clients.add(addr)  # where mavudp.write sends (the FC's link address)
             c.clients_last_alive[addr] = time.time()
-        msgs = c.mav.parse_buffer(data)
+        parse = self._parse_datagram
+        msgs = c.mav.parse_buffer(data) if parse is None else parse(data)
         if not msgs:
             return True
         hooks = c.message_hooks

@@ -6,31 +6,46 @@ from __future__ import annotations
 import hashlib
 import struct
 
+import numpy as np
+
+from plant.frame import DUE_BATT, DUE_ESC, DUE_GPS
 from simlink import mavlink
-from simlink.codec import HIL_SENSOR, HIL_STATE_QUATERNION
 from simlink.protocol import SIM_CLOCK
+
+DUE_ANY = DUE_GPS | DUE_BATT | DUE_ESC
+FRAME_BUF_BYTES = 512  # HIL_SENSOR + HIL_STATE_QUATERNION: 2 x (12 + 65) bytes at most
 
 
 class Frames:
     """Mixin of :class:`plant.shell.loop.PlantShell`: what the plant sends besides raw bytes."""
 
+    def _init_frames(self) -> None:
+        """The reused frame buffer: a bytearray, seen as uint8 by the compiled packer and as a
+        memoryview to copy the datagram out."""
+        self._fbuf = bytearray(FRAME_BUF_BYTES)
+        self._fbuf_u8 = np.frombuffer(self._fbuf, dtype=np.uint8)
+        self._fmv = memoryview(self._fbuf)
+
     def _build_frame(self) -> bytes:
         """HIL_SENSOR, [HIL_GPS, BATTERY_STATUS, RAW_RPM when due,] HIL_STATE_QUATERNION: the
-        messages of ``Plant.sensor_messages`` + truth, the two every-frame ones packed lean."""
+        messages of ``Plant.sensor_messages`` + truth, the two every-frame ones packed by one
+        compiled call into the shell's reused buffer (``Plant.pack_frame``), then copied out."""
         pl = self.plant
         mav = self.mav
         seq = mav.seq
-        sysid, compid = mav.srcSystem, mav.srcComponent
-        parts = [HIL_SENSOR.frame(pl.hil_sensor_fields(), seq, sysid, compid)]
-        seq = (seq + 1) & 0xFF
-        if pl.gps_due or pl.batt_due or pl.esc_due:
-            mav.seq = seq
-            for m in pl.due_messages():
-                parts.append(self._pack(m))
-            seq = mav.seq
-        parts.append(HIL_STATE_QUATERNION.frame(pl.hil_state_quaternion_fields(), seq, sysid, compid))
-        mav.seq = (seq + 1) & 0xFF
+        fb = self._fmv
+        n = pl.pack_frame(self._fbuf_u8, seq, mav.srcSystem, mav.srcComponent)
         dropped = self.stats.dropped
+        if not (pl.due & DUE_ANY) and dropped == self._dropped_said:
+            mav.seq = (seq + 2) & 0xFF
+            return fb[:n].tobytes()
+        n1 = 12 + self._fbuf[1]  # the end of HIL_SENSOR
+        parts = [fb[:n1]]
+        mav.seq = (seq + 1) & 0xFF
+        for m in pl.due_messages():
+            parts.append(self._pack(m))
+        parts.append(fb[n1:n])
+        mav.seq = (mav.seq + 1) & 0xFF
         if dropped != self._dropped_said:
             # the simulator port's dropped datagrams (malformed, or not from the FC), for the FC to
             # publish in its own SYS_STATUS errors_comm: only in a frame after the count changed

@@ -103,6 +103,7 @@ class PlantShell(SimLinkIO, Frames):
         self.fc_addr: tuple | None = None
         self.stats = LinkStats()
         self._dropped_said = 0  # dropped datagrams last reported to the FC (SYS_STATUS errors_comm)
+        self._init_frames()
         self.held = hold
         self.run_until_us: int | None = None
         self.hold_requested = False

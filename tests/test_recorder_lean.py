@@ -1,0 +1,168 @@
+"""The recorder's lean receive path (gcs_tools.lean_rx): on datagrams captured from a real
+vehicle it decodes every recorded message type exactly as pymavlink does (also MAVLink 2
+payloads with their trailing zeros cut, and a frame with a bad CRC), and the recorder's FlightLog
+is the same whichever parser fed it."""
+from __future__ import annotations
+
+import pytest
+
+from simlink import mavlink
+
+from gcs_tools.client.vehicle import Vehicle
+from gcs_tools.lean_rx import LEAN_TYPES, LeanMessage, LeanParser
+from gcs_tools.recorder import MavlinkRecorder
+
+
+class _Conn:
+    """What Vehicle needs of a connection to be fed datagrams by hand."""
+
+    def __init__(self) -> None:
+        self.mav = _mav()
+        self.message_hooks = []
+        self.port = None
+
+
+@pytest.fixture(scope="module")
+def captured():
+    """(datagrams the GCS peer received in a short flight with the recorder's streams, that
+    flight's lean parser)."""
+    from gcs_tools.client import launch
+
+    v = launch(seed=1, speed="max", hold=True)
+    grams = []
+    try:
+        rec = MavlinkRecorder()
+        v.add_listener(rec)
+        rec.request_streams(v)
+        lean = v._parse_datagram
+        assert isinstance(lean, LeanParser)
+        v.set_datagram_parser(lambda d: (grams.append(bytes(d)), lean(d))[1])
+        v.run_until(1.0)
+        v.arm_when_ready(sim_timeout_s=10.0, step_s=0.25)
+        v.takeoff(5.0)
+        v.run_until(5.0)
+    finally:
+        v.shutdown()
+    assert lean.lean > 1000 and rec.log.count("/motors/1/rpm") > 100
+    return grams, lean
+
+
+def _fields(m) -> dict:
+    out = {f: getattr(m, f) for f in m.get_fieldnames()}
+    for k, val in out.items():
+        if isinstance(val, tuple):
+            out[k] = list(val)
+    return out
+
+
+def _same(a, b) -> None:
+    assert a.get_type() == b.get_type()
+    assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (b.get_srcSystem(), b.get_srcComponent(),
+                                                                       b.get_seq())
+    assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+    assert _fields(a) == _fields(b), a.get_type()
+
+
+def _mav():
+    mav = mavlink.MAVLink(None, 255, 190)
+    mav.robust_parsing = True  # as mavutil's connections parse: a bad frame is BAD_DATA
+    return mav
+
+
+def _both(data: bytes):
+    py = _mav().parse_buffer(data) or []
+    lean = LeanParser(_mav())(data)
+    return py, lean
+
+
+def test_lean_equals_pymavlink_on_captured_datagrams(captured):
+    grams, _ = captured
+    seen, truncated = set(), set()
+    for data in grams:
+        py, lean = _both(data)
+        assert len(py) == len(lean)
+        for a, b in zip(py, lean):
+            _same(a, b)
+            if isinstance(b, LeanMessage):
+                seen.add(b.get_type())
+                buf = b.get_msgbuf()
+                if buf[1] < type(a).unpacker.size:
+                    truncated.add(b.get_type())
+    assert seen == set(LEAN_TYPES)  # every recorded type went the lean way
+    assert truncated  # some real payloads had their trailing zeros cut
+
+
+def test_lean_pads_truncated_payloads():
+    enc = mavlink.MAVLink(None, 7, 42)
+    enc.seq = 5  # (pack does not advance it)
+    msgs = [mavlink.MAVLink_debug_vect_message(b"PIDR", 123, 0.5, 0.0, 0.0),  # y, z: trailing zeros
+            mavlink.MAVLink_raw_rpm_message(0, 1500.0),  # index (last on the wire) 0
+            mavlink.MAVLink_attitude_message(0, 0, 0, 0, 0, 0, 0),  # all zero: one byte kept
+            mavlink.MAVLink_named_value_float_message(7, b"MIXSAT", 0.0)]
+    data = b"".join(bytes(m.pack(enc)) for m in msgs)
+    py, lean = _both(data)
+    assert [type(m).__name__.startswith("Lean_") for m in lean] == [True] * 4
+    for a, b in zip(py, lean):
+        assert b.get_msgbuf()[1] < type(a).unpacker.size
+        _same(a, b)
+    assert (lean[2].get_srcSystem(), lean[2].get_srcComponent(), lean[2].get_seq()) == (7, 42, 5)
+    assert lean[0].name == "PIDR" and lean[3].name == "MIXSAT" and (lean[1].index, lean[1].frequency) == (0, 1500.0)
+
+
+def test_bad_crc_is_what_pymavlink_makes_of_it(captured):
+    grams, _ = captured
+    data = max(grams, key=len)
+    py, _ = _both(data)
+    # corrupt the CRC of the first lean-type frame of the datagram
+    i = 0
+    for m in py:
+        if m.get_type() in LEAN_TYPES:
+            break
+        i += len(m.get_msgbuf())
+    ln = len(py[[k for k, m in enumerate(py) if m.get_type() in LEAN_TYPES][0]].get_msgbuf())
+    bad = bytearray(data)
+    bad[i + ln - 1] ^= 0x5A
+    py, lean = _both(bytes(bad))
+    assert [m.get_type() for m in lean] == [m.get_type() for m in py]
+    assert "BAD_DATA" in [m.get_type() for m in lean]
+    for a, b in zip(py, lean):
+        if a.get_type() != "BAD_DATA":
+            _same(a, b)
+
+
+def test_signing_key_leaves_everything_to_pymavlink(captured):
+    grams, _ = captured
+    mav = mavlink.MAVLink(None, 255, 190)
+    mav.signing.secret_key = bytes(32)
+    mav.signing.allow_unsigned_callback = lambda mav, msg_id: True
+    p = LeanParser(mav)
+    out = p(grams[-1])
+    assert out and not any(isinstance(m, LeanMessage) for m in out) and p.lean == 0
+
+
+def _replay(grams, lean: bool) -> MavlinkRecorder:
+    v = Vehicle(_Conn(), keepalive=False)
+    rec = MavlinkRecorder()
+    rec._stream_t = {}  # as after request_streams
+    v.add_listener(rec)
+    if lean:
+        v.set_datagram_parser(LeanParser(v.conn.mav))
+    for data in grams:
+        msgs = v.conn.mav.parse_buffer(data) if not lean else v._parse_datagram(data)
+        for m in msgs:
+            v._accept(m)
+    return rec, v
+
+
+def test_flightlog_is_the_same_either_way(captured):
+    grams, _ = captured
+    (ra, va), (rb, vb) = _replay(grams, False), _replay(grams, True)
+    la, lb = ra.log, rb.log
+    assert dict(la.scalars) == dict(lb.scalars) and dict(la.poses) == dict(lb.poses)
+    assert la.events == lb.events and la.dropped == lb.dropped
+    assert (ra.received, ra.lost, ra.missing) == (rb.received, rb.lost, rb.missing)
+    assert ra.received > 1000 and len(la.scalars) >= 40
+    # the client's own state is the same too
+    for k in ("time_boot_ms", "time_usec", "roll", "pitch", "yaw", "local_position", "battery_voltage",
+              "battery_remaining", "altitude", "armed", "custom_mode"):
+        assert getattr(va, k) == getattr(vb, k), k
