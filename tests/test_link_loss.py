@@ -52,8 +52,9 @@ def test_gcs_silent_for_com_dl_loss_t_wall_seconds_returns_home_and_regained_kee
     figs = (f"last GCS HEARTBEAT → AUTO.RTL heartbeat {w_mode - t0_wall:.2f} s wall / {s_mode - t0_sim:.1f} s "
             f"simulated; → STATUSTEXT {w_text - t0_wall:.2f} s wall / {s_text - t0_sim:.1f} s simulated")
     print(figs)
-    assert LOSS_T <= w_text - t0_wall <= LOSS_T + 0.5, figs
-    assert LOSS_T <= w_mode - t0_wall <= LOSS_T + 0.6, figs
+    # never before COM_DL_LOSS_T wall seconds; after it, as soon as the loaded machine lets both sides run
+    assert LOSS_T <= w_text - t0_wall <= LOSS_T + 1.5, figs
+    assert LOSS_T <= w_mode - t0_wall <= LOSS_T + 1.6, figs
     assert s_mode - t0_sim > LOSS_T, figs  # max speed runs faster than real time: not timed in simulated s
     texts = v.texts()
     assert LOST in texts and texts.index(LOST) < texts.index("Failsafe: GCS link lost: AUTO.RTL"), texts

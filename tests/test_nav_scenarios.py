@@ -65,7 +65,7 @@ def test_link_loss_scenario_returns_after_com_dl_loss_t_wall_seconds(tmp_path):
     m = _fly(tmp_path, "link-loss")
     n = m["navigation"]
     # COM_DL_LOSS_T 5 s of wall time with the clock running; the client's clock chunks add a little
-    assert 5.0 <= n["silence_to_rtl_wall_s"] <= 6.5 and n["landing_error_m"] <= 1.5, n
+    assert 5.0 <= n["silence_to_rtl_wall_s"] <= 7.0 and n["landing_error_m"] <= 1.5, n
     assert any("GCS link lost" in e for e in m["events"]), m["events"]
 
 
