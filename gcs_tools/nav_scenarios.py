@@ -35,13 +35,6 @@ FENCE_RADIUS_M = 30.0
 SPEED_WINDOW = 10  # track samples (50 Hz) a speed is measured over
 
 
-def _home(v) -> tuple[float, float, float]:
-    if v.home is None:
-        v.request_message("HOME_POSITION")
-    h = v.home
-    return h.latitude * 1e-7, h.longitude * 1e-7, h.altitude / 1000.0
-
-
 def _at(home, north: float, east: float) -> tuple[int, int]:
     lat, lon = ned_to_latlon(north, east, home[0], home[1])
     return round(lat * 1e7), round(lon * 1e7)
@@ -75,7 +68,7 @@ def _reached(log) -> dict[int, float]:
 # ---------------------------------------------------------------------- mission-square
 def _fly_square(v, ctx) -> None:
     v.run_until(10.0)
-    home = _home(v)
+    home = v.home_deg()
     items = square_items(home)
     v.set_param("RTL_RETURN_ALT", SQUARE_ALT_M)
     v.upload_mission(items)
@@ -128,7 +121,7 @@ def _expect_square(rms_lim: float, max_lim: float):
 # ---------------------------------------------------------------------- rtl
 def _fly_out(v, ctx, north: float, alt: float) -> tuple:
     v.run_until(10.0)
-    home = _home(v)
+    home = v.home_deg()
     v.arm_when_ready(sim_timeout_s=20.0)
     v.takeoff(alt)
     v.wait_until(lambda vv: vv.mode_name == "AUTO.LOITER", 40.0, what="takeoff done")
@@ -175,7 +168,7 @@ def _expect_rtl(m):
 # ---------------------------------------------------------------------- geofence
 def _fly_geofence(v, ctx) -> None:
     v.run_until(10.0)
-    home = _home(v)
+    home = v.home_deg()
     x, y = _at(home, 0.0, 0.0)
     fence = [PlanItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 0, 1, FENCE_RADIUS_M, 0, 0, 0,
                       x, y, 0.0)]

@@ -25,20 +25,15 @@ PX4_MISSION = (4 << 16) | (4 << 24)
 PX4_LOITER = (4 << 16) | (3 << 24)
 
 
-def _home(v):
-    h = v.home
-    return h.latitude * 1e-7, h.longitude * 1e-7
-
-
 def waypoint(v, seq, north, east, alt, hold=0.0, radius=1.0):
-    lat0, lon0 = _home(v)
+    lat0, lon0 = v.home_deg()[:2]
     lat, lon = ned_to_latlon(north, east, lat0, lon0)
     return (seq, REL, M.MAV_CMD_NAV_WAYPOINT, 0, 1, hold, radius, 0.0, NAN, round(lat * 1e7), round(lon * 1e7), alt)
 
 
 def ne(v):
     """North, east (m from home) as GLOBAL_POSITION_INT says."""
-    lat0, lon0 = _home(v)
+    lat0, lon0 = v.home_deg()[:2]
     return latlon_to_ned(v.lat, v.lon, lat0, lon0)
 
 

@@ -251,18 +251,13 @@ def vehicle():
         v.shutdown()
 
 
-def _home(v):
-    h = v.home
-    return h.latitude * 1e-7, h.longitude * 1e-7, h.altitude / 1000.0
-
-
 def _ne(v):
-    lat0, lon0, _ = _home(v)
+    lat0, lon0, _ = v.home_deg()
     return latlon_to_ned(v.lat, v.lon, lat0, lon0)
 
 
 def _e7(v, north, east):
-    lat0, lon0, _ = _home(v)
+    lat0, lon0, _ = v.home_deg()
     lat, lon = ned_to_latlon(north, east, lat0, lon0)
     return round(lat * 1e7), round(lon * 1e7)
 
@@ -276,7 +271,7 @@ def _orbit_cmd(v, r, speed, yaw, north, east, alt_rel, frame=3):
     """DO_ORBIT as MAVSDK sends it: COMMAND_INT frame 3, z AMSL; the COMMAND_ACK's result."""
     x, y = (NO_POS, NO_POS) if north is None else _e7(v, north, east)
     v._send(mavlink.MAVLink_command_int_message(v.target_system, v.target_component, frame, mavlink.MAV_CMD_DO_ORBIT,
-                                                0, 0, r, speed, yaw, NAN, x, y, _home(v)[2] + alt_rel))
+                                                0, 0, r, speed, yaw, NAN, x, y, v.home_deg()[2] + alt_rel))
     ack = v.pump(5.0, until=lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_DO_ORBIT)
     assert ack is not None, "no COMMAND_ACK for DO_ORBIT"
     return ack.result
@@ -345,7 +340,7 @@ def test_set_position_target_global_int_flies_there(vehicle):
     v.wait_until(lambda vv: math.hypot(_ne(vv)[0] - tn, _ne(vv)[1] - te) < 1.0 and abs(vv.altitude - 15.0) < 0.5,
                  30.0, what="at the GLOBAL_INT target, 15 m above home")
     # the same point, AMSL (frame 5), 3 m lower
-    v._set_setpoint("position", _global_sp(v, mavlink.MAV_FRAME_GLOBAL_INT, MASK_POS, lat, lon, _home(v)[2] + 12.0))
+    v._set_setpoint("position", _global_sp(v, mavlink.MAV_FRAME_GLOBAL_INT, MASK_POS, lat, lon, v.home_deg()[2] + 12.0))
     v.wait_until(lambda vv: abs(vv.altitude - 12.0) < 0.3 and math.hypot(_ne(vv)[0] - tn, _ne(vv)[1] - te) < 0.5,
                  15.0, what="12 m above home (frame 5, AMSL), on the target")
     v.run_for(2.0)

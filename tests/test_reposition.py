@@ -33,11 +33,6 @@ def vehicle():
         v.shutdown()
 
 
-def _home(v):
-    h = v.home
-    return h.latitude * 1e-7, h.longitude * 1e-7, h.altitude / 1000.0
-
-
 def _ack(v, since_cmd=mavlink.MAV_CMD_DO_REPOSITION):
     ack = v.pump(5.0, until=lambda m: m.get_type() == "COMMAND_ACK" and m.command == since_cmd)
     assert ack is not None, "no COMMAND_ACK for DO_REPOSITION"
@@ -59,25 +54,25 @@ def repos_long(v, lat, lon, alt_amsl, speed=-1.0, yaw=NAN):
 
 
 def target_e7(v, north, east):
-    lat0, lon0, _ = _home(v)
+    lat0, lon0, _ = v.home_deg()
     lat, lon = ned_to_latlon(north, east, lat0, lon0)
     return round(lat * 1e7), round(lon * 1e7)
 
 
 def ne_seen(v):
     """North, east m from home as GLOBAL_POSITION_INT says (what a GCS sees)."""
-    lat0, lon0, _ = _home(v)
+    lat0, lon0, _ = v.home_deg()
     return latlon_to_ned(v.lat, v.lon, lat0, lon0)
 
 
 def ne_true(v):
-    lat0, lon0, _ = _home(v)
+    lat0, lon0, _ = v.home_deg()
     t = v.truth
     return latlon_to_ned(t.lat * 1e-7, t.lon * 1e-7, lat0, lon0)
 
 
 def alt_true(v):
-    return v.truth.alt / 1000.0 - _home(v)[2]
+    return v.truth.alt / 1000.0 - v.home_deg()[2]
 
 
 def _errors(v):
@@ -151,7 +146,7 @@ def test_go_30m_north_relative_altitude_arrives_and_holds(vehicle):
 def test_nan_lat_lon_with_an_altitude_only_climbs(vehicle):
     v = vehicle
     n0, e0 = ne_seen(v)
-    amsl = _home(v)[2] + 20.0
+    amsl = v.home_deg()[2] + 20.0
     assert repos_long(v, NAN, NAN, amsl) == mavlink.MAV_RESULT_ACCEPTED
     t, _, worst = fly_and_hold(v, n0, e0, 20.0)
     print(f"\nclimb 15 -> 20 m in place: {t:.1f} s, moved at most {worst:.2f} m")
@@ -188,7 +183,7 @@ def test_frame_0_takes_an_amsl_altitude(vehicle):
     v = vehicle
     n0, e0 = ne_seen(v)
     x, y = target_e7(v, n0 - 10.0, e0)
-    assert repos_int(v, F_GLOBAL, x, y, _home(v)[2] + 8.0) == mavlink.MAV_RESULT_ACCEPTED
+    assert repos_int(v, F_GLOBAL, x, y, v.home_deg()[2] + 8.0) == mavlink.MAV_RESULT_ACCEPTED
     _, (eh, ev), _ = fly_and_hold(v, n0 - 10.0, e0, 8.0)
     assert eh < 1.0 and ev < 0.5
 
@@ -196,7 +191,7 @@ def test_frame_0_takes_an_amsl_altitude(vehicle):
 def test_nan_p5_over_command_long_keeps_the_position_and_turns_to_p4(vehicle):
     v = vehicle
     n0, e0 = ne_seen(v)
-    _, lon0, alt0 = _home(v)
+    _, lon0, alt0 = v.home_deg()
     assert repos_long(v, NAN, lon0 + 0.001, alt0 + 8.0, yaw=math.pi / 2) == mavlink.MAV_RESULT_ACCEPTED
     _, _, worst = fly_and_hold(v, n0, e0, 8.0)
     assert worst < 1.0

@@ -340,6 +340,14 @@ class MissionMixin:
                                 int(round(lon * 1e7)), float(alt_rel_m),
                                 what=f"goto {lat:.7f} {lon:.7f} {alt_rel_m:g} m")
 
+    def home_deg(self) -> tuple[float, float, float]:
+        """Home as the vehicle reports it (HOME_POSITION, asked for if not seen yet): latitude,
+        longitude in degrees and altitude in m AMSL."""
+        if self.home is None:
+            self.request_message("HOME_POSITION")
+        h = self.home
+        return h.latitude * 1e-7, h.longitude * 1e-7, h.altitude / 1000.0
+
     def distance_to(self, lat: float, lon: float) -> float:
         """Horizontal distance, m, from the reported position (GLOBAL_POSITION_INT) to lat, lon deg."""
         n, e = latlon_to_ned(lat, lon, self.lat, self.lon)
