@@ -430,7 +430,7 @@ def test_arbitrary_inputs_never_raise_or_leave_non_finite_state(ticks, gps):
         est.update(*t)
         if k == 0:
             est.update_gps(*gps)
-    for name in type(est.state).__slots__:
+    for name in est.state.dtype.names:
         v = getattr(est.state, name)
         assert math.isfinite(v), name
     for name in type(est.status).__slots__:

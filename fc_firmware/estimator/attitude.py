@@ -31,11 +31,16 @@ from __future__ import annotations
 
 import math
 
-from fc_firmware.control.quat import from_euler, to_euler
+from fc_firmware.compiled import jit
+from fc_firmware.control import quat
 from fc_firmware.estimator.params import CONV_LP_TAU, RESET_S, EstimatorParams, G
 from fc_firmware.estimator.state import EstimatorState
-from simlink.frames import dcm
-from simlink.geo import wrap_pi
+from simlink import frames, geo
+
+from_euler = jit(quat.from_euler)
+to_euler = jit(quat.to_euler)
+dcm = jit(frames.dcm, inline="always")
+wrap_pi = jit(geo.wrap_pi)
 
 _BIAS_SPIN_MAX = 0.175       # rad/s: gyro bias learned only below this rotation rate (PX4)
 _INIT_GAIN = 10.0            # gain multiplier during the alignment window
@@ -43,11 +48,13 @@ _STILL_GYRO = 0.1            # rad/s: |gyro| below this during alignment counts 
 _STILL_ACC = 0.05            # fraction of g: ||f| - g| below this counts as still
 
 
+@jit
 def tilt_from_accel(ax: float, ay: float, az: float) -> tuple[float, float]:
     """Roll, pitch (rad) from specific force in body FRD (at rest f = R^T (0, 0, -g))."""
     return math.atan2(-ay, -az), math.atan2(ax, math.sqrt(ay * ay + az * az))
 
 
+@jit
 def yaw_from_mag(roll: float, pitch: float, mx: float, my: float, mz: float, decl: float) -> float:
     """Tilt-compensated heading (rad): the measured field levelled by roll/pitch."""
     cr, sr = math.cos(roll), math.sin(roll)
@@ -57,6 +64,7 @@ def yaw_from_mag(roll: float, pitch: float, mx: float, my: float, mz: float, dec
     return wrap_pi(math.atan2(-hy, hx) + decl)
 
 
+@jit
 def align(s: EstimatorState, p: EstimatorParams, acc_ok: bool, ax: float, ay: float, az: float,
           fn: float, mag_ok: bool, mx: float, my: float, mz: float) -> None:
     """Before tilt alignment: set roll/pitch (and yaw, with a mag sample) from the first
@@ -83,6 +91,7 @@ def align(s: EstimatorState, p: EstimatorParams, acc_ok: bool, ax: float, ay: fl
         s.yaw_aligned = True
 
 
+@jit
 def _tilt_reset(s: EstimatorState, ax: float, ay: float, az: float) -> None:
     """Roll/pitch from the specific force (body FRD, m/s^2), yaw kept until the next mag sample;
     the convergence monitors start again and the vertical filter is told."""
@@ -99,6 +108,7 @@ def _tilt_reset(s: EstimatorState, ax: float, ay: float, az: float) -> None:
     s.n_tilt_resets += 1
 
 
+@jit
 def mahony_step(s: EstimatorState, p: EstimatorParams, dt: float, gyro_ok: bool, gx: float, gy: float,
                 gz: float, acc_ok: bool, ax: float, ay: float, az: float, fn: float, mag_ok: bool,
                 mx: float, my: float, mz: float) -> float:

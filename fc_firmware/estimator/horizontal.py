@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import math
 
+from fc_firmware.compiled import jit
 from fc_firmware.estimator.params import EstimatorParams
 from fc_firmware.estimator.state import EstimatorState
-from simlink.geo import latlon_rad_to_ned
+from simlink import geo
+
+latlon_rad_to_ned = jit(geo.latlon_rad_to_ned, uses={"wrap_pi": jit(geo.wrap_pi)})
 
 _ACC_COMP_TAU = 0.5          # s: low-pass of the GPS-derived acceleration
 
 
+@jit
 def gps_correct(s: EstimatorState, p: EstimatorParams, lat: float, lon: float, alt_m: float,
                 vn: float, ve: float, vd: float) -> None:
     """One valid 3-D fix: lat, lon (rad), alt (m AMSL), NED velocity (m/s), at time ``s.t``.
@@ -50,6 +54,7 @@ def gps_correct(s: EstimatorState, p: EstimatorParams, lat: float, lon: float, a
     s.gps_fresh = True
 
 
+@jit
 def propagate(s: EstimatorState, dt: float, acc_ok: bool, ax: float, ay: float, az: float) -> None:
     """Dead-reckon north/east with the specific force (m/s^2, body FRD) rotated to NED."""
     if not s.origin_set:

@@ -20,17 +20,20 @@ is not learned (the vertical uncertainty inflated, as an EKF does on acceleromet
 """
 from __future__ import annotations
 
+from fc_firmware.compiled import jit
 from fc_firmware.estimator.params import CONV_LP_TAU, EstimatorParams, G
 from fc_firmware.estimator.state import EstimatorState
 
 _BIAS_INNOV_MAX = 1.0        # m: the bias learns only from baro innovations smaller than this
 
 
+@jit
 def gains(tau: float) -> tuple[float, float, float]:
     """(k1, k2, k3) = (3/tau, 3/tau^2, 1/tau^3) for the time constant tau (s)."""
     return 3.0 / tau, 3.0 / (tau * tau), 1.0 / (tau * tau * tau)
 
 
+@jit
 def vertical_step(s: EstimatorState, p: EstimatorParams, k: tuple[float, float, float], dt: float,
                   acc_ok: bool, ax: float, ay: float, az: float, baro_ok: bool, baro_alt: float) -> None:
     """One step: home initialisation, then propagation with the specific force (m/s^2, body FRD)

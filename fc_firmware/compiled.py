@@ -1,0 +1,83 @@
+"""The firmware's compiled core: numba's ``njit`` with its on-disk cache, and the structs the
+compiled blocks work on as one-element numpy record arrays.
+
+One source: a block is written once, in the subset numba compiles, on records whose fields are
+named as the dataclass that declares them (field names, types and defaults come from it), so
+``s.qw`` reads the same compiled and interpreted.  ``NUMBA_DISABLE_JIT=1`` runs the same source
+in the interpreter, for debugging (numpy records are slow there, but the numbers are the same).
+Compiled code calls only compiled functions: a plain helper shared with Python callers is
+compiled where it is used with :func:`jit` (``_dcm = jit(dcm)``), not copied.
+"""
+from __future__ import annotations
+
+import types
+from dataclasses import fields
+from typing import Any, Callable
+
+import numpy as np
+from numba import config, njit
+
+INTERPRETED = bool(config.DISABLE_JIT)   # NUMBA_DISABLE_JIT=1: the same source, interpreted
+_DTYPES = {"float": np.float64, "bool": np.bool_, "int": np.int64}
+
+
+def jit(fn: Callable | None = None, uses: dict | None = None, **kw: Any):
+    """``numba.njit(cache=True, **kw)``, as a decorator (``@jit``, ``@jit(inline="always")``) or
+    applied to an existing function (``jit(dcm)``).  ``uses`` maps the names of plain functions
+    that ``fn`` calls to their compiled twins (``jit(latlon_rad_to_ned, uses={"wrap_pi": ...})``):
+    the compiled ``fn`` calls those, the plain one is left as it is."""
+    if fn is None:
+        return lambda f: jit(f, uses, **kw)
+    if uses:
+        fn = types.FunctionType(fn.__code__, {**fn.__globals__, **uses}, fn.__name__, fn.__defaults__,
+                                fn.__closure__)
+    return njit(cache=True, **kw)(fn)
+
+
+def record_dtype(cls: type) -> np.dtype:
+    """The numpy dtype of a dataclass whose fields are float, bool or int (annotation names)."""
+    out = []
+    for f in fields(cls):
+        t = f.type if isinstance(f.type, str) else f.type.__name__
+        if t not in _DTYPES:
+            raise TypeError(f"{cls.__name__}.{f.name}: type {t} has no record field type")
+        out.append((f.name, _DTYPES[t]))
+    return np.dtype(out)
+
+
+def new_record(cls: type, values: object | None = None) -> np.ndarray:
+    """A one-element structured array of ``cls``'s fields, at their defaults (or copied from the
+    dataclass instance ``values``): what compiled code takes (``s = S[0]``; ``s.qw``).  A plain
+    ndarray, not a recarray: numba's dispatcher takes those in about 1 µs, a recarray in ~10.
+    Interpreted (NUMBA_DISABLE_JIT=1) it is a recarray, whose records have the same attributes."""
+    arr = np.zeros(1, dtype=record_dtype(cls))
+    if INTERPRETED:
+        arr = arr.view(np.recarray)
+    if values is None:
+        reset_record(arr, cls)
+    else:
+        copy_into(arr, values)
+    return arr
+
+
+def struct(arr: np.ndarray) -> np.record:
+    """The record of a one-element structured array, for Python code to read and write by
+    attribute (``struct(S).qw = 1.0`` writes into ``S``); slow per field, so not for the tick."""
+    return arr.view(np.recarray)[0]
+
+
+def reset_record(arr: np.ndarray, cls: type) -> None:
+    """Every field back to its dataclass default, in place."""
+    for f in fields(cls):
+        arr[f.name][0] = f.default
+
+
+def copy_into(arr: np.ndarray, values: object) -> None:
+    """Every field of the dataclass instance ``values`` into the record, in place."""
+    for f in fields(values):
+        arr[f.name][0] = getattr(values, f.name)
+
+
+def field_names(cls: type) -> tuple[str, ...]:
+    """The dataclass's field names, in record order."""
+    return tuple(f.name for f in fields(cls))

@@ -1,0 +1,109 @@
+"""The firmware's compiled core runs the same source as the interpreter: a recorded input sequence
+through the estimator compiled (this process) and with NUMBA_DISABLE_JIT=1 (a subprocess) gives
+the same status, tick by tick, to 1e-12."""
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+G = 9.81
+
+
+def sensor_sequence(seed: int, n: int) -> list[tuple]:
+    """n ticks of (gyro rad/s, specific force m/s^2, mag, baro m, mag_new, baro_new, gps or None,
+    truth or None) at 500 Hz: a swaying, climbing vehicle with noise, some non-finite and
+    out-of-range samples, an impact, GPS at 10 Hz and truth samples at 25 Hz."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        t = k * 0.002
+        roll, pitch = 0.15 * math.sin(1.3 * t), 0.1 * math.sin(0.7 * t + 1.0)
+        droll, dpitch = 0.195 * math.cos(1.3 * t), 0.07 * math.cos(0.7 * t + 1.0)
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        gx, gy, gz = droll, cr * dpitch, -sr * dpitch   # body rates of the Euler rates (yaw held)
+        ax = G * sp + 0.1 * rng.standard_normal()
+        ay = -G * sr * cp + 0.1 * rng.standard_normal()
+        az = -G * cr * cp + 0.1 * rng.standard_normal()
+        gyro = (gx + 0.003 * rng.standard_normal(), gy + 0.003 * rng.standard_normal(), gz + 0.01)
+        m1, m3 = cp * 0.21 - sp * 0.43, sp * 0.21 + cp * 0.43   # the field (0.21, 0, 0.43) in body axes
+        mag = (m1 + 0.002 * rng.standard_normal(), sr * m3, cr * m3)
+        baro = 488.0 - 0.5 * t + 0.05 * rng.standard_normal()
+        if k % 397 == 100:
+            ax = math.nan
+        if k % 613 == 200:
+            gyro = (math.inf, 0.0, 0.0)
+        if k == 1700:
+            az = -1000.0   # an impact beyond the accelerometer's range
+        gps = None
+        if k % 50 == 0:
+            gps = (47.0 + 1e-6 * t, 8.0 + 2e-6 * t, 500.0 - 0.5 * t, 0.11, 0.15, 0.5, 3 if k % 1000 else 2)
+        truth = None
+        if k % 20 == 0:
+            truth = ((math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0), gx, gy, gz, t, 2 * t, -0.5 * t,
+                     1.0, 2.0, -0.5)
+        out.append((*gyro, ax, ay, az, *mag, baro, k % 10 == 0, k % 10 == 5, gps, truth))
+    return out
+
+
+def run_sequence(seed: int = 3, n: int = 2500, use_truth: bool = False) -> list[list[float]]:
+    """The estimator's status after each tick of :func:`sensor_sequence` (every field, as floats)."""
+    from fc_firmware.estimator import Estimator, EstimatorParams
+
+    est = Estimator(EstimatorParams(use_truth=use_truth))
+    rows = []
+    for (*s, mag_new, baro_new, gps, truth) in sensor_sequence(seed, n):
+        if gps is not None:
+            est.update_gps(*gps)
+        if truth is not None:
+            est.set_truth(*truth)
+        st = est.update(0.002, *s, mag_new, baro_new)
+        rows.append([float(getattr(st, f)) for f in type(st).__slots__])
+    return rows
+
+
+def _interpreted(use_truth: bool) -> list[list[float]]:
+    code = ("import json, sys; sys.path.insert(0, sys.argv[1]); from test_compiled_core import run_sequence; "
+            f"print(json.dumps(run_sequence(use_truth={use_truth})))")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent)], env=env, capture_output=True,
+                         text=True, timeout=300, check=True)
+    return json.loads(out.stdout)
+
+
+def _same(a: list, b: list) -> None:
+    a, b = np.array(a), np.array(b)
+    assert a.shape == b.shape and a.shape[0] == 2500
+    both_nan = np.isnan(a) & np.isnan(b)
+    err = np.where(both_nan, 0.0, np.abs(a - b) / np.maximum(1.0, np.abs(b)))
+    k = np.unravel_index(np.argmax(err), err.shape)
+    assert err.max() <= 1e-12, f"tick {k[0]}, field {k[1]}: compiled {a[k]!r}, interpreted {b[k]!r}"
+
+
+def test_the_compiled_estimator_equals_the_interpreted_one():
+    compiled = run_sequence()
+    _same(compiled, _interpreted(False))
+    # the sequence exercises the paths: converged, a shock seen, bad samples counted
+    names = list(__import__("fc_firmware.estimator", fromlist=["EstimatorStatus"]).EstimatorStatus.__slots__)
+    seen = dict(zip(names, np.max(np.array(compiled), axis=0)))
+    last = dict(zip(names, compiled[-1]))
+    assert seen["attitude_converged"] and last["alt_valid"] and last["xy_valid"]
+    assert last["shock_t"] > 0 and last["n_bad_accel"] >= 6 and last["n_bad_gyro"] >= 4
+
+
+def test_the_compiled_estimator_equals_the_interpreted_one_on_truth():
+    _same(run_sequence(use_truth=True), _interpreted(True))
+
+
+def test_the_interpreter_switch_really_interprets():
+    """NUMBA_DISABLE_JIT=1 leaves the tick a plain Python function (the debugging path)."""
+    code = "from fc_firmware.estimator import core; print(type(core.tick).__name__)"
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "function"
+    from fc_firmware.estimator import core
+    assert type(core.tick).__name__ == "CPUDispatcher"
