@@ -45,12 +45,13 @@ def record_dtype(cls: type) -> np.dtype:
     return np.dtype(out)
 
 
-def new_record(cls: type, values: object | None = None) -> np.ndarray:
-    """A one-element structured array of ``cls``'s fields, at their defaults (or copied from the
-    dataclass instance ``values``): what compiled code takes (``s = S[0]``; ``s.qw``).  A plain
+def new_record(cls: type, values: object | None = None, n: int = 1) -> np.ndarray:
+    """A one-element (or ``n``-element) structured array of ``cls``'s fields, at their defaults
+    (or copied from the dataclass instance ``values``): what compiled code takes (``s = S[0]``;
+    ``s.qw``); ``arr[i:i + 1]`` is a one-element view of element i.  A plain
     ndarray, not a recarray: numba's dispatcher takes those in about 1 µs, a recarray in ~10.
     Interpreted (NUMBA_DISABLE_JIT=1) it is a recarray, whose records have the same attributes."""
-    arr = np.zeros(1, dtype=record_dtype(cls))
+    arr = np.zeros(n, dtype=record_dtype(cls))
     if INTERPRETED:
         arr = arr.view(np.recarray)
     if values is None:
@@ -60,22 +61,48 @@ def new_record(cls: type, values: object | None = None) -> np.ndarray:
     return arr
 
 
-def struct(arr: np.ndarray) -> np.record:
-    """The record of a one-element structured array, for Python code to read and write by
-    attribute (``struct(S).qw = 1.0`` writes into ``S``); slow per field, so not for the tick."""
-    return arr.view(np.recarray)[0]
+def struct(arr: np.ndarray):
+    """Python's view of the record of a one-element structured array: an object whose attributes
+    are its fields (``struct(S).qw = 1.0`` writes into ``S``; reads give Python floats, bools
+    and ints), about 0.3 µs a field: for code outside the compiled tick."""
+    return _accessor(arr.dtype)(arr)
+
+
+_ACCESSORS: dict = {}
+
+
+def _accessor(dtype: np.dtype) -> type:
+    cls = _ACCESSORS.get(dtype)
+    if cls is not None:
+        return cls
+    names = dtype.names
+
+    def __init__(self, arr: np.ndarray) -> None:
+        object.__setattr__(self, "_v", tuple(arr[n] for n in names))
+        object.__setattr__(self, "dtype", arr.dtype)
+
+    def __repr__(self) -> str:
+        return "struct(" + ", ".join(f"{n}={v.item(0)!r}" for n, v in zip(names, self._v)) + ")"
+
+    ns = {"__slots__": ("_v", "dtype"), "__init__": __init__, "__repr__": __repr__}
+    for i, n in enumerate(names):
+        ns[n] = property(lambda self, i=i: self._v[i].item(0),
+                         lambda self, value, i=i: self._v[i].__setitem__(0, value))
+    cls = type("Struct", (), ns)
+    _ACCESSORS[dtype] = cls
+    return cls
 
 
 def reset_record(arr: np.ndarray, cls: type) -> None:
-    """Every field back to its dataclass default, in place."""
+    """Every field of every element back to its dataclass default, in place."""
     for f in fields(cls):
-        arr[f.name][0] = f.default
+        arr[f.name] = f.default
 
 
 def copy_into(arr: np.ndarray, values: object) -> None:
     """Every field of the dataclass instance ``values`` into the record, in place."""
     for f in fields(values):
-        arr[f.name][0] = getattr(values, f.name)
+        arr[f.name] = getattr(values, f.name)
 
 
 def field_names(cls: type) -> tuple[str, ...]:

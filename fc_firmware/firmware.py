@@ -377,7 +377,7 @@ class Firmware(FirmwareApi):
     def _task_rate(self, dt: float) -> None:
         e = self.est.status
         r = self.sp.rates
-        tq = self.rate.update(r[0], r[1], r[2], e.p, e.q, e.r, dt, self.mixer.status)
+        tq = self.rate.update(r[0], r[1], r[2], e.p, e.q, e.r, dt, self.mixer.status_array)
         self.torque[0], self.torque[1], self.torque[2] = tq
 
     def _task_mixer(self, dt: float) -> None:

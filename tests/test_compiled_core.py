@@ -66,9 +66,41 @@ def run_sequence(seed: int = 3, n: int = 2500, use_truth: bool = False) -> list[
     return rows
 
 
-def _interpreted(use_truth: bool) -> list[list[float]]:
-    code = ("import json, sys; sys.path.insert(0, sys.argv[1]); from test_compiled_core import run_sequence; "
-            f"print(json.dumps(run_sequence(use_truth={use_truth})))")
+def run_control_sequence(seed: int = 5, n: int = 2500) -> list[list[float]]:
+    """Rate controller → mixer (saturating at times, its flags fed back) and a standalone PID on
+    random setpoints and measurements with some non-finite values: every output, status field
+    and PID state after each tick."""
+    from fc_firmware.control.mixer import Mixer, MixerParams
+    from fc_firmware.control.pid import Pid, PidParams
+    from fc_firmware.control.rate import RateController
+
+    rng = np.random.default_rng(seed)
+    rc, mx = RateController(), Mixer(MixerParams(airmode=bool(seed % 2)))
+    pid = Pid(PidParams(p=0.5, i=2.0, d=0.01, n=50.0, out_min=-0.3, out_max=0.8, i_max=0.5))
+    rows = []
+    for k in range(n):
+        sp = rng.normal(0.0, 3.0, 3)
+        meas = rng.normal(0.0, 1.0, 3)
+        if k % 211 == 7:
+            sp[k % 3] = math.nan
+        if k % 307 == 11:
+            meas[0] = math.inf
+        tq = rc.update(*sp, *meas, 0.002, mx.status_array)
+        thrust = 0.5 + 0.5 * math.sin(0.01 * k)
+        u = mx.update(*tq, thrust, k % 500 != 0, 1.0 + 0.3 * math.sin(0.003 * k))
+        out = pid.update(sp[0], meas[0], 0.002 if k % 401 else math.nan, k % 3 == 0, k % 5 == 0, 0.01)
+        row = [*tq, *u, out]
+        for st in (rc.status.roll, rc.status.pitch, rc.status.yaw, pid.status, pid.state, mx.status):
+            row += [float(getattr(st, f)) for f in st.dtype.names]
+        row += [float(getattr(rc.status, f)) for f in ("sp_p", "sp_q", "sp_r", "sp_limited", "nonfinite")]
+        rows.append(row)
+    return rows
+
+
+def _interpreted(use_truth: bool, what: str = "run_sequence") -> list[list[float]]:
+    call = f"{what}(use_truth={use_truth})" if what == "run_sequence" else f"{what}()"
+    code = (f"import json, sys; sys.path.insert(0, sys.argv[1]); from test_compiled_core import {what}; "
+            f"print(json.dumps({call}))")
     env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(ROOT))
     out = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent)], env=env, capture_output=True,
                          text=True, timeout=300, check=True)
@@ -97,6 +129,16 @@ def test_the_compiled_estimator_equals_the_interpreted_one():
 
 def test_the_compiled_estimator_equals_the_interpreted_one_on_truth():
     _same(run_sequence(use_truth=True), _interpreted(True))
+
+
+def test_the_compiled_rate_loop_mixer_and_pid_equal_the_interpreted_ones():
+    compiled = run_control_sequence()
+    _same(compiled, _interpreted(False, "run_control_sequence"))
+    a = np.array(compiled)
+    from fc_firmware.control.mixer import MixerStatus
+    from fc_firmware.control.pid import PidState, PidStatus
+    sat = 8 + 4 * len(PidStatus.__slots__) + len(PidState.__slots__) + MixerStatus.__slots__.index("saturated")
+    assert 0 < a[:, sat].sum() < len(a)  # it saturated at times, not always
 
 
 def test_the_interpreter_switch_really_interprets():

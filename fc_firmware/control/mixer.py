@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from fc_firmware.compiled import copy_into, jit, new_record, struct
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams, flag
 
 K_AXIS = 0.5  # thrust-space differential per unit roll/pitch/yaw demand, per motor
@@ -103,180 +104,222 @@ class MixerStatus:
     nonfinite: int = 0
 
 
-class Mixer:
-    """``update(roll, pitch, yaw, thrust, armed=True, thrust_scale=1.0) -> (u1, u2, u3, u4)``."""
+@dataclass(slots=True)
+class MixerGains:
+    """What the mix uses of MixerParams: the thrust model's f and 1 − f, the idle thrust
+    (thrust space) and airmode."""
 
-    __slots__ = ("params", "status", "_t_idle", "_f", "_one_m_f")
+    f: float = 0.6
+    one_m_f: float = 0.4
+    t_idle: float = 0.0
+    airmode: bool = False
+
+
+@jit(inline="always")
+def thrust_to_command(t: float, f: float, one_m_f: float) -> float:
+    """Invert rel_thrust = f·u² + (1−f)·u for u in 0..1 (stable form, also for f = 0 and f = 1)."""
+    if t <= 0.0:
+        return 0.0
+    if t >= 1.0:
+        return 1.0
+    return 2.0 * t / (one_m_f + math.sqrt(one_m_f * one_m_f + 4.0 * f * t))
+
+
+@jit
+def mix_step(st, mg, roll: float, pitch: float, yaw: float, thrust: float, armed: bool,
+             thrust_scale: float) -> tuple:
+    """Mix on the records ``st`` (MixerStatus) and ``mg`` (MixerGains): normalised demands
+    (roll/pitch/yaw about −1..1, collective thrust 0..1) → commands (u1, u2, u3, u4)."""
+    if not math.isfinite(roll):
+        roll = 0.0
+        st.nonfinite += 1
+    if not math.isfinite(pitch):
+        pitch = 0.0
+        st.nonfinite += 1
+    if not math.isfinite(yaw):
+        yaw = 0.0
+        st.nonfinite += 1
+    if not math.isfinite(thrust):
+        thrust = 0.0
+        st.nonfinite += 1
+    if not math.isfinite(thrust_scale):
+        thrust_scale = 1.0
+        st.nonfinite += 1
+    elif thrust_scale < SCALE_MIN or thrust_scale > SCALE_MAX:
+        thrust_scale = SCALE_MIN if thrust_scale < SCALE_MIN else SCALE_MAX
+    st.armed = bool(armed)
+    if not armed:
+        st.u1 = st.u2 = st.u3 = st.u4 = 0.0
+        st.t1 = st.t2 = st.t3 = st.t4 = 0.0
+        st.roll = st.pitch = st.yaw = st.thrust = 0.0
+        st.unalloc_roll = roll
+        st.unalloc_pitch = pitch
+        st.unalloc_yaw = yaw
+        st.unalloc_thrust = thrust
+        st.roll_pos = st.roll_neg = st.pitch_pos = st.pitch_neg = False
+        st.yaw_pos = st.yaw_neg = st.thrust_pos = st.thrust_neg = False
+        st.saturated = False
+        return (0.0, 0.0, 0.0, 0.0)
+
+    lo = mg.t_idle
+    hi = 1.0
+    rng = hi - lo
+    sc = thrust_scale
+    # demands in thrust space (per-motor differential) after the battery scale
+    r = K_AXIS * roll * sc
+    p = K_AXIS * pitch * sc
+    y = K_AXIS * yaw * sc
+    t_cmd = thrust * sc
+    if r > 1e6 or r < -1e6:  # keep the arithmetic finite for absurd demands
+        r = 1e6 if r > 0.0 else -1e6
+    if p > 1e6 or p < -1e6:
+        p = 1e6 if p > 0.0 else -1e6
+    if y > 1e6 or y < -1e6:
+        y = 1e6 if y > 0.0 else -1e6
+
+    thrust_pos = False
+    thrust_neg = False
+    t = t_cmd
+    if t >= hi:
+        t = hi
+        thrust_pos = True
+    if t <= lo:
+        t = lo
+        thrust_neg = True
+
+    # 1. roll/pitch spread: motor offsets are ±r ± p, so max = |r|+|p|, min = −(|r|+|p|)
+    half = abs(r) + abs(p)  # max offset above T (and the same below)
+    if 2.0 * half > rng:
+        g = rng / (2.0 * half)
+        r *= g
+        p *= g
+        half = 0.5 * rng
+    # 2. collective: need lo <= t − half and t + half <= hi
+    if t + half > hi:
+        t = hi - half
+        thrust_pos = True
+    if t - half < lo:
+        t_up = lo + half  # collective that would fit roll/pitch
+        if not mg.airmode:
+            t_lim = 2.0 * t_cmd - lo  # raise by at most the collective's height above idle
+            if t_up > t_lim:
+                t_up = t_lim if t_lim > t else t
+        if t_up > t:
+            t = t_up
+            thrust_neg = True
+        if t - half < lo:  # still short below: shrink roll/pitch to the room under the collective
+            room = t - lo
+            if room < 0.0:
+                room = 0.0
+            g = room / half if half > 0.0 else 0.0
+            r *= g
+            p *= g
+            half = room
+    # 3. yaw: the largest |y| that keeps every motor in range with t, r, p fixed
+    b1 = t - r - p
+    b2 = t - r + p
+    b3 = t + r + p
+    b4 = t + r - p
+    if y > 0.0:  # motors 2, 4 go up, 1, 3 go down
+        ylim = min(hi - b2, hi - b4, b1 - lo, b3 - lo)
+        if ylim < 0.0:
+            ylim = 0.0
+        if y > ylim:
+            y = ylim
+    elif y < 0.0:
+        ylim = min(hi - b1, hi - b3, b2 - lo, b4 - lo)
+        if ylim < 0.0:
+            ylim = 0.0
+        if -y > ylim:
+            y = -ylim
+    t1 = b1 - y
+    t2 = b2 + y
+    t3 = b3 - y
+    t4 = b4 + y
+
+    u1 = thrust_to_command(t1, mg.f, mg.one_m_f)
+    u2 = thrust_to_command(t2, mg.f, mg.one_m_f)
+    u3 = thrust_to_command(t3, mg.f, mg.one_m_f)
+    u4 = thrust_to_command(t4, mg.f, mg.one_m_f)
+
+    inv = 1.0 / (K_AXIS * sc)
+    ra = r * inv
+    pa = p * inv
+    ya = y * inv
+    ta = t / sc
+    st.u1, st.u2, st.u3, st.u4 = u1, u2, u3, u4
+    st.t1, st.t2, st.t3, st.t4 = t1, t2, t3, t4
+    st.roll, st.pitch, st.yaw, st.thrust = ra, pa, ya, ta
+    st.unalloc_roll = roll - ra
+    st.unalloc_pitch = pitch - pa
+    st.unalloc_yaw = yaw - ya
+    st.unalloc_thrust = thrust - ta
+    tol_r = _EPS * (1.0 + abs(roll))
+    tol_p = _EPS * (1.0 + abs(pitch))
+    tol_y = _EPS * (1.0 + abs(yaw))
+    st.roll_pos = roll - ra > tol_r
+    st.roll_neg = ra - roll > tol_r
+    st.pitch_pos = pitch - pa > tol_p
+    st.pitch_neg = pa - pitch > tol_p
+    st.yaw_pos = yaw - ya > tol_y
+    st.yaw_neg = ya - yaw > tol_y
+    st.thrust_pos = thrust_pos
+    st.thrust_neg = thrust_neg
+    st.saturated = (st.roll_pos or st.roll_neg or st.pitch_pos or st.pitch_neg or st.yaw_pos
+                    or st.yaw_neg or thrust_pos or thrust_neg)
+    return (u1, u2, u3, u4)
+
+
+@jit
+def mix_update(ST, G, roll: float, pitch: float, yaw: float, thrust: float, armed: bool,
+               thrust_scale: float) -> tuple:
+    """:func:`mix_step` on one-element record arrays (the entry point Python calls)."""
+    return mix_step(ST[0], G[0], roll, pitch, yaw, thrust, armed, thrust_scale)
+
+
+@jit
+def _command(t: float, f: float, one_m_f: float) -> float:
+    return thrust_to_command(t, f, one_m_f)
+
+
+class Mixer:
+    """``update(roll, pitch, yaw, thrust, armed=True, thrust_scale=1.0) -> (u1, u2, u3, u4)``.
+
+    ``status`` is the last mix's fields by name; ``status_array`` the record array under it
+    (what the compiled rate controller reads its saturation flags from)."""
+
+    __slots__ = ("params", "status", "status_array", "_G")
 
     def __init__(self, params: MixerParams | None = None) -> None:
-        self.status = MixerStatus()
+        self.status_array = new_record(MixerStatus)
+        self.status = struct(self.status_array)
+        self._G = new_record(MixerGains)
         self.set_params(params if params is not None else MixerParams())
 
     def set_params(self, params: MixerParams) -> None:
         self.params = params
         f = params.thr_mdl_fac
-        self._f = f
-        self._one_m_f = 1.0 - f
         u = params.spin_min
-        self._t_idle = f * u * u + (1.0 - f) * u
+        copy_into(self._G, MixerGains(f=f, one_m_f=1.0 - f, t_idle=f * u * u + (1.0 - f) * u,
+                                      airmode=bool(params.airmode)))
 
     @property
     def t_idle(self) -> float:
         """Thrust-space value of the idle command MOT_SPIN_MIN."""
-        return self._t_idle
+        return float(self._G["t_idle"][0])
 
     def thrust_to_command(self, t: float) -> float:
         """Invert rel_thrust = f·u² + (1−f)·u for u in 0..1 (stable form, also for f = 0 and f = 1)."""
-        if t <= 0.0:
-            return 0.0
-        if t >= 1.0:
-            return 1.0
-        b = self._one_m_f
-        return 2.0 * t / (b + math.sqrt(b * b + 4.0 * self._f * t))
+        g = self._G
+        return _command(float(t), float(g["f"][0]), float(g["one_m_f"][0]))
 
     def command_to_thrust(self, u: float) -> float:
         """The thrust model: rel_thrust = f·u² + (1−f)·u."""
-        return self._f * u * u + self._one_m_f * u
+        f = float(self._G["f"][0])
+        return f * u * u + (1.0 - f) * u
 
     def update(self, roll: float, pitch: float, yaw: float, thrust: float,
                armed: bool = True, thrust_scale: float = 1.0) -> tuple[float, float, float, float]:
         """Mix normalised demands (roll/pitch/yaw about −1..1, collective thrust 0..1) to commands."""
-        st = self.status
-        if not math.isfinite(roll):
-            roll = 0.0
-            st.nonfinite += 1
-        if not math.isfinite(pitch):
-            pitch = 0.0
-            st.nonfinite += 1
-        if not math.isfinite(yaw):
-            yaw = 0.0
-            st.nonfinite += 1
-        if not math.isfinite(thrust):
-            thrust = 0.0
-            st.nonfinite += 1
-        if not math.isfinite(thrust_scale):
-            thrust_scale = 1.0
-            st.nonfinite += 1
-        elif thrust_scale < SCALE_MIN or thrust_scale > SCALE_MAX:
-            thrust_scale = SCALE_MIN if thrust_scale < SCALE_MIN else SCALE_MAX
-        st.armed = bool(armed)
-        if not armed:
-            st.u1 = st.u2 = st.u3 = st.u4 = 0.0
-            st.t1 = st.t2 = st.t3 = st.t4 = 0.0
-            st.roll = st.pitch = st.yaw = st.thrust = 0.0
-            st.unalloc_roll = roll
-            st.unalloc_pitch = pitch
-            st.unalloc_yaw = yaw
-            st.unalloc_thrust = thrust
-            st.roll_pos = st.roll_neg = st.pitch_pos = st.pitch_neg = False
-            st.yaw_pos = st.yaw_neg = st.thrust_pos = st.thrust_neg = False
-            st.saturated = False
-            return (0.0, 0.0, 0.0, 0.0)
-
-        lo = self._t_idle
-        hi = 1.0
-        rng = hi - lo
-        sc = thrust_scale
-        # demands in thrust space (per-motor differential) after the battery scale
-        r = K_AXIS * roll * sc
-        p = K_AXIS * pitch * sc
-        y = K_AXIS * yaw * sc
-        t_cmd = thrust * sc
-        if r > 1e6 or r < -1e6:  # keep the arithmetic finite for absurd demands
-            r = 1e6 if r > 0.0 else -1e6
-        if p > 1e6 or p < -1e6:
-            p = 1e6 if p > 0.0 else -1e6
-        if y > 1e6 or y < -1e6:
-            y = 1e6 if y > 0.0 else -1e6
-
-        thrust_pos = False
-        thrust_neg = False
-        t = t_cmd
-        if t >= hi:
-            t = hi
-            thrust_pos = True
-        if t <= lo:
-            t = lo
-            thrust_neg = True
-
-        # 1. roll/pitch spread: motor offsets are ±r ± p, so max = |r|+|p|, min = −(|r|+|p|)
-        half = abs(r) + abs(p)  # max offset above T (and the same below)
-        if 2.0 * half > rng:
-            g = rng / (2.0 * half)
-            r *= g
-            p *= g
-            half = 0.5 * rng
-        # 2. collective: need lo <= t − half and t + half <= hi
-        if t + half > hi:
-            t = hi - half
-            thrust_pos = True
-        if t - half < lo:
-            t_up = lo + half  # collective that would fit roll/pitch
-            if not self.params.airmode:
-                t_lim = 2.0 * t_cmd - lo  # raise by at most the collective's height above idle
-                if t_up > t_lim:
-                    t_up = t_lim if t_lim > t else t
-            if t_up > t:
-                t = t_up
-                thrust_neg = True
-            if t - half < lo:  # still short below: shrink roll/pitch to the room under the collective
-                room = t - lo
-                if room < 0.0:
-                    room = 0.0
-                g = room / half if half > 0.0 else 0.0
-                r *= g
-                p *= g
-                half = room
-        # 3. yaw: the largest |y| that keeps every motor in range with t, r, p fixed
-        b1 = t - r - p
-        b2 = t - r + p
-        b3 = t + r + p
-        b4 = t + r - p
-        if y > 0.0:  # motors 2, 4 go up, 1, 3 go down
-            ylim = min(hi - b2, hi - b4, b1 - lo, b3 - lo)
-            if ylim < 0.0:
-                ylim = 0.0
-            if y > ylim:
-                y = ylim
-        elif y < 0.0:
-            ylim = min(hi - b1, hi - b3, b2 - lo, b4 - lo)
-            if ylim < 0.0:
-                ylim = 0.0
-            if -y > ylim:
-                y = -ylim
-        t1 = b1 - y
-        t2 = b2 + y
-        t3 = b3 - y
-        t4 = b4 + y
-
-        u1 = self.thrust_to_command(t1)
-        u2 = self.thrust_to_command(t2)
-        u3 = self.thrust_to_command(t3)
-        u4 = self.thrust_to_command(t4)
-
-        inv = 1.0 / (K_AXIS * sc)
-        ra = r * inv
-        pa = p * inv
-        ya = y * inv
-        ta = t / sc
-        st.u1, st.u2, st.u3, st.u4 = u1, u2, u3, u4
-        st.t1, st.t2, st.t3, st.t4 = t1, t2, t3, t4
-        st.roll, st.pitch, st.yaw, st.thrust = ra, pa, ya, ta
-        st.unalloc_roll = roll - ra
-        st.unalloc_pitch = pitch - pa
-        st.unalloc_yaw = yaw - ya
-        st.unalloc_thrust = thrust - ta
-        tol_r = _EPS * (1.0 + abs(roll))
-        tol_p = _EPS * (1.0 + abs(pitch))
-        tol_y = _EPS * (1.0 + abs(yaw))
-        st.roll_pos = roll - ra > tol_r
-        st.roll_neg = ra - roll > tol_r
-        st.pitch_pos = pitch - pa > tol_p
-        st.pitch_neg = pa - pitch > tol_p
-        st.yaw_pos = yaw - ya > tol_y
-        st.yaw_neg = ya - yaw > tol_y
-        st.thrust_pos = thrust_pos
-        st.thrust_neg = thrust_neg
-        st.saturated = (st.roll_pos or st.roll_neg or st.pitch_pos or st.pitch_neg or st.yaw_pos
-                        or st.yaw_neg or thrust_pos or thrust_neg)
-        return (u1, u2, u3, u4)
+        return mix_update(self.status_array, self._G, float(roll), float(pitch), float(yaw), float(thrust),
+                          bool(armed), float(thrust_scale))

@@ -33,6 +33,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from fc_firmware.compiled import copy_into, jit, new_record, reset_record, struct
 from fc_firmware.params import ParamDef
 
 PARAMS: tuple[ParamDef, ...] = ()  # the PID has no parameters of its own; users declare theirs
@@ -120,19 +121,111 @@ class PidStatus:
     nonfinite: int = 0
 
 
+@jit
+def pid_step(s, st, pr, setpoint: float, measurement: float, dt: float,
+             block_pos: bool, block_neg: bool, ff: float) -> float:
+    """One tick on the records ``s`` (PidState), ``st`` (PidStatus), ``pr`` (PidParams):
+    error = setpoint − measurement; returns the limited output (see the module docstring)."""
+    if not (math.isfinite(setpoint) and math.isfinite(measurement) and math.isfinite(ff)
+            and math.isfinite(dt) and dt > 0.0):
+        st.nonfinite += 1
+        return s.output
+
+    e = setpoint - measurement
+    x = -measurement if pr.d_on_meas else e
+    dx = x - s.x_prev if s.primed else 0.0
+    if dt != s.dt_cached:
+        s.dt_cached = dt
+        s.d_den_inv = 1.0 / (1.0 + pr.n * dt)
+    d = (s.d_filt + pr.d * pr.n * dx) * s.d_den_inv
+    p = pr.p * e
+
+    # integrator with per-direction blocking and conditional integration
+    out_min = s.out_min
+    out_max = s.out_max
+    inc = pr.i * e * dt
+    blocked = False
+    if inc > 0.0:
+        if block_pos:
+            inc = 0.0
+            blocked = True
+        else:
+            room = out_max - (p + s.integral + d + ff)  # grow at most up to the output limit
+            if inc > room:
+                inc = room if room > 0.0 else 0.0
+                blocked = True
+    elif inc < 0.0:
+        if block_neg:
+            inc = 0.0
+            blocked = True
+        else:
+            room = out_min - (p + s.integral + d + ff)
+            if inc < room:
+                inc = room if room < 0.0 else 0.0
+                blocked = True
+    integral = s.integral + inc
+    i_limited = False
+    if integral > pr.i_max:
+        integral = pr.i_max
+        i_limited = True
+    elif integral < -pr.i_max:
+        integral = -pr.i_max
+        i_limited = True
+
+    u = p + integral + d + ff
+    if not math.isfinite(u):  # overflow from huge finite inputs: refuse the tick
+        st.nonfinite += 1
+        return s.output
+    sat_pos = u >= out_max  # at or beyond the limit
+    sat_neg = u <= out_min
+    out = out_max if u > out_max else (out_min if u < out_min else u)
+
+    s.integral = integral
+    s.d_filt = d
+    s.x_prev = x
+    s.primed = True
+    s.output = out
+    st.p = p
+    st.i = integral
+    st.d = d
+    st.ff = ff
+    st.output = out
+    st.sat_pos = sat_pos
+    st.sat_neg = sat_neg
+    st.i_limited = i_limited
+    st.i_blocked = blocked
+    return out
+
+
+@jit
+def pid_update(S, ST, P, setpoint: float, measurement: float, dt: float,
+               block_pos: bool, block_neg: bool, ff: float) -> float:
+    """:func:`pid_step` on one-element record arrays (the entry point Python calls)."""
+    return pid_step(S[0], ST[0], P[0], setpoint, measurement, dt, block_pos, block_neg, ff)
+
+
 class Pid:
-    """One PID channel.  ``update(setpoint, measurement, dt, block_pos, block_neg, ff) -> output``."""
+    """One PID channel.  ``update(setpoint, measurement, dt, block_pos, block_neg, ff) -> output``.
 
-    __slots__ = ("params", "state", "status")
+    Its state, status and params live in one-element record arrays (``arrays``: views into a
+    controller's arrays, whose compiled code steps the PID itself with :func:`pid_step`);
+    ``state`` and ``status`` are their fields by name."""
 
-    def __init__(self, params: PidParams | None = None) -> None:
+    __slots__ = ("params", "state", "status", "_S", "_ST", "_P")
+
+    def __init__(self, params: PidParams | None = None, arrays: tuple | None = None) -> None:
         self.params = params if params is not None else PidParams()
-        self.state = PidState(out_min=self.params.out_min, out_max=self.params.out_max)
-        self.status = PidStatus()
+        if arrays is None:
+            arrays = (new_record(PidState), new_record(PidStatus), new_record(PidParams))
+        self._S, self._ST, self._P = arrays
+        self.state = struct(self._S)
+        self.status = struct(self._ST)
+        self.set_params(self.params)
 
     def set_params(self, params: PidParams) -> None:
         """New gains/limits; the integral is kept (clamped to the new limit on the next tick)."""
         self.params = params
+        copy_into(self._P, params)
         self.state.dt_cached = -1.0
         self.state.out_min = params.out_min
         self.state.out_max = params.out_max
@@ -141,8 +234,8 @@ class Pid:
         """Override the output limits until the next ``set_params`` (for limits that move every
         tick, e.g. tilt-scaled thrust).  Non-finite or inverted limits are ignored."""
         if math.isfinite(out_min) and math.isfinite(out_max) and out_min <= out_max:
-            self.state.out_min = out_min
-            self.state.out_max = out_max
+            self._S["out_min"][0] = out_min
+            self._S["out_max"][0] = out_max
 
     def reset(self, integral: float = 0.0) -> None:
         """Zero the filter and output; set the integral (default 0)."""
@@ -152,82 +245,12 @@ class Pid:
         s.x_prev = 0.0
         s.primed = False
         s.output = 0.0
-        st = self.status
-        st.p = st.i = st.d = st.ff = st.output = 0.0
-        st.sat_pos = st.sat_neg = st.i_limited = st.i_blocked = False
+        nonfinite = self.status.nonfinite
+        reset_record(self._ST, PidStatus)
+        self.status.nonfinite = nonfinite
 
     def update(self, setpoint: float, measurement: float, dt: float,
                block_pos: bool = False, block_neg: bool = False, ff: float = 0.0) -> float:
         """One tick: error = setpoint − measurement; returns the limited output."""
-        pr = self.params
-        s = self.state
-        st = self.status
-        if not (math.isfinite(setpoint) and math.isfinite(measurement) and math.isfinite(ff)
-                and math.isfinite(dt) and dt > 0.0):
-            st.nonfinite += 1
-            return s.output
-
-        e = setpoint - measurement
-        x = -measurement if pr.d_on_meas else e
-        dx = x - s.x_prev if s.primed else 0.0
-        if dt != s.dt_cached:
-            s.dt_cached = dt
-            s.d_den_inv = 1.0 / (1.0 + pr.n * dt)
-        d = (s.d_filt + pr.d * pr.n * dx) * s.d_den_inv
-        p = pr.p * e
-
-        # integrator with per-direction blocking and conditional integration
-        out_min = s.out_min
-        out_max = s.out_max
-        inc = pr.i * e * dt
-        blocked = False
-        if inc > 0.0:
-            if block_pos:
-                inc = 0.0
-                blocked = True
-            else:
-                room = out_max - (p + s.integral + d + ff)  # grow at most up to the output limit
-                if inc > room:
-                    inc = room if room > 0.0 else 0.0
-                    blocked = True
-        elif inc < 0.0:
-            if block_neg:
-                inc = 0.0
-                blocked = True
-            else:
-                room = out_min - (p + s.integral + d + ff)
-                if inc < room:
-                    inc = room if room < 0.0 else 0.0
-                    blocked = True
-        integral = s.integral + inc
-        i_limited = False
-        if integral > pr.i_max:
-            integral = pr.i_max
-            i_limited = True
-        elif integral < -pr.i_max:
-            integral = -pr.i_max
-            i_limited = True
-
-        u = p + integral + d + ff
-        if not math.isfinite(u):  # overflow from huge finite inputs: refuse the tick
-            st.nonfinite += 1
-            return s.output
-        sat_pos = u >= out_max  # at or beyond the limit
-        sat_neg = u <= out_min
-        out = out_max if u > out_max else (out_min if u < out_min else u)
-
-        s.integral = integral
-        s.d_filt = d
-        s.x_prev = x
-        s.primed = True
-        s.output = out
-        st.p = p
-        st.i = integral
-        st.d = d
-        st.ff = ff
-        st.output = out
-        st.sat_pos = sat_pos
-        st.sat_neg = sat_neg
-        st.i_limited = i_limited
-        st.i_blocked = blocked
-        return out
+        return pid_update(self._S, self._ST, self._P, float(setpoint), float(measurement), float(dt),
+                          bool(block_pos), bool(block_neg), float(ff))

@@ -20,10 +20,13 @@ These are starting points for closed-loop tuning against the plant.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+import numpy as np
+
+from fc_firmware.compiled import copy_into, jit, new_record, reset_record, struct
 from fc_firmware.control.mixer import MixerStatus
-from fc_firmware.control.pid import Pid, PidParams, PidStatus, pid_param_defs
+from fc_firmware.control.pid import Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams
 
 _U = "norm"  # normalised torque demand
@@ -65,12 +68,9 @@ class RateParams(RegistryParams):
 
 
 @dataclass(slots=True)
-class RateStatus:
-    """PID terms per axis, the limited setpoints (rad/s) and the torque demands sent."""
+class RateOut:
+    """The rate controller's own outputs: the limited setpoints (rad/s) and the torque demands."""
 
-    roll: PidStatus = field(default_factory=PidStatus)
-    pitch: PidStatus = field(default_factory=PidStatus)
-    yaw: PidStatus = field(default_factory=PidStatus)
     sp_p: float = 0.0
     sp_q: float = 0.0
     sp_r: float = 0.0
@@ -81,64 +81,119 @@ class RateStatus:
     nonfinite: int = 0
 
 
+@dataclass(slots=True)
+class RateGains:
+    """What the compiled step uses of RateParams besides the PIDs: feed-forward gains (norm per
+    rad/s) and setpoint limits (rad/s)."""
+
+    ff_roll: float = 0.0
+    ff_pitch: float = 0.0
+    ff_yaw: float = 0.0
+    max_rp: float = 0.0
+    max_y: float = 0.0
+
+
+class RateStatus:
+    """PID terms per axis (``roll``, ``pitch``, ``yaw``: PidStatus fields) and the RateOut fields
+    (``sp_p`` ... ``nonfinite``)."""
+
+    __slots__ = ("roll", "pitch", "yaw", "_out")
+
+    def __init__(self, roll, pitch, yaw, out) -> None:
+        self.roll, self.pitch, self.yaw, self._out = roll, pitch, yaw, out
+
+    def __getattr__(self, name: str):
+        return getattr(self._out, name)
+
+
+_SAT_FLAGS = ("roll_pos", "roll_neg", "pitch_pos", "pitch_neg", "yaw_pos", "yaw_neg")
+_NO_SAT = new_record(MixerStatus)
+
+
+def _sat_array(sat) -> np.ndarray:
+    """The mixer's status as a record array: the mixer's own (``Mixer.status_array``), none
+    (no flags), or any object with the flags (a MixerStatus, a mixer's ``status``), copied."""
+    if sat is None:
+        return _NO_SAT
+    if isinstance(sat, np.ndarray):
+        return sat
+    arr = new_record(MixerStatus)
+    for name in _SAT_FLAGS:
+        arr[name] = bool(getattr(sat, name))
+    return arr
+
+
+@jit(inline="always")
 def _clip(x: float, lim: float) -> float:
     return lim if x > lim else (-lim if x < -lim else x)
+
+
+@jit
+def rate_step(S, ST, P, G, O, SAT, sp_p: float, sp_q: float, sp_r: float, p: float, q: float, r: float,
+              dt: float) -> tuple:
+    """One tick on record arrays: the three PIDs' state, status and params (S, ST, P; roll,
+    pitch, yaw), the gains G, the outputs O and the mixer's last status SAT.  Rates in rad/s
+    (body FRD), dt in s; returns the torque demands (roll, pitch, yaw)."""
+    g = G[0]
+    o = O[0]
+    sat = SAT[0]
+    if not math.isfinite(sp_p):
+        sp_p = 0.0
+        o.nonfinite += 1
+    if not math.isfinite(sp_q):
+        sp_q = 0.0
+        o.nonfinite += 1
+    if not math.isfinite(sp_r):
+        sp_r = 0.0
+        o.nonfinite += 1
+    lp = _clip(sp_p, g.max_rp)
+    lq = _clip(sp_q, g.max_rp)
+    lr = _clip(sp_r, g.max_y)
+    o.sp_limited = lp != sp_p or lq != sp_q or lr != sp_r
+    o.sp_p, o.sp_q, o.sp_r = lp, lq, lr
+    u_r = pid_step(S[0], ST[0], P[0], lp, p, dt, sat.roll_pos, sat.roll_neg, g.ff_roll * lp)
+    u_p = pid_step(S[1], ST[1], P[1], lq, q, dt, sat.pitch_pos, sat.pitch_neg, g.ff_pitch * lq)
+    u_y = pid_step(S[2], ST[2], P[2], lr, r, dt, sat.yaw_pos, sat.yaw_neg, g.ff_yaw * lr)
+    o.out_roll, o.out_pitch, o.out_yaw = u_r, u_p, u_y
+    return (u_r, u_p, u_y)
 
 
 class RateController:
     """``update(sp_p, sp_q, sp_r, p, q, r, dt, sat=None) -> (roll, pitch, yaw)`` torque demands."""
 
-    __slots__ = ("params", "pid_roll", "pid_pitch", "pid_yaw", "status")
+    __slots__ = ("params", "pid_roll", "pid_pitch", "pid_yaw", "status", "_S", "_ST", "_P", "_G", "_O")
 
     def __init__(self, params: RateParams | None = None) -> None:
         self.params = params if params is not None else RateParams()
-        self.pid_roll = Pid(self.params.roll)
-        self.pid_pitch = Pid(self.params.pitch)
-        self.pid_yaw = Pid(self.params.yaw)
-        self.status = RateStatus(roll=self.pid_roll.status, pitch=self.pid_pitch.status, yaw=self.pid_yaw.status)
+        self._S, self._ST, self._P = new_record(PidState, n=3), new_record(PidStatus, n=3), new_record(PidParams, n=3)
+        self._G, self._O = new_record(RateGains), new_record(RateOut)
+        pr = self.params
+        self.pid_roll, self.pid_pitch, self.pid_yaw = (
+            Pid(pp, (self._S[i:i + 1], self._ST[i:i + 1], self._P[i:i + 1]))
+            for i, pp in enumerate((pr.roll, pr.pitch, pr.yaw)))
+        self.status = RateStatus(self.pid_roll.status, self.pid_pitch.status, self.pid_yaw.status, struct(self._O))
+        self.set_params(pr)
 
     def set_params(self, params: RateParams) -> None:
         self.params = params
         self.pid_roll.set_params(params.roll)
         self.pid_pitch.set_params(params.pitch)
         self.pid_yaw.set_params(params.yaw)
+        copy_into(self._G, RateGains(params.ff_roll, params.ff_pitch, params.ff_yaw, params.max_rp, params.max_y))
 
     def reset(self) -> None:
         """Zero integrators and filters (e.g. on arming, or while landed)."""
         self.pid_roll.reset()
         self.pid_pitch.reset()
         self.pid_yaw.reset()
-        st = self.status
-        st.sp_p = st.sp_q = st.sp_r = 0.0
-        st.out_roll = st.out_pitch = st.out_yaw = 0.0
-        st.sp_limited = False
+        o = self._O
+        nonfinite = int(o["nonfinite"][0])
+        reset_record(o, RateOut)
+        o["nonfinite"] = nonfinite
 
     def update(self, sp_p: float, sp_q: float, sp_r: float, p: float, q: float, r: float, dt: float,
-               sat: MixerStatus | None = None) -> tuple[float, float, float]:
-        """Rates in rad/s (body FRD), dt in s; ``sat`` is the mixer's status from the last tick."""
-        pr = self.params
-        st = self.status
-        if not math.isfinite(sp_p):
-            sp_p = 0.0
-            st.nonfinite += 1
-        if not math.isfinite(sp_q):
-            sp_q = 0.0
-            st.nonfinite += 1
-        if not math.isfinite(sp_r):
-            sp_r = 0.0
-            st.nonfinite += 1
-        lp = _clip(sp_p, pr.max_rp)
-        lq = _clip(sp_q, pr.max_rp)
-        lr = _clip(sp_r, pr.max_y)
-        st.sp_limited = lp != sp_p or lq != sp_q or lr != sp_r
-        st.sp_p, st.sp_q, st.sp_r = lp, lq, lr
-        if sat is not None:
-            u_r = self.pid_roll.update(lp, p, dt, sat.roll_pos, sat.roll_neg, pr.ff_roll * lp)
-            u_p = self.pid_pitch.update(lq, q, dt, sat.pitch_pos, sat.pitch_neg, pr.ff_pitch * lq)
-            u_y = self.pid_yaw.update(lr, r, dt, sat.yaw_pos, sat.yaw_neg, pr.ff_yaw * lr)
-        else:
-            u_r = self.pid_roll.update(lp, p, dt, False, False, pr.ff_roll * lp)
-            u_p = self.pid_pitch.update(lq, q, dt, False, False, pr.ff_pitch * lq)
-            u_y = self.pid_yaw.update(lr, r, dt, False, False, pr.ff_yaw * lr)
-        st.out_roll, st.out_pitch, st.out_yaw = u_r, u_p, u_y
-        return (u_r, u_p, u_y)
+               sat=None) -> tuple[float, float, float]:
+        """Rates in rad/s (body FRD), dt in s; ``sat`` is the mixer's status from the last tick
+        (``Mixer.status_array``, or any object with its saturation flags)."""
+        return rate_step(self._S, self._ST, self._P, self._G, self._O, _sat_array(sat), float(sp_p), float(sp_q),
+                         float(sp_r), float(p), float(q), float(r), float(dt))
