@@ -67,15 +67,16 @@ def run_sequence(seed: int = 3, n: int = 2500, use_truth: bool = False) -> list[
 
 
 def run_control_sequence(seed: int = 5, n: int = 2500) -> list[list[float]]:
-    """Rate controller → mixer (saturating at times, its flags fed back) and a standalone PID on
-    random setpoints and measurements with some non-finite values: every output, status field
-    and PID state after each tick."""
+    """Rate controller → mixer (saturating at times, its flags fed back), a standalone PID and
+    the attitude controller on random setpoints and measurements with some non-finite values:
+    every output, status field and PID state after each tick."""
+    from fc_firmware.control.attitude import AttitudeController
     from fc_firmware.control.mixer import Mixer, MixerParams
     from fc_firmware.control.pid import Pid, PidParams
     from fc_firmware.control.rate import RateController
 
     rng = np.random.default_rng(seed)
-    rc, mx = RateController(), Mixer(MixerParams(airmode=bool(seed % 2)))
+    rc, mx, ac = RateController(), Mixer(MixerParams(airmode=bool(seed % 2))), AttitudeController()
     pid = Pid(PidParams(p=0.5, i=2.0, d=0.01, n=50.0, out_min=-0.3, out_max=0.8, i_max=0.5))
     rows = []
     for k in range(n):
@@ -89,10 +90,18 @@ def run_control_sequence(seed: int = 5, n: int = 2500) -> list[list[float]]:
         thrust = 0.5 + 0.5 * math.sin(0.01 * k)
         u = mx.update(*tq, thrust, k % 500 != 0, 1.0 + 0.3 * math.sin(0.003 * k))
         out = pid.update(sp[0], meas[0], 0.002 if k % 401 else math.nan, k % 3 == 0, k % 5 == 0, 0.01)
+        q_sp, q = rng.normal(0.0, 1.0, 4), rng.normal(0.0, 1.0, 4)
+        q_sp /= np.linalg.norm(q_sp) * (1.0 if k % 13 else 1.02)  # some setpoints off unit norm
+        if k % 97 == 3:
+            q_sp[2] = math.nan
+        if k % 7 == 0:   # near the setpoint, and upside-down
+            q = q_sp + rng.normal(0.0, 0.05, 4) if k % 14 else np.array([0.0, 1.0, 0.0, 0.0])
+        rates = ac.update(tuple(q_sp), tuple(q), tuple(rng.normal(0.0, 0.2, 3)), 0.3 if k % 2 else 0.0)
         row = [*tq, *u, out]
         for st in (rc.status.roll, rc.status.pitch, rc.status.yaw, pid.status, pid.state, mx.status):
             row += [float(getattr(st, f)) for f in st.dtype.names]
         row += [float(getattr(rc.status, f)) for f in ("sp_p", "sp_q", "sp_r", "sp_limited", "nonfinite")]
+        row += [*rates] + [float(getattr(ac.status, f)) for f in ac.status.dtype.names]
         rows.append(row)
     return rows
 
@@ -131,7 +140,7 @@ def test_the_compiled_estimator_equals_the_interpreted_one_on_truth():
     _same(run_sequence(use_truth=True), _interpreted(True))
 
 
-def test_the_compiled_rate_loop_mixer_and_pid_equal_the_interpreted_ones():
+def test_the_compiled_rate_loop_mixer_pid_and_attitude_controller_equal_the_interpreted_ones():
     compiled = run_control_sequence()
     _same(compiled, _interpreted(False, "run_control_sequence"))
     a = np.array(compiled)

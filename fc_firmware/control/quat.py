@@ -146,3 +146,24 @@ def angle_between(a: Quat, b: Quat) -> float:
     """Rotation angle (rad, 0..π) between two unit attitudes, double-cover safe."""
     d = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
     return 2.0 * math.acos(1.0 if d > 1.0 else d)
+
+
+class compiled:  # noqa: N801 (a namespace)
+    """The helpers above compiled (:func:`fc_firmware.compiled.jit`), for compiled blocks to
+    call; Python code calls the plain ones.  The same source: each is ``jit`` of the function
+    above, its own calls to helpers bound to their compiled twins."""
+
+    from fc_firmware.compiled import jit as _jit
+
+    mul = _jit(mul, inline="always")
+    conj = _jit(conj, inline="always")
+    norm = _jit(norm, inline="always")
+    normalise = _jit(normalise, uses={"norm": norm})
+    canonical = _jit(canonical)
+    from_euler = _jit(from_euler)
+    to_euler = _jit(to_euler)
+    rotate = _jit(rotate, inline="always")
+    rotate_inv = _jit(rotate_inv, uses={"rotate": rotate})
+    dcm_z = _jit(dcm_z, inline="always")
+    from_two_vectors = _jit(from_two_vectors, uses={"normalise": normalise})
+    del _jit

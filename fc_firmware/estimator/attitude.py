@@ -37,8 +37,8 @@ from fc_firmware.estimator.params import CONV_LP_TAU, RESET_S, EstimatorParams, 
 from fc_firmware.estimator.state import EstimatorState
 from simlink import frames, geo
 
-from_euler = jit(quat.from_euler)
-to_euler = jit(quat.to_euler)
+from_euler = quat.compiled.from_euler
+to_euler = quat.compiled.to_euler
 dcm = jit(frames.dcm, inline="always")
 wrap_pi = jit(geo.wrap_pi)
 
