@@ -6,7 +6,13 @@ named as the dataclass that declares them (field names, types and defaults come 
 ``s.qw`` reads the same compiled and interpreted.  ``NUMBA_DISABLE_JIT=1`` runs the same source
 in the interpreter, for debugging (numpy records are slow there, but the numbers are the same).
 Compiled code calls only compiled functions: a plain helper shared with Python callers is
-compiled where it is used with :func:`jit` (``_dcm = jit(dcm)``), not copied.
+compiled where it is used with :func:`jit` (``_dcm = jit(dcm)``), not copied.  Python calls a
+block through its :func:`entry` point (``simlink.jit``), made at import with example arguments: importing a block
+compiles it (about 10 s for the firmware's, once; then 0.5 s from numba's cache in __pycache__).
+
+Numba's cache checks only the source file of the function called from Python: after editing a
+block in another file (a helper it calls), touch the file of the entry point, or delete the
+``*.nbi``/``*.nbc`` files in ``fc_firmware/**/__pycache__``.
 """
 from __future__ import annotations
 
@@ -16,6 +22,8 @@ from typing import Any, Callable
 
 import numpy as np
 from numba import config, njit
+
+from simlink.jit import entry  # noqa: F401 (the firmware's blocks take it from here)
 
 INTERPRETED = bool(config.DISABLE_JIT)   # NUMBA_DISABLE_JIT=1: the same source, interpreted
 _DTYPES = {"float": np.float64, "bool": np.bool_, "int": np.int64}

@@ -22,6 +22,7 @@ import numpy as np
 from simlink import mavlink
 
 from plant import frame as fr  # noqa: E402
+from simlink.jit import entry  # noqa: E402
 from plant import kernel  # noqa: E402
 from plant.aero import Wind  # noqa: E402
 from plant.airframe import Airframe  # noqa: E402
@@ -35,6 +36,12 @@ from simlink.protocol import DEFAULT_HOME  # noqa: E402
 ESC_PERIOD_US = 20_000  # ESC telemetry (RAW_RPM: rotor speeds) at 50 Hz
 # the slower messages of a frame by its plant.frame.DUE_* bits: HIL_GPS, BATTERY_STATUS, 4 RAW_RPM
 DUE_COUNT = tuple(bool(d & fr.DUE_GPS) + bool(d & fr.DUE_BATT) + 4 * bool(d & fr.DUE_ESC) for d in range(8))
+
+
+_F, _I = np.zeros(1), np.zeros(1, dtype=np.int64)
+# the every-frame kernels' entry points (simlink.jit): a plain call, without numba's type dispatch
+_step = entry(fr.step, *([_F] * 12), np.zeros((1, 3)), 1, 0.001, 0.002, 0, _F, _F, _I, _F, _I)
+_pack = entry(fr.pack, np.zeros(1, dtype=np.uint8), _F, _F, _F, _F, 0, 0, 0, 0, 0)
 
 
 class Plant:
@@ -161,9 +168,9 @@ class Plant:
         bat = self.battery
         self.time_us += int(round(dt * 1e6))
         noise = self.noise
-        self.due = due = fr.step(s, self.rpm, self.cmd, self.efficiency, self.thrust_n, self.torque_nm, bat.x,
-                                 bat.c, self.body.c, self._mc, self._gc, self._gs, wind, n, h, dt, self.time_us,
-                                 self._sn, self._sp, self._sc, noise.buf, noise.ns)
+        self.due = due = _step(s, self.rpm, self.cmd, self.efficiency, self.thrust_n, self.torque_nm, bat.x,
+                               bat.c, self.body.c, self._mc, self._gc, self._gs, wind, n, h, float(dt), self.time_us,
+                               self._sn, self._sp, self._sc, noise.buf, noise.ns)
         if due & fr.NOISE_LOW:
             noise.refill()
 
@@ -207,11 +214,11 @@ class Plant:
 
     # ------------------------------------------------------------------ messages
     def pack_frame(self, buf, seq: int, sysid: int, compid: int) -> int:
-        """HIL_SENSOR (sequence seq) and HIL_STATE_QUATERNION packed into buf (uint8), the second
+        """HIL_SENSOR (sequence seq) and HIL_STATE_QUATERNION packed into buf (a uint8 numpy array), the second
         numbered after the :meth:`due_messages` that go between them; returns the bytes written
         (``plant.frame.pack``)."""
-        return fr.pack(buf, self.state, self._sn, self._sp, self._tq, self.time_us, seq,
-                       (seq + 1 + DUE_COUNT[self.due & 7]) & 0xFF, sysid, compid)
+        return _pack(buf, self.state, self._sn, self._sp, self._tq, self.time_us, int(seq),
+                     (seq + 1 + DUE_COUNT[self.due & 7]) & 0xFF, int(sysid), int(compid))
 
     def hil_sensor_fields(self) -> tuple:
         """HIL_SENSOR's fields in wire order (= the constructor's order)."""

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fc_firmware.compiled import copy_into, jit, new_record, struct
+from fc_firmware.compiled import copy_into, entry, jit, new_record, struct
 from fc_firmware.control import quat as Q
 from fc_firmware.control.rate import RATE_MAX_RP, RATE_MAX_Y
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams
@@ -186,6 +186,10 @@ def _floats4(q) -> tuple[float, float, float, float]:
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
+_attitude_step = entry(attitude_step, new_record(AttitudeStatus), new_record(AttitudeGains), (1.0, 0.0, 0.0, 0.0),
+                       (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+
+
 class AttitudeController:
     """``update(q_sp, q, rate_ff=(0,0,0), yaw_rate_ff=0.0) -> (p_sp, q_sp, r_sp)`` in rad/s."""
 
@@ -215,5 +219,5 @@ class AttitudeController:
                rate_ff: tuple[float, float, float] = (0.0, 0.0, 0.0),
                yaw_rate_ff: float = 0.0) -> tuple[float, float, float]:
         """Rate setpoints (body FRD, rad/s) driving attitude ``q`` to ``q_sp`` (both w, x, y, z)."""
-        return attitude_step(self._ST, self._G, _floats4(q_sp), _floats4(q),
+        return _attitude_step(self._ST, self._G, _floats4(q_sp), _floats4(q),
                              (float(rate_ff[0]), float(rate_ff[1]), float(rate_ff[2])), float(yaw_rate_ff))

@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fc_firmware.compiled import copy_into, jit, new_record, struct
+from fc_firmware.compiled import copy_into, entry, jit, new_record, struct
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams, flag
 
 K_AXIS = 0.5  # thrust-space differential per unit roll/pitch/yaw demand, per motor
@@ -282,6 +282,10 @@ def _command(t: float, f: float, one_m_f: float) -> float:
     return thrust_to_command(t, f, one_m_f)
 
 
+_mix_update = entry(mix_update, new_record(MixerStatus), new_record(MixerGains), 0.0, 0.0, 0.0, 0.5, True, 1.0)
+_command_entry = entry(_command, 0.5, 0.6, 0.4)
+
+
 class Mixer:
     """``update(roll, pitch, yaw, thrust, armed=True, thrust_scale=1.0) -> (u1, u2, u3, u4)``.
 
@@ -311,7 +315,7 @@ class Mixer:
     def thrust_to_command(self, t: float) -> float:
         """Invert rel_thrust = f·u² + (1−f)·u for u in 0..1 (stable form, also for f = 0 and f = 1)."""
         g = self._G
-        return _command(float(t), float(g["f"][0]), float(g["one_m_f"][0]))
+        return _command_entry(float(t), float(g["f"][0]), float(g["one_m_f"][0]))
 
     def command_to_thrust(self, u: float) -> float:
         """The thrust model: rel_thrust = f·u² + (1−f)·u."""
@@ -321,5 +325,5 @@ class Mixer:
     def update(self, roll: float, pitch: float, yaw: float, thrust: float,
                armed: bool = True, thrust_scale: float = 1.0) -> tuple[float, float, float, float]:
         """Mix normalised demands (roll/pitch/yaw about −1..1, collective thrust 0..1) to commands."""
-        return mix_update(self.status_array, self._G, float(roll), float(pitch), float(yaw), float(thrust),
+        return _mix_update(self.status_array, self._G, float(roll), float(pitch), float(yaw), float(thrust),
                           bool(armed), float(thrust_scale))

@@ -33,7 +33,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from fc_firmware.compiled import copy_into, jit, new_record, reset_record, struct
+from fc_firmware.compiled import copy_into, entry, jit, new_record, reset_record, struct
 from fc_firmware.params import ParamDef
 
 PARAMS: tuple[ParamDef, ...] = ()  # the PID has no parameters of its own; users declare theirs
@@ -204,6 +204,10 @@ def pid_update(S, ST, P, setpoint: float, measurement: float, dt: float,
     return pid_step(S[0], ST[0], P[0], setpoint, measurement, dt, block_pos, block_neg, ff)
 
 
+_pid_update = entry(pid_update, new_record(PidState), new_record(PidStatus), new_record(PidParams), 0.0, 0.0, 0.002,
+                    False, False, 0.0)
+
+
 class Pid:
     """One PID channel.  ``update(setpoint, measurement, dt, block_pos, block_neg, ff) -> output``.
 
@@ -252,5 +256,5 @@ class Pid:
     def update(self, setpoint: float, measurement: float, dt: float,
                block_pos: bool = False, block_neg: bool = False, ff: float = 0.0) -> float:
         """One tick: error = setpoint − measurement; returns the limited output."""
-        return pid_update(self._S, self._ST, self._P, float(setpoint), float(measurement), float(dt),
+        return _pid_update(self._S, self._ST, self._P, float(setpoint), float(measurement), float(dt),
                           bool(block_pos), bool(block_neg), float(ff))

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fc_firmware.compiled import copy_into, jit, new_record, reset_record, struct
+from fc_firmware.compiled import copy_into, entry, jit, new_record, reset_record, struct
 from fc_firmware.control.mixer import MixerStatus
 from fc_firmware.control.pid import Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams
@@ -115,7 +115,7 @@ def _sat_array(sat) -> np.ndarray:
     (no flags), or any object with the flags (a MixerStatus, a mixer's ``status``), copied."""
     if sat is None:
         return _NO_SAT
-    if isinstance(sat, np.ndarray):
+    if isinstance(sat, np.ndarray) and sat.dtype == _NO_SAT.dtype and sat.flags.c_contiguous:
         return sat
     arr = new_record(MixerStatus)
     for name in _SAT_FLAGS:
@@ -158,6 +158,10 @@ def rate_step(S, ST, P, G, O, SAT, sp_p: float, sp_q: float, sp_r: float, p: flo
     return (u_r, u_p, u_y)
 
 
+_rate_step = entry(rate_step, new_record(PidState, n=3), new_record(PidStatus, n=3), new_record(PidParams, n=3),
+                   new_record(RateGains), new_record(RateOut), _NO_SAT, *([0.0] * 6), 0.002)
+
+
 class RateController:
     """``update(sp_p, sp_q, sp_r, p, q, r, dt, sat=None) -> (roll, pitch, yaw)`` torque demands."""
 
@@ -195,5 +199,5 @@ class RateController:
                sat=None) -> tuple[float, float, float]:
         """Rates in rad/s (body FRD), dt in s; ``sat`` is the mixer's status from the last tick
         (``Mixer.status_array``, or any object with its saturation flags)."""
-        return rate_step(self._S, self._ST, self._P, self._G, self._O, _sat_array(sat), float(sp_p), float(sp_q),
+        return _rate_step(self._S, self._ST, self._P, self._G, self._O, _sat_array(sat), float(sp_p), float(sp_q),
                          float(sp_r), float(p), float(q), float(r), float(dt))

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from fc_firmware.compiled import copy_into, jit, new_record, reset_record, struct
+from fc_firmware.compiled import copy_into, entry, jit, new_record, reset_record, struct
 from fc_firmware.estimator.attitude import align, mahony_step, to_euler
 from fc_firmware.estimator.horizontal import gps_correct, propagate
 from fc_firmware.estimator.params import PARAMS, SHOCK_ACC, SHOCK_FAST_S, SHOCK_TAU_FAC, EstimatorParams
@@ -179,21 +179,15 @@ def fill_status(s, p, st) -> None:
     st.roll, st.pitch, st.yaw = to_euler((w, x, y, z))
 
 
-_warm = False
+def _entries():
+    """The entry points of the estimator's compiled functions (compiled or loaded now)."""
+    S, P, ST = new_record(EstimatorState), new_record(EstimatorParams), new_record(EstimatorStatus)
+    return (entry(tick, S, P, ST, np.zeros(6), *([0.0] * 11), True, True),
+            entry(gps_in, S, P, *([0.0] * 6), 3),
+            entry(truth_in, S, *([0.0] * 13)))
 
 
-def warm_up() -> None:
-    """Compile (or load from numba's cache) every compiled entry point now, on scratch records,
-    so the first tick does not stall: about 7 s cold, 0.5 s from the cache (once per process)."""
-    global _warm
-    if _warm:
-        return
-    _warm = True
-    e = Estimator.__new__(Estimator)
-    Estimator._init(e, EstimatorParams())
-    e.update(0.002, 0.0, 0.0, 0.0, 0.0, 0.0, -9.81, 0.2, 0.0, 0.4, 0.0, True, True)
-    e.update_gps(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3)
-    e.set_truth((1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+_tick, _gps_in, _truth_in = _entries()
 
 
 class Estimator:
@@ -206,11 +200,7 @@ class Estimator:
     """
 
     def __init__(self, params: EstimatorParams | None = None) -> None:
-        warm_up()
-        self._init(params if params is not None else EstimatorParams())
-
-    def _init(self, params: EstimatorParams) -> None:
-        self.params = params
+        self.params = params if params is not None else EstimatorParams()
         self._S = new_record(EstimatorState)
         self._ST = new_record(EstimatorStatus)
         self._P = new_record(EstimatorParams, self.params)
@@ -252,7 +242,7 @@ class Estimator:
                   vx: float, vy: float, vz: float) -> None:
         """Truth from the simulator: q = (w, x, y, z) body-to-world, body rates (rad/s), NED
         position (m, z relative to the ground start) and velocity (m/s)."""
-        if not truth_in(self._S, float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(p), float(q_),
+        if not _truth_in(self._S, float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(p), float(q_),
                         float(r), float(x), float(y), float(z), float(vx), float(vy), float(vz)):
             self._count("n_bad_truth")
 
@@ -262,7 +252,7 @@ class Estimator:
 
         Timestamped with the estimator's simulated time (the time of the last ``update``)."""
         fix = int(fix_type) if -1 < fix_type < 256 else -1
-        if not gps_in(self._S, self._P, float(lat_deg), float(lon_deg), float(alt_m), float(vn), float(ve),
+        if not _gps_in(self._S, self._P, float(lat_deg), float(lon_deg), float(alt_m), float(vn), float(ve),
                       float(vd), fix):
             self._count("n_bad_gps")
 
@@ -272,7 +262,7 @@ class Estimator:
                mag_valid: bool, baro_valid: bool) -> EstimatorStatus:
         """One tick: gyro (rad/s, FRD), specific force (m/s^2, FRD), mag (any unit, FRD),
         baro pressure altitude (m); ``*_valid`` say whether mag/baro carry a new sample."""
-        tick(self._S, self._P, self._ST, self._K, float(dt), float(gx), float(gy), float(gz), float(ax),
+        _tick(self._S, self._P, self._ST, self._K, float(dt), float(gx), float(gy), float(gz), float(ax),
              float(ay), float(az), float(mx), float(my), float(mz), float(baro_alt_m), bool(mag_valid),
              bool(baro_valid))
         return self._refresh()
