@@ -69,6 +69,9 @@ from simlink import mavlink
 from simlink.geo import latlon_to_ned
 from simlink.protocol import HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG
 
+_MODE_DISARMED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+_MODE_ARMED = _MODE_DISARMED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
 SYS_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("SYS_LOOP_HZ", 500, 250, 1000, "Hz", "Main loop (sensor frame) rate", "int"),
 )
@@ -137,6 +140,9 @@ class Firmware(FirmwareApi):
         self.torque = [0.0, 0.0, 0.0]  # normalised roll, pitch, yaw
         self.motor = [0.0, 0.0, 0.0, 0.0]  # commands 0..1, motors 1..4
         self.last_output: mavlink.MAVLink_hil_actuator_controls_message | None = None
+        self._outs = tuple(mavlink.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, _MODE_DISARMED, 1)
+                           for _ in range(2))
+        self._out_i = 0
         # inputs from the plant
         self.bat_v = 0.0  # V
         self.bat_i = 0.0  # A
@@ -262,11 +268,16 @@ class Firmware(FirmwareApi):
         return self._output(t)
 
     def _output(self, t: int):
-        m = self.motor
-        controls = [m[0], m[1], m[2], m[3]] + [0.0] * 12
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        self.last_output = mavlink.MAVLink_hil_actuator_controls_message(t, controls, base, 1)
-        return self.last_output
+        """HIL_ACTUATOR_CONTROLS of this tick: one of two message objects, refilled in turn (no
+        object per tick; the one before stays as it was, for the pipelined shell's history)."""
+        self._out_i ^= 1
+        out = self._outs[self._out_i]
+        m, c = self.motor, out.controls
+        c[0], c[1], c[2], c[3] = m[0], m[1], m[2], m[3]
+        out.time_usec = t
+        out.mode = _MODE_ARMED if self.armed else _MODE_DISARMED
+        self.last_output = out
+        return out
 
     # ------------------------------------------------------------------ tasks
     def _task_estimator(self, dt: float) -> None:

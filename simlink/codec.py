@@ -172,6 +172,38 @@ def lean_hil_sensor(data: bytes, i: int, ln: int):
     return None if f is None else HIL_SENSOR.cls(*f)
 
 
+class SensorFrame:
+    """HIL_SENSOR's fields (pymavlink's names), refilled in place for every frame by the parser
+    :meth:`parser` makes: the FC's frame path reads the sensor without an object per frame."""
+
+    __slots__ = tuple(HIL_SENSOR.cls.ordered_fieldnames)
+
+    def __init__(self) -> None:
+        self.fill(HIL_SENSOR.struct.unpack(bytes(HIL_SENSOR.struct.size)))
+
+    def get_type(self) -> str:
+        return "HIL_SENSOR"
+
+    def parser(self):
+        """A ``split_datagram`` lean parser of HIL_SENSOR that refills this object (after the
+        CRC check; None for a bad frame) and returns it."""
+        payload, fill = HIL_SENSOR.payload, self.fill
+
+        def parse(data: bytes, i: int, ln: int):
+            f = payload(data, i, ln)
+            if f is None:
+                return None
+            fill(f)
+            return self
+        return parse
+
+
+exec("def _fill(self, f):\n    " + ", ".join(f"self.{n}" for n in SensorFrame.__slots__) + " = f")  # noqa: S102
+SensorFrame.fill = _fill  # type: ignore[attr-defined]
+SensorFrame.fill.__doc__ = "Set every field from the wire-order tuple ``f``."
+del _fill
+
+
 class Actuators:
     """HIL_ACTUATOR_CONTROLS as the plant uses it (from the lean parser)."""
 

@@ -95,6 +95,33 @@ def test_fc_sim_split_matches_pymavlink_split():
         shell.sock.close()
 
 
+def test_the_fc_reads_hil_sensor_into_one_reused_frame():
+    """The FC's lean parser refills one SensorFrame with exactly pymavlink's field values."""
+    from simlink.codec import SensorFrame, split_datagram
+    from fc_firmware.shell.loop import split_sim_datagram
+
+    pl = Plant(seed=6)
+    pl.place(z=-3.0, rpm=5000)
+    shell = PlantShell(pl, 0, log=lambda s: None)
+    rx = mavlink.MAVLink(None, 0, 0)
+    frame = SensorFrame()
+    lean = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: frame.parser()}
+    try:
+        for k in range(100):
+            pl.advance(0.002)
+            data = shell._build_frame()
+            ref = [m for m in split_datagram(rx, data) if m.get_type() == "HIL_SENSOR"][0]
+            got = [m for m in split_sim_datagram(rx, data, True, lean) if m.get_type() == "HIL_SENSOR"]
+            assert got == [frame]   # the same object every frame
+            assert {n: getattr(frame, n) for n in SensorFrame.__slots__} == \
+                {n: getattr(ref, n) for n in ref.fieldnames}, k
+            bad = bytearray(data)
+            bad[20] ^= 0x40
+            assert split_sim_datagram(rx, bytes(bad), True, lean) is None
+    finally:
+        shell.sock.close()
+
+
 def test_generic_encoder_bytes_equal_pymavlink():
     from fc_firmware.firmware import Firmware
     from simlink.codec import encode

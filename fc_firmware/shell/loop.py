@@ -31,7 +31,7 @@ from fc_firmware.navigator.plan import PlanSet
 from fc_firmware.shell.param_store import ParamStore
 from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink
-from simlink.codec import encode, lean_hil_sensor, split_datagram
+from simlink.codec import SensorFrame, encode, lean_hil_sensor, split_datagram
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
 from simlink.runtime import PIPE_SPIN_S, SPIN_S, PeriodStats, apply_placement, write_stats
 from simlink.udp import LinkStats, udp_socket
@@ -46,11 +46,12 @@ _LAZY = frozenset((mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,))
 _LEAN_SIM = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: lean_hil_sensor}
 
 
-def split_sim_datagram(mav, data: bytes, truth_lazy: bool) -> list | None:
-    """``split_datagram`` for the simulator link: HIL_SENSOR parsed lean (CRC, struct) and, with
-    truth_lazy, HIL_STATE_QUATERNION left undecoded; other frames through pymavlink.  Same
-    result and the same rejections (bad magic, truncated, bad CRC, unknown id: None)."""
-    return split_datagram(mav, data, _LAZY if truth_lazy else frozenset(), _LEAN_SIM)
+def split_sim_datagram(mav, data: bytes, truth_lazy: bool, lean: dict | None = None) -> list | None:
+    """``split_datagram`` for the simulator link: HIL_SENSOR parsed lean (CRC, struct; into a
+    reused :class:`simlink.codec.SensorFrame` with ``lean={HIL_SENSOR id: frame.parser()}``)
+    and, with truth_lazy, HIL_STATE_QUATERNION left undecoded; other frames through pymavlink.
+    Same result and the same rejections (bad magic, truncated, bad CRC, unknown id: None)."""
+    return split_datagram(mav, data, _LAZY if truth_lazy else frozenset(), lean or _LEAN_SIM)
 
 
 class FcShell:
@@ -71,6 +72,7 @@ class FcShell:
         self.sim = udp_socket((sim_addr[0], 0))
         self.sim_mav = mavlink.MAVLink(None, sysid, 1)
         self.sim_rx_mav = mavlink.MAVLink(None, 0, 0)
+        self._lean_sim = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: SensorFrame().parser()}
         self.sim_stats = LinkStats()
         self.gcs = Link("GCS", udp_socket(gcs_bind), sysid, gcs_peers)
         self.api = Link("API", udp_socket(api_bind), sysid, api_peers)
@@ -285,7 +287,7 @@ class FcShell:
     def split_sim(self, data: bytes) -> list | None:
         """The messages of one simulator-link datagram (truth left undecoded unless the estimator
         uses it: a HIL_STATE_QUATERNION stream decodes the newest one when it is due)."""
-        return split_sim_datagram(self.sim_rx_mav, data, not self.fw.est.params.use_truth)
+        return split_sim_datagram(self.sim_rx_mav, data, not self.fw.est.params.use_truth, self._lean_sim)
 
     def encode_output(self, out) -> bytes:
         """HIL_ACTUATOR_CONTROLS → one MAVLink 2 frame (the next sequence number)."""
