@@ -19,8 +19,15 @@ from fc_firmware.modes import Mode, px4_custom_mode
 from simlink import mavlink
 from simlink.geo import ned_to_latlon
 
-# common.xml has no PID_TUNING (it is ardupilotmega's): the PID terms travel as DEBUG_VECT
+# common.xml has no PID_TUNING (it is ardupilotmega's) nor ESC_STATUS (development.xml's): the PID
+# terms travel as DEBUG_VECT, one message per loop, and the motor speeds as RAW_RPM, one per motor;
+# the DEBUG_FLOAT_ARRAY stream carries each set in one message: name PID_ARRAY_NAME (array_id
+# PID_ARRAY_ID; data = P, I, D of each loop in PID_VECT_NAMES order) and RPM_ARRAY_NAME
+# (RPM_ARRAY_ID; data = motors 1..4, RPM, the plant's last RAW_RPMs).
 PID_VECT_NAMES = (b"PIDR", b"PIDP", b"PIDY", b"PIDZ")  # roll, pitch, yaw rate; climb rate
+PID_ARRAY_NAME, PID_ARRAY_ID = b"PID", 1
+RPM_ARRAY_NAME, RPM_ARRAY_ID = b"RPM", 2
+_ZEROS = (0.0,) * 58  # DEBUG_FLOAT_ARRAY's data: 58 floats, the used ones first
 
 # as PX4 says it (PARAM_FLOAT and PARAM_ENCODE_BYTEWISE both: integers travel bytewise in param_value)
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -141,6 +148,18 @@ class Telemetry:
             vp = fw.alt.status.vz_pid
             return [M.MAVLink_debug_vect_message(name, self.t_us, ps.p, ps.i, ps.d)
                     for name, ps in zip(PID_VECT_NAMES, (rs.roll, rs.pitch, rs.yaw, vp))]
+        if mid == M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
+            rs = fw.rate.status
+            vp = fw.alt.status.vz_pid
+            data = []
+            for ps in (rs.roll, rs.pitch, rs.yaw, vp):
+                data += (ps.p, ps.i, ps.d)
+            out = [M.MAVLink_debug_float_array_message(self.t_us, PID_ARRAY_NAME, PID_ARRAY_ID, data + list(_ZEROS[12:]))]
+            if any(self.rpm):
+                rpm = [float(m.frequency) if m is not None else 0.0 for m in self.rpm]
+                out.append(M.MAVLink_debug_float_array_message(self.t_us, RPM_ARRAY_NAME, RPM_ARRAY_ID,
+                                                               rpm + list(_ZEROS[4:])))
+            return out
         if mid == M.MAVLINK_MSG_ID_RAW_RPM:
             return [m for m in self.rpm if m is not None] or None
         if mid == M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:

@@ -1,0 +1,45 @@
+"""The FC's one-message forms of per-loop and per-motor telemetry: the DEBUG_FLOAT_ARRAY stream
+carries the four loops' PID terms that four DEBUG_VECTs carry, and the four motors' RAW_RPMs, in
+one message each, from the firmware's state after real ticks of a hovering vehicle."""
+from fc_firmware.mavlink.services import Services
+from fc_firmware.mavlink.telemetry import PID_ARRAY_ID, PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_ID, RPM_ARRAY_NAME
+from gcs_tools.inproc import InProcessSim
+from simlink import mavlink as M
+from simlink.codec import f32
+
+
+def _hovering():
+    s = InProcessSim(seed=4)
+    s.takeoff(5.0)
+    svc = Services(s.fw, [], 1, (47.0, 8.0, 488.0))
+    for _ in range(2500):
+        s.step()
+        for m in s.plant.rpm_messages() if s.plant.esc_due else ():
+            svc.rpm[m.index] = m
+        svc.on_tick(s.fw.time_us)
+    return s, svc
+
+
+def test_debug_float_arrays_carry_the_debug_vects_and_the_raw_rpms():
+    s, svc = _hovering()
+    vects = svc.build(M.MAVLINK_MSG_ID_DEBUG_VECT)
+    pid, rpm = svc.build(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)
+    assert [v.name for v in vects] == [n.decode() for n in PID_VECT_NAMES]
+    assert pid.name == PID_ARRAY_NAME.decode() and pid.array_id == PID_ARRAY_ID and len(pid.data) == 58
+    flat = [c for v in vects for c in (v.x, v.y, v.z)]
+    assert pid.data[:12] == flat and not any(pid.data[12:])
+    assert any(abs(x) > 1e-4 for x in flat)  # a hovering vehicle's integrators are not zero
+    raw = [m.frequency for m in svc.build(M.MAVLINK_MSG_ID_RAW_RPM)]
+    assert rpm.name == RPM_ARRAY_NAME.decode() and rpm.array_id == RPM_ARRAY_ID
+    assert rpm.data[:4] == raw and all(4000 < r < 8000 for r in raw) and not any(rpm.data[4:])
+    assert pid.time_usec == rpm.time_usec == s.fw.time_us
+    # they travel: packed and parsed back, the same values (float32)
+    mav, rx = M.MAVLink(None, 1, 1), M.MAVLink(None, 0, 0)
+    back = rx.decode(bytearray(pid.pack(mav)))
+    assert [round(x, 5) for x in back.data[:12]] == [round(x, 5) for x in flat]
+    assert rx.decode(bytearray(rpm.pack(mav))).data[:4] == [f32(r) for r in raw]
+
+
+def test_it_is_a_stream_a_client_may_ask_for():
+    from fc_firmware.mavlink.link import DEFAULT_RATES
+    assert DEFAULT_RATES[M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY] == 0.0
