@@ -25,8 +25,8 @@ except ImportError:  # pragma: no cover
         return _x25(b).crc
 
 LEAN_TYPES = ("HIL_STATE_QUATERNION", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
-              "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW", "RAW_RPM",
-              "NAMED_VALUE_FLOAT", "DEBUG_VECT", "BATTERY_STATUS")
+              "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW", "NAMED_VALUE_FLOAT",
+              "DEBUG_FLOAT_ARRAY", "BATTERY_STATUS")
 
 
 def _text(raw: bytes) -> str:

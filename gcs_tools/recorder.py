@@ -31,6 +31,7 @@ import math
 from plant.rigid_body import euler_to_quat, quat_to_euler
 from simlink import mavlink
 from simlink.geo import latlon_to_ned
+from simlink.protocol import PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_NAME
 
 from gcs_tools.client import TextJoiner
 from gcs_tools.lean_rx import LeanParser
@@ -42,9 +43,12 @@ PID_AXES = {"PIDR": "roll", "PIDP": "pitch", "PIDY": "yaw", "PIDZ": "climb"}
 # What the recorder asks the FC for (simulated-time rates).  The FC sends the streams due in one
 # tick as one datagram: every period is a multiple of the 20 ms of the 50 Hz streams (and all
 # are asked for at once), so they travel together, about one datagram per 20 ms.
+# The PID terms and motor speeds come as one DEBUG_FLOAT_ARRAY each (not four DEBUG_VECTs and
+# four RAW_RPMs: 8 messages per 20 ms instead of 14); from an FC that sends those instead, they
+# are recorded the same.
 STREAMS_HZ = {
     "ATTITUDE": 50, "ATTITUDE_TARGET": 50, "LOCAL_POSITION_NED": 50,
-    "POSITION_TARGET_LOCAL_NED": 25, "SERVO_OUTPUT_RAW": 50, "RAW_RPM": 50, "DEBUG_VECT": 50,
+    "POSITION_TARGET_LOCAL_NED": 25, "SERVO_OUTPUT_RAW": 50, "DEBUG_FLOAT_ARRAY": 50,
     "NAMED_VALUE_FLOAT": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
 }
 # streams with one message per time stamp: (time field, scale to s, requested period in s)
@@ -61,6 +65,8 @@ _P_ATT_SP = tuple(f"/attitude/{a}/setpoint" for a in AXES)
 _P_CMD = tuple(f"/motors/{i + 1}/command" for i in range(4))
 _P_RPM = tuple(f"/motors/{i + 1}/rpm" for i in range(4))
 _P_PID = {name: tuple(f"/pid/{axis}/{k}" for k in "pid") for name, axis in PID_AXES.items()}
+_P_PID_ARRAY = tuple(_P_PID[n.decode()] for n in PID_VECT_NAMES)
+_PID_ARRAY, _RPM_ARRAY = PID_ARRAY_NAME.decode(), RPM_ARRAY_NAME.decode()
 _SEV = {  # MAV_SEVERITY → Rerun text-log level
     mavlink.MAV_SEVERITY_EMERGENCY: "CRITICAL", mavlink.MAV_SEVERITY_ALERT: "CRITICAL",
     mavlink.MAV_SEVERITY_CRITICAL: "CRITICAL", mavlink.MAV_SEVERITY_ERROR: "ERROR",
@@ -267,6 +273,21 @@ class MavlinkRecorder:
         scalar(paths[0], t, m.x)
         scalar(paths[1], t, m.y)
         scalar(paths[2], t, m.z)
+
+    def _on_DEBUG_FLOAT_ARRAY(self, m) -> None:
+        """The FC's PID array (P, I, D of each loop, in PID_VECT_NAMES order) or RPM array."""
+        name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
+        t = m.time_usec * 1e-6
+        scalar = self.log.scalar
+        d = m.data
+        if name == _PID_ARRAY:
+            for k, paths in enumerate(_P_PID_ARRAY):
+                scalar(paths[0], t, d[3 * k])
+                scalar(paths[1], t, d[3 * k + 1])
+                scalar(paths[2], t, d[3 * k + 2])
+        elif name == _RPM_ARRAY:
+            for path, v in zip(_P_RPM, d[:4]):
+                scalar(path, t, v)
 
     def _on_BATTERY_STATUS(self, m) -> None:
         t = self._t

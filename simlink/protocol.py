@@ -71,3 +71,11 @@ HIL_SENSOR_BARO = (mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE | mavlink.HIL_SENSOR_
 FORCE_MAGIC = 21196
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m AMSL (PX4's Zurich default)
+
+# FC telemetry that has no message of its own in common.xml (no PID_TUNING, no ESC_STATUS): the
+# PID terms as one DEBUG_VECT per loop (name, x = P, y = I, z = D), and both the PID terms and the
+# motor speeds in one DEBUG_FLOAT_ARRAY each: PID_ARRAY (data = P, I, D of each loop in
+# PID_VECT_NAMES order) and RPM_ARRAY (data = motors 1..4, RPM, as the plant's RAW_RPMs).
+PID_VECT_NAMES = (b"PIDR", b"PIDP", b"PIDY", b"PIDZ")  # roll, pitch, yaw rate loops; climb rate loop
+PID_ARRAY_NAME, PID_ARRAY_ID = b"PID", 1
+RPM_ARRAY_NAME, RPM_ARRAY_ID = b"RPM", 2

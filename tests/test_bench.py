@@ -110,15 +110,17 @@ def test_realtime_priority_is_fifo_when_allowed_and_can_be_turned_off():
     assert "not an integer" in _in_child(code, QUAD_SITL_RT_PRIO="high").split(" | ")[0]
 
 
-def test_the_fc_side_does_not_load_the_plant_or_its_compiler():
-    """The FC process (``python -m gcs_tools.cli fc``) never loads numba (the plant's JIT, ~60 MB),
-    and the firmware's process code imports no plant or ground-side module."""
-    code = ("import sys; from gcs_tools.cli import build_parser; build_parser(); import fc_firmware.shell.main; "
-            "print('numba' in sys.modules)")
-    assert _in_child(code) == "False"
-    code = ("import sys; import fc_firmware.shell.main; "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('plant', 'gcs_tools', 'numba')))")
-    assert _in_child(code) == "[]"
+def test_the_fc_side_loads_its_compiled_core_but_no_plant_and_stays_under_200_mb():
+    """The FC process (``python -m gcs_tools.cli fc``) imports no plant or ground-side module;
+    it loads numba for the firmware's compiled core (fc_firmware.compiled), and its resident
+    memory with that compiler loaded stays under the 200 MB the issue allows."""
+    code = ("import sys; import fc_firmware.shell.main; from fc_firmware.firmware import Firmware; Firmware(); "
+            "from simlink.runtime import rss_kb; "
+            "print(sorted({m.split('.')[0] for m in sys.modules if m.split('.')[0] in ('plant', 'gcs_tools', 'numba')}),"
+            " rss_kb())")
+    mods, rss = _in_child(code).rsplit(" ", 1)
+    assert mods == "['numba']"
+    assert 30_000 < int(rss) < 200_000  # kB
 
 
 def test_same_core_round_trip_is_measured_and_the_echo_process_ends():

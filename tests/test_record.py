@@ -18,9 +18,11 @@ import pytest
 import rerun.chunk as rc
 
 from gcs_tools.client import free_udp_port, free_udp_ports, launch
+from gcs_tools.recorder import STREAMS_HZ
 
 ROOT = Path(__file__).resolve().parents[1]
-ENTITIES_50HZ = ["/world/vehicle", "/rates/roll/measured", "/altitude/true", "/motors/1/command", "/motors/1/rpm"]
+ENTITIES_50HZ = ["/world/vehicle", "/rates/roll/measured", "/altitude/true", "/motors/1/command", "/motors/1/rpm",
+                 "/motors/4/rpm", "/pid/roll/p", "/pid/climb/i"]
 
 
 def _env() -> dict:
@@ -95,7 +97,8 @@ def test_up_rerun_and_tlog_record_the_whole_flight(tmp_path):
     assert any(t.startswith("recorder: received") and "lost 0" in t for t in texts), texts
     c = read_tlog(tlog)
     assert c[("HEARTBEAT", 1)] >= 20 and c[("ATTITUDE", 1)] >= 900, c.most_common(8)
-    assert c[("HEARTBEAT", 255)] >= 1 and c[("COMMAND_LONG", 255)] >= 11  # the recorder's own messages
+    # the recorder's own messages: a heartbeat, a SET_MESSAGE_INTERVAL per stream, the clock's release
+    assert c[("HEARTBEAT", 255)] >= 1 and c[("COMMAND_LONG", 255)] >= len(STREAMS_HZ) + 1
 
 
 def test_up_rerun_with_a_client_flying_the_held_clock(tmp_path):

@@ -95,8 +95,8 @@ def test_lean_equals_pymavlink_on_captured_datagrams(captured):
 def test_lean_pads_truncated_payloads():
     enc = mavlink.MAVLink(None, 7, 42)
     enc.seq = 5  # (pack does not advance it)
-    msgs = [mavlink.MAVLink_debug_vect_message(b"PIDR", 123, 0.5, 0.0, 0.0),  # y, z: trailing zeros
-            mavlink.MAVLink_raw_rpm_message(0, 1500.0),  # index (last on the wire) 0
+    msgs = [mavlink.MAVLink_debug_float_array_message(123, b"PID", 1, [0.5, 0.25] + [0.0] * 56),  # zeros cut
+            mavlink.MAVLink_servo_output_raw_message(9, 0, 1500, 1400, 0, 0, 0, 0, 0, 0),  # port (last) 0
             mavlink.MAVLink_attitude_message(0, 0, 0, 0, 0, 0, 0),  # all zero: one byte kept
             mavlink.MAVLink_named_value_float_message(7, b"MIXSAT", 0.0)]
     data = b"".join(bytes(m.pack(enc)) for m in msgs)
@@ -106,7 +106,8 @@ def test_lean_pads_truncated_payloads():
         assert b.get_msgbuf()[1] < type(a).unpacker.size
         _same(a, b)
     assert (lean[2].get_srcSystem(), lean[2].get_srcComponent(), lean[2].get_seq()) == (7, 42, 5)
-    assert lean[0].name == "PIDR" and lean[3].name == "MIXSAT" and (lean[1].index, lean[1].frequency) == (0, 1500.0)
+    assert lean[0].name == "PID" and lean[0].data[:3] == [0.5, 0.25, 0.0] and len(lean[0].data) == 58
+    assert lean[3].name == "MIXSAT" and (lean[1].port, lean[1].servo2_raw) == (0, 1400)
 
 
 def test_bad_crc_is_what_pymavlink_makes_of_it(captured):

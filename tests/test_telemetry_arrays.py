@@ -2,7 +2,7 @@
 carries the four loops' PID terms that four DEBUG_VECTs carry, and the four motors' RAW_RPMs, in
 one message each, from the firmware's state after real ticks of a hovering vehicle."""
 from fc_firmware.mavlink.services import Services
-from fc_firmware.mavlink.telemetry import PID_ARRAY_ID, PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_ID, RPM_ARRAY_NAME
+from simlink.protocol import PID_ARRAY_ID, PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_ID, RPM_ARRAY_NAME
 from gcs_tools.inproc import InProcessSim
 from simlink import mavlink as M
 from simlink.codec import f32

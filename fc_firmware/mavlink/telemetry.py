@@ -18,15 +18,9 @@ from fc_firmware.battery_monitor import BatteryLevel
 from fc_firmware.modes import Mode, px4_custom_mode
 from simlink import mavlink
 from simlink.geo import ned_to_latlon
+from simlink.protocol import PID_ARRAY_ID, PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_ID, RPM_ARRAY_NAME
 
-# common.xml has no PID_TUNING (it is ardupilotmega's) nor ESC_STATUS (development.xml's): the PID
-# terms travel as DEBUG_VECT, one message per loop, and the motor speeds as RAW_RPM, one per motor;
-# the DEBUG_FLOAT_ARRAY stream carries each set in one message: name PID_ARRAY_NAME (array_id
-# PID_ARRAY_ID; data = P, I, D of each loop in PID_VECT_NAMES order) and RPM_ARRAY_NAME
-# (RPM_ARRAY_ID; data = motors 1..4, RPM, the plant's last RAW_RPMs).
-PID_VECT_NAMES = (b"PIDR", b"PIDP", b"PIDY", b"PIDZ")  # roll, pitch, yaw rate; climb rate
-PID_ARRAY_NAME, PID_ARRAY_ID = b"PID", 1
-RPM_ARRAY_NAME, RPM_ARRAY_ID = b"RPM", 2
+# the array streams' names and layouts: simlink.protocol
 _ZEROS = (0.0,) * 58  # DEBUG_FLOAT_ARRAY's data: 58 floats, the used ones first
 
 # as PX4 says it (PARAM_FLOAT and PARAM_ENCODE_BYTEWISE both: integers travel bytewise in param_value)
