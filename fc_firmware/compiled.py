@@ -16,6 +16,7 @@ block in another file (a helper it calls), touch the file of the entry point, or
 """
 from __future__ import annotations
 
+import functools
 import types
 from dataclasses import fields
 from typing import Any, Callable
@@ -42,8 +43,10 @@ def jit(fn: Callable | None = None, uses: dict | None = None, **kw: Any):
     return njit(cache=True, **kw)(fn)
 
 
+@functools.cache
 def record_dtype(cls: type) -> np.dtype:
-    """The numpy dtype of a dataclass whose fields are float, bool or int (annotation names)."""
+    """The numpy dtype of a dataclass whose fields are float, bool or int (annotation names);
+    one dtype object per class (``arr.dtype is record_dtype(cls)`` tells an array's kind)."""
     out = []
     for f in fields(cls):
         t = f.type if isinstance(f.type, str) else f.type.__name__

@@ -62,6 +62,7 @@ class Lean:
 HIL_SENSOR = Lean(mavlink.MAVLink_hil_sensor_message)
 HIL_STATE_QUATERNION = Lean(mavlink.MAVLink_hil_state_quaternion_message)
 HIL_ACTUATOR_CONTROLS = Lean(mavlink.MAVLink_hil_actuator_controls_message)
+RAW_RPM = Lean(mavlink.MAVLink_raw_rpm_message)
 
 _ENCODERS: dict = {}
 
@@ -202,6 +203,27 @@ exec("def _fill(self, f):\n    " + ", ".join(f"self.{n}" for n in SensorFrame.__
 SensorFrame.fill = _fill  # type: ignore[attr-defined]
 SensorFrame.fill.__doc__ = "Set every field from the wire-order tuple ``f``."
 del _fill
+
+
+class RpmSample:
+    """RAW_RPM as the FC takes it off the simulator link: ``index`` (0..3 = motors 1..4) and
+    ``frequency`` (RPM)."""
+
+    __slots__ = ("frequency", "index")
+
+    def get_type(self) -> str:
+        return "RAW_RPM"
+
+
+def lean_raw_rpm(data: bytes, i: int, ln: int):
+    """RAW_RPM as a :class:`RpmSample` after its CRC check (None if wrong): a ``split_datagram``
+    lean parser."""
+    f = RAW_RPM.payload(data, i, ln)
+    if f is None:
+        return None
+    r = RpmSample()
+    r.frequency, r.index = f
+    return r
 
 
 class Actuators:

@@ -96,8 +96,9 @@ def test_fc_sim_split_matches_pymavlink_split():
 
 
 def test_the_fc_reads_hil_sensor_into_one_reused_frame():
-    """The FC's lean parser refills one SensorFrame with exactly pymavlink's field values."""
-    from simlink.codec import SensorFrame, split_datagram
+    """The FC's lean parsers: one SensorFrame refilled with exactly pymavlink's field values, and
+    RAW_RPM samples with pymavlink's."""
+    from simlink.codec import SensorFrame, lean_raw_rpm, split_datagram
     from fc_firmware.shell.loop import split_sim_datagram
 
     pl = Plant(seed=6)
@@ -105,7 +106,8 @@ def test_the_fc_reads_hil_sensor_into_one_reused_frame():
     shell = PlantShell(pl, 0, log=lambda s: None)
     rx = mavlink.MAVLink(None, 0, 0)
     frame = SensorFrame()
-    lean = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: frame.parser()}
+    lean = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: frame.parser(), mavlink.MAVLINK_MSG_ID_RAW_RPM: lean_raw_rpm}
+    rpms = 0
     try:
         for k in range(100):
             pl.advance(0.002)
@@ -115,9 +117,15 @@ def test_the_fc_reads_hil_sensor_into_one_reused_frame():
             assert got == [frame]   # the same object every frame
             assert {n: getattr(frame, n) for n in SensorFrame.__slots__} == \
                 {n: getattr(ref, n) for n in ref.fieldnames}, k
+            ref_rpm = [(m.index, m.frequency) for m in split_datagram(rx, data) if m.get_type() == "RAW_RPM"]
+            got_rpm = [(m.index, m.frequency) for m in split_sim_datagram(rx, data, True, lean)
+                       if m.get_type() == "RAW_RPM"]
+            assert got_rpm == ref_rpm
+            rpms += len(got_rpm)
             bad = bytearray(data)
             bad[20] ^= 0x40
             assert split_sim_datagram(rx, bytes(bad), True, lean) is None
+        assert rpms == 40  # RAW_RPM for four motors at 50 Hz: 10 of the 100 frames
     finally:
         shell.sock.close()
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fc_firmware.compiled import copy_into, entry, jit, new_record, reset_record, struct
+from fc_firmware.compiled import copy_into, entry, jit, new_record, record_dtype, reset_record, struct
 from fc_firmware.control.mixer import MixerStatus
 from fc_firmware.control.pid import Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams
@@ -108,6 +108,7 @@ class RateStatus:
 
 _SAT_FLAGS = ("roll_pos", "roll_neg", "pitch_pos", "pitch_neg", "yaw_pos", "yaw_neg")
 _NO_SAT = new_record(MixerStatus)
+_SAT_DTYPE = record_dtype(MixerStatus)
 
 
 def _sat_array(sat) -> np.ndarray:
@@ -115,7 +116,7 @@ def _sat_array(sat) -> np.ndarray:
     (no flags), or any object with the flags (a MixerStatus, a mixer's ``status``), copied."""
     if sat is None:
         return _NO_SAT
-    if isinstance(sat, np.ndarray) and sat.dtype == _NO_SAT.dtype and sat.flags.c_contiguous:
+    if type(sat) is np.ndarray and sat.dtype is _SAT_DTYPE and sat.flags.c_contiguous:
         return sat
     arr = new_record(MixerStatus)
     for name in _SAT_FLAGS:

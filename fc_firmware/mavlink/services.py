@@ -56,7 +56,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self.offboard_loss_s = offboard_loss_s
         self.log = log or (lambda s: None)
         self.truth = None  # the plant's last HIL_STATE_QUATERNION (decoded only when used)
-        self.rpm = [None] * 4  # the plant's last RAW_RPM per motor (ESC telemetry), forwarded as it came
+        self.rpm = [None] * 4  # the plant's last RAW_RPM per motor (ESC telemetry; index, frequency), forwarded
         self._text_id = 0  # STATUSTEXT id of the last chunked text
         self.truth_raw: RawFrame | None = None
         self.t_us = 0

@@ -155,7 +155,7 @@ class Telemetry:
                                                                rpm + list(_ZEROS[4:])))
             return out
         if mid == M.MAVLINK_MSG_ID_RAW_RPM:
-            return [m for m in self.rpm if m is not None] or None
+            return [M.MAVLink_raw_rpm_message(m.index, m.frequency) for m in self.rpm if m is not None] or None
         if mid == M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
             return M.MAVLink_named_value_float_message(ms, b"MIXSAT", 1.0 if fw.mixer.status.saturated else 0.0)
         if mid == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:

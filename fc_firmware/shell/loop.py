@@ -31,7 +31,7 @@ from fc_firmware.navigator.plan import PlanSet
 from fc_firmware.shell.param_store import ParamStore
 from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink
-from simlink.codec import SensorFrame, encode, lean_hil_sensor, split_datagram
+from simlink.codec import SensorFrame, encode, lean_hil_sensor, lean_raw_rpm, split_datagram
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
 from simlink.runtime import PIPE_SPIN_S, SPIN_S, PeriodStats, apply_placement, write_stats
 from simlink.udp import LinkStats, udp_socket
@@ -72,7 +72,8 @@ class FcShell:
         self.sim = udp_socket((sim_addr[0], 0))
         self.sim_mav = mavlink.MAVLink(None, sysid, 1)
         self.sim_rx_mav = mavlink.MAVLink(None, 0, 0)
-        self._lean_sim = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: SensorFrame().parser()}
+        self._lean_sim = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: SensorFrame().parser(),
+                          mavlink.MAVLINK_MSG_ID_RAW_RPM: lean_raw_rpm}
         self.sim_stats = LinkStats()
         self.gcs = Link("GCS", udp_socket(gcs_bind), sysid, gcs_peers)
         self.api = Link("API", udp_socket(api_bind), sysid, api_peers)

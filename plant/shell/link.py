@@ -7,6 +7,8 @@ from __future__ import annotations
 import select
 import time
 
+from simlink.codec import encode
+
 REORDER_P = 0.05  # --link-reorder: the fraction of datagrams overtaken by the next one
 
 
@@ -14,9 +16,9 @@ class SimLinkIO:
     """Mixin of :class:`plant.shell.loop.PlantShell`: the socket's sending and receiving."""
 
     def _pack(self, msg) -> bytes:
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) & 0xFF
-        return buf
+        """msg as one MAVLink 2 frame of this link (the next sequence number): pymavlink's bytes,
+        by ``simlink.codec.encode``'s lean packer."""
+        return encode(msg, self.mav)
 
     def _send(self, data: bytes, lossy: bool) -> None:
         if self.fc_addr is None:
