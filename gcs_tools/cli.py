@@ -63,12 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_cmd_trim)
     from gcs_tools.launcher import add_subcommands  # plant, fc, up
     add_subcommands(sub)
-    from gcs_tools import bench, demo, gcs_cli, record_cmd, scenarios, sweep
+    from gcs_tools import bench, demo, gcs_cli, record_cmd, scenarios, sweep, view_cmd
     bench.add_subcommand(sub)
     demo.add_subcommand(sub)
     scenarios.add_subcommand(sub)
     sweep.add_subcommand(sub)  # sweep SCENARIO over seeds × params × wind × faults
     record_cmd.add_subcommand(sub)  # record
+    view_cmd.add_subcommand(sub)  # view FILE.rrd [--web]
     gcs_cli.add_subcommand(sub)  # gcs status|arm|disarm|takeoff|land|mode|rates|param
     return p
 

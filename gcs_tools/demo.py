@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from gcs_tools.scenarios import Scenario, run
+from gcs_tools.scenarios import Scenario, add_web_options, run, start_web
 
 
 def fly_demo(v, ctx) -> None:
@@ -50,7 +50,12 @@ DEMO = Scenario("demo", "takeoff to 10 m, hold, OFFBOARD roll/pitch/yaw rates, l
 
 def main(args) -> int:
     out = Path(args.out)
-    m = run(DEMO, out, args.speed, args.seed, progress=lambda s: print(s, flush=True))
+    web = start_web(args, "quad-sitl demo")
+    try:
+        m = run(DEMO, out, args.speed, args.seed, progress=lambda s: print(s, flush=True), web=web)
+    finally:
+        if web is not None:
+            web.close()
     sim = m["marks_s"].get("end", 0.0)
     print(f"\nflew {sim:.1f} s simulated in {m['wall_s']:.1f} s wall "
           f"({sim / m['wall_s']:.0f}× real time, two processes in lockstep)")
@@ -69,4 +74,5 @@ def add_subcommand(sub) -> None:
     d.add_argument("--out", default=".", help="output directory (default: current)")
     d.add_argument("--seed", type=int, default=1)
     d.add_argument("--speed", default="max", help="lockstep pace: N (× real time) or max (default)")
+    add_web_options(d)
     d.set_defaults(func=main)

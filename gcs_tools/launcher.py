@@ -10,7 +10,8 @@ Ports for instance I (simlink.protocol): simulator link 4560+I (plant binds), GC
 18570+I sending to --gcs (default 127.0.0.1:14550), API link bound at 14580+I sending to --api
 (default 127.0.0.1:14540+I); system id 1+I.
 
-Recording (``--rerun FILE.rrd``, ``--rerun-spawn``, ``--rerun-connect [URL]``, ``--tlog FILE``):
+Recording (``--rerun FILE.rrd``, ``--rerun-spawn``, ``--rerun-connect [URL]``, ``--rerun-web [PORT]``,
+``--tlog FILE``):
 ``up`` starts a third child first, ``python -m gcs_tools.cli record --listen udpin:127.0.0.1:0 …``,
 which binds an ephemeral port and reports it through a pipe; that address is added to the
 FC's --gcs list (after the default 127.0.0.1:14550 or the --gcs given).  Unless --hold was
@@ -153,6 +154,8 @@ def _record_opts(p: argparse.ArgumentParser) -> None:
     g.add_argument("--rerun-connect", nargs="?", const=DEFAULT_VIEWER_URL, default=None, metavar="URL",
                    help=f"stream the flight to a running Rerun viewer (default URL {DEFAULT_VIEWER_URL})")
     g.add_argument("--tlog", default=None, metavar="FILE", help="write a MAVLink telemetry log of the GCS link")
+    from gcs_tools.record_cmd import add_web_options
+    add_web_options(g)  # --rerun-web [PORT] (on --bind), --rerun-memory-limit
 
 
 PLANT_KEYS = ("instance", "sim_port", "realtime", "home", "bind", "speed", "seed", "airframe", "hold",
@@ -263,7 +266,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
     kw = dict(env=env, preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None,
               start_new_session=True)
     procs: dict[str, subprocess.Popen] = {}
-    recording = bool(args.rerun or args.rerun_spawn or args.rerun_connect or args.tlog)
+    recording = bool(args.rerun or args.rerun_spawn or args.rerun_connect or args.tlog or args.rerun_web is not None)
     plant_argv, fc_argv = _argv(args, PLANT_KEYS), _argv(args, FC_KEYS)
     try:
         if recording:
@@ -339,6 +342,9 @@ def _start_recorder(args, base, kw, procs, stopping, timeout: float = 20.0) -> i
         cmd += ["--rerun-connect", args.rerun_connect]
     if args.tlog:
         cmd += ["--tlog", args.tlog]
+    if args.rerun_web is not None:
+        cmd += ["--rerun-web", str(args.rerun_web), "--web-bind", args.bind,
+                "--rerun-memory-limit", args.rerun_memory_limit]
     if args.signing_key:
         cmd += ["--signing-key", args.signing_key]
     if not args.hold and not args.realtime:

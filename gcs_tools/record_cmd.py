@@ -1,14 +1,15 @@
 """``quad-sitl record``: attach to a running vehicle as a MAVLink peer and record its flight.
 
     quad-sitl record [--listen HOST:PORT | --connect HOST:PORT] [--out FILE.rrd] [--rerun-spawn]
-                     [--rerun-connect [URL]] [--tlog FILE] [--duration S]
+                     [--rerun-connect [URL]] [--rerun-web [PORT]] [--tlog FILE] [--duration S]
 
 ``--listen`` (default 127.0.0.1:14550, the FC's default --gcs target) binds the port and waits
 for the FC's telemetry; ``--connect`` writes to the FC's GCS port (18570+I), which makes the
 recorder a peer the FC answers.  The recorder asks for the streams it needs
 (:meth:`MavlinkRecorder.request_streams`), logs them on the timeline ``sim`` (simulated
 seconds) and sends the new rows every ``--flush`` wall seconds (0.5) with ``rr.send_columns``
-to each sink: a .rrd file, a viewer it spawns, a viewer at a gRPC URL.  ``--tlog`` also writes a
+to each sink: a .rrd file, a viewer it spawns, a viewer at a gRPC URL, a web viewer it serves
+(``--rerun-web``, :mod:`gcs_tools.live_view`; a port in use is reported and the other sinks go on).  ``--tlog`` also writes a
 standard MAVLink telemetry log (per message an 8-byte big-endian µs timestamp, then the raw
 packet; received messages as pymavlink writes them, the recorder's own with the low bits 3, as
 MAVProxy does).  Ctrl-C / SIGTERM / ``--duration`` (simulated seconds) stop it cleanly; at the
@@ -79,8 +80,10 @@ def check_viewer_url(url: str) -> None:
                           f"'rerun' or 'rerun --serve-grpc'") from None
 
 
-def open_stream(out: str | None, spawn: bool, connect_url: str | None, application_id: str = "quad-sitl"):
-    """A RecordingStream with a file, spawned-viewer and/or gRPC sink and the default blueprint."""
+def open_stream(out: str | None, spawn: bool, connect_url: str | None, application_id: str = "quad-sitl",
+                web=None):
+    """A RecordingStream with a file, spawned-viewer, gRPC and/or web-viewer sink (``web``: a
+    :class:`gcs_tools.live_view.WebViewer`) and the default blueprint."""
     import rerun as rr
 
     from gcs_tools.recording import default_blueprint
@@ -102,10 +105,31 @@ def open_stream(out: str | None, spawn: bool, connect_url: str | None, applicati
     if connect_url:
         check_viewer_url(connect_url)
         sinks.append(rr.GrpcSink(connect_url))
+    if web is not None:
+        sinks.append(rr.GrpcSink(web.grpc_url))
     if not sinks:
         return None
     rec.set_sinks(*sinks, default_blueprint=default_blueprint())
     return rec
+
+
+def start_web(port: int | None, bind: str, memory_limit: str, others: bool, prefix: str = _PREFIX):
+    """The :class:`~gcs_tools.live_view.WebViewer` for ``--rerun-web PORT`` (None without it),
+    its URL printed.  If it cannot start: with ``others`` (other sinks) the error is printed and
+    None returned, so the flight is still recorded; without, RecordError."""
+    if port is None:
+        return None
+    from gcs_tools.live_view import LiveViewError, WebViewer
+    try:
+        web = WebViewer(port, bind, memory_limit)
+    except LiveViewError as e:
+        if not others:
+            raise RecordError(f"--rerun-web: {e}") from None
+        print(f"{prefix}: --rerun-web: {e}; no live view, the rest is recorded as asked", file=sys.stderr,
+              flush=True)
+        return None
+    print(f"{prefix}: {web.banner()}", file=sys.stderr, flush=True)
+    return web
 
 
 class Tlog:
@@ -166,9 +190,6 @@ def wait_for_vehicle(v, timeout: float, stop: dict) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs_tools.client import Vehicle, VehicleError
-    from gcs_tools.recorder import MavlinkRecorder
-
     stop = {"why": None}
 
     def _on_signal(signum, frame):
@@ -181,16 +202,32 @@ def run(args: argparse.Namespace) -> int:
             os.nice(args.nice)
         except OSError:
             pass
-    if not (args.out or args.rerun_spawn or args.rerun_connect or args.tlog):
-        print(f"{_PREFIX}: nothing to write: give --out FILE.rrd, --rerun-spawn, --rerun-connect URL or --tlog FILE",
-              file=sys.stderr)
+    if not (args.out or args.rerun_spawn or args.rerun_connect or args.tlog or args.rerun_web is not None):
+        print(f"{_PREFIX}: nothing to write: give --out FILE.rrd, --rerun-spawn, --rerun-connect URL, "
+              f"--rerun-web [PORT] or --tlog FILE", file=sys.stderr)
         return 2
+    web = None
     try:
         url, desc = link_url(args.listen, args.connect)
-        rec = open_stream(args.out, args.rerun_spawn, args.rerun_connect)
+        web = start_web(args.rerun_web, args.web_bind, args.rerun_memory_limit,
+                        bool(args.out or args.rerun_spawn or args.rerun_connect or args.tlog))
+        rec = open_stream(args.out, args.rerun_spawn, args.rerun_connect, web=web)
     except (RecordError, ValueError) as e:
         print(f"{_PREFIX}: {e}", file=sys.stderr)
+        if web is not None:
+            web.close()
         return 2
+    try:
+        return _record(args, url, desc, rec, stop)
+    finally:
+        if web is not None:
+            web.close()
+
+
+def _record(args, url: str, desc: str, rec, stop: dict) -> int:
+    from gcs_tools.client import Vehicle, VehicleError
+    from gcs_tools.recorder import MavlinkRecorder
+
     try:
         v = Vehicle.connect(url, wait=False, signing_key=args.signing_key)
     except OSError as e:
@@ -283,6 +320,10 @@ def add_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rerun-spawn", action="store_true", help="open a Rerun viewer and stream to it live")
     p.add_argument("--rerun-connect", nargs="?", const=DEFAULT_VIEWER_URL, default=None, metavar="URL",
                    help=f"stream to a running Rerun viewer (default URL {DEFAULT_VIEWER_URL})")
+    add_web_options(p)
+    p.add_argument("--web-bind", default="127.0.0.1", metavar="ADDR",
+                   help="address the --rerun-web viewer binds (default 127.0.0.1; elsewhere anyone who reaches it "
+                        "can watch)")
     p.add_argument("--tlog", default=None, metavar="FILE", help="also write a MAVLink telemetry log (.tlog)")
     p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
@@ -296,6 +337,17 @@ def add_options(p: argparse.ArgumentParser) -> None:
                    help="lower the recorder's CPU priority by N so that it never slows the vehicle (default 10)")
     p.add_argument("--ready-fd", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--release-clock", action="store_true", help=argparse.SUPPRESS)
+
+
+def add_web_options(p) -> None:
+    """``--rerun-web [PORT]`` and ``--rerun-memory-limit`` (record, up, scenario, demo)."""
+    from gcs_tools.live_view import DEFAULT_MEMORY_LIMIT, DEFAULT_WEB_PORT
+    p.add_argument("--rerun-web", nargs="?", type=int, const=DEFAULT_WEB_PORT, default=None, metavar="PORT",
+                   help=f"serve a live web viewer of the flight: the page on PORT (default {DEFAULT_WEB_PORT}), its "
+                        "data on PORT+1 (0: free ports); prints the URL to open")
+    p.add_argument("--rerun-memory-limit", default=DEFAULT_MEMORY_LIMIT, metavar="SIZE",
+                   help="what the web viewer's server keeps for late-joining browsers, oldest dropped first "
+                        f"(e.g. 512MiB or 10%%; default {DEFAULT_MEMORY_LIMIT})")
 
 
 def add_subcommand(sub) -> None:

@@ -46,6 +46,7 @@ class FlightLog:
         self._trail_n = 0  # /world/vehicle samples seen by flush() (the trail takes every 10th)
         self.statics: dict[str, tuple[int, str, dict]] = {}  # path -> (version, kind, args): plan geometry
         self._statics_sent: set[tuple[int, str, int]] = set()  # (id(rec), path, version)
+        self._live_sent: dict[str, int] = {}  # path -> rows already sent by send_new()
 
     def scalar(self, path: str, t: float, v: float) -> None:
         if not math.isfinite(v):
@@ -120,16 +121,20 @@ class FlightLog:
                 rec.log(path, rr.Points3D(args["positions"], labels=args.get("labels"), colors=args.get("colors"),
                                           radii=args.get("radii", 0.3)), static=True)
 
-    def _send_rows(self, rec, trail_stride: int | None = None) -> None:
+    def _send_rows(self, rec, trail_stride: int | None = None, scalars=None, poses=None, events=None) -> None:
+        """Send the buffered rows (or the given ``scalars``/``poses``/``events`` slices of them)."""
         import rerun as rr
 
         self._send_statics(rec)
+        scalars = self.scalars if scalars is None else scalars
+        poses = self.poses if poses is None else poses
+        events = self.events if events is None else events
 
-        for path, (ts, vs) in self.scalars.items():
+        for path, (ts, vs) in scalars.items():
             if ts:
                 rec.send_columns(path, indexes=[rr.TimeColumn("sim", duration=np.asarray(ts))],
                                  columns=rr.Scalars.columns(scalars=np.asarray(vs, dtype=np.float64)))
-        for path, (ts, ps, qs) in self.poses.items():
+        for path, (ts, ps, qs) in poses.items():
             if not ts:
                 continue
             rec.send_columns(path, indexes=[rr.TimeColumn("sim", duration=np.asarray(ts))],
@@ -146,7 +151,7 @@ class FlightLog:
                 if len(tt):
                     rec.send_columns("/world/trail", indexes=[rr.TimeColumn("sim", duration=tt)],
                                      columns=rr.Points3D.columns(positions=pts, radii=np.full(len(pts), 0.03)))
-        for t, text, level in self.events:
+        for t, text, level in events:
             rec.set_time("sim", duration=t)
             rec.log("/events", rr.TextLog(text, level=level))
 
@@ -175,6 +180,30 @@ class FlightLog:
             qs.clear()
         self.flushed["/events"] += len(self.events)
         self.events.clear()
+        return n
+
+    def send_new(self, rec, trail_stride: int = 10) -> int:
+        """Send to ``rec`` the rows logged since the last ``send_new`` and keep them (a live view
+        of a log written whole at the end; one such stream per log).  Returns the rows sent."""
+        self._send_static(rec)
+        sent = self._live_sent
+        scalars, poses = {}, {}
+        for path, (ts, vs) in self.scalars.items():
+            a, b = sent.get(path, 0), min(len(ts), len(vs))
+            if b > a:
+                scalars[path] = (ts[a:b], vs[a:b])
+                sent[path] = b
+        for path, (ts, ps, qs) in self.poses.items():
+            a, b = sent.get(path, 0), min(len(ts), len(ps), len(qs))
+            if b > a:
+                poses[path] = (ts[a:b], ps[a:b], qs[a:b])
+                sent[path] = b
+        a, b = sent.get("/events", 0), len(self.events)
+        events = self.events[a:b]
+        sent["/events"] = b
+        n = sum(len(v[0]) for v in scalars.values()) + sum(len(v[0]) for v in poses.values()) + len(events)
+        if n:
+            self._send_rows(rec, trail_stride, scalars, poses, events)
         return n
 
     def write(self, path: str, application_id: str = "quad-sitl") -> None:

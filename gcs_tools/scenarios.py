@@ -1,9 +1,10 @@
 """Scenarios: the report's experiments and more, flown through the MAVLink client on a
 two-process vehicle in lockstep (the client holds the clock, so each run is deterministic).
 
-``quad-sitl scenario list`` · ``quad-sitl scenario NAME [--out DIR] [--speed N|max] [--seed N]``
-writes DIR/NAME.rrd (Rerun), DIR/NAME.png (figures like the report's) and DIR/NAME.json
-(metrics and pass/fail reasons).
+``quad-sitl scenario list`` · ``quad-sitl scenario NAME [--out DIR] [--speed N|max] [--seed N]
+[--rerun-web [PORT]]`` writes DIR/NAME.rrd (Rerun), DIR/NAME.png (figures like the report's) and
+DIR/NAME.json (metrics and pass/fail reasons); ``--rerun-web`` also serves the flight live to a
+browser while it flies (:mod:`gcs_tools.live_view`).
 """
 from __future__ import annotations
 
@@ -309,15 +310,16 @@ SCENARIOS.update({s.name: s for s in NAV_SCENARIOS})
 
 
 def run_scenario(name: str, out_dir: str | Path, speed: str = "max", seed: int = 1,
-                 progress: Callable[[str], None] | None = None) -> dict:
+                 progress: Callable[[str], None] | None = None, web=None) -> dict:
     """Fly scenario ``name``; write NAME.rrd, NAME.png, NAME.json into out_dir; return the metrics."""
-    return run(SCENARIOS[name], out_dir, speed, seed, progress)
+    return run(SCENARIOS[name], out_dir, speed, seed, progress, web=web)
 
 
 def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
-        progress: Callable[[str], None] | None = None, record: bool = True) -> dict:
+        progress: Callable[[str], None] | None = None, record: bool = True, web=None) -> dict:
     """Fly a :class:`Scenario` on a fresh two-process vehicle with the recorder attached
-    (``record=False``: no NAME.rrd)."""
+    (``record=False``: no NAME.rrd; ``web``: a :class:`gcs_tools.live_view.WebViewer` that
+    is sent the flight as it flies)."""
     from gcs_tools.client import launch
     from gcs_tools.plots import flight_figure
 
@@ -339,8 +341,14 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
     v = launch(seed=seed, speed=speed, hold=True, params=sc.params or None, state_dir=str(tmp),
                extra_args=list(sc.extra_args), **kw)
     error = None
+    live = None
     try:
         v.add_listener(rec)
+        if web is not None:
+            from gcs_tools.live_view import LiveTap
+            from gcs_tools.record_cmd import open_stream
+            live = LiveTap(log, open_stream(None, False, None, application_id=f"quad-sitl-{name}", web=web))
+            v.add_listener(live)
         rec.request_streams(v)
         say(f"{name}: {sc.description}")
         sc.fly(v, ctx)
@@ -348,6 +356,8 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
         error = f"{type(e).__name__}: {e}"
     finally:
         v.shutdown()
+        if live is not None:
+            _close_live(live, say)
     wall = time.perf_counter() - t_wall
     m = metrics(log, ctx, rec)
     if sc.extra_metrics is not None:
@@ -377,6 +387,30 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
     return m
 
 
+def _close_live(live, say) -> None:
+    """The last rows to the live view; a viewer that went away costs the flight nothing."""
+    try:
+        live.close()
+    except Exception as e:
+        say(f"live view: {type(e).__name__}: {e}")
+    live.rec.disconnect()
+
+
+def start_web(args, prefix: str):
+    """The live web viewer of ``--rerun-web`` (None without it, or when it cannot start: then
+    the error is printed and the flight still recorded)."""
+    from gcs_tools.record_cmd import start_web as _start
+    return _start(args.rerun_web, args.web_bind, args.rerun_memory_limit, True, prefix)
+
+
+def add_web_options(p) -> None:
+    from gcs_tools.record_cmd import add_web_options as _add
+    _add(p)
+    p.add_argument("--web-bind", default="127.0.0.1", metavar="ADDR",
+                   help="address the --rerun-web viewer binds (default 127.0.0.1; elsewhere anyone who reaches it "
+                        "can watch)")
+
+
 def main(args) -> int:
     if args.name == "list":
         for s in SCENARIOS.values():
@@ -385,7 +419,12 @@ def main(args) -> int:
     if args.name not in SCENARIOS:
         print(f"quad-sitl scenario: unknown scenario {args.name!r}; try 'quad-sitl scenario list'", file=sys.stderr)
         return 2
-    m = run_scenario(args.name, args.out, args.speed, args.seed, progress=lambda s: print(s, flush=True))
+    web = start_web(args, "quad-sitl scenario")
+    try:
+        m = run_scenario(args.name, args.out, args.speed, args.seed, progress=lambda s: print(s, flush=True), web=web)
+    finally:
+        if web is not None:
+            web.close()
     for k in ("max_altitude_m", "final_altitude_m", "saturation_time_fraction", "motor_command_min",
               "motor_command_max", "charge_used_mah"):
         if k in m:
@@ -401,4 +440,5 @@ def add_subcommand(sub) -> None:
     p.add_argument("--out", default="scenarios", help="output directory (default ./scenarios)")
     p.add_argument("--speed", default="max", help="lockstep pace: N (× real time) or max")
     p.add_argument("--seed", type=int, default=1)
+    add_web_options(p)
     p.set_defaults(func=main)

@@ -1,0 +1,63 @@
+"""``quad-sitl view FILE.rrd [--web [PORT]] [--bind ADDR]``: open a recording in Rerun's native
+viewer, or serve it to a browser (the web viewer of :mod:`gcs_tools.live_view`, which prints the
+URL to open) until Ctrl-C."""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+
+_PREFIX = "quad-sitl view"
+
+
+def run(args: argparse.Namespace) -> int:
+    from gcs_tools.live_view import LiveViewError, WebViewer, rerun_executable
+
+    if not os.path.isfile(args.file):
+        print(f"{_PREFIX}: {args.file}: no such file", file=sys.stderr)
+        return 2
+    try:
+        if args.web is None:
+            if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+                raise LiveViewError("no display to open the Rerun viewer on (DISPLAY and WAYLAND_DISPLAY are unset)")
+            return subprocess.call([rerun_executable(), args.file])
+        web = WebViewer(args.web, args.bind, args.rerun_memory_limit, recording=args.file)
+    except LiveViewError as e:
+        print(f"{_PREFIX}: {e}" + ("; serve it to a browser with --web" if args.web is None else ""), file=sys.stderr)
+        return 2
+    stop = {"why": None}
+
+    def _on_signal(signum, frame):
+        stop["why"] = signal.Signals(signum).name
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    print(f"{_PREFIX}: {args.file}: {web.banner().replace('live view: ', '')}; Ctrl-C stops", file=sys.stderr,
+          flush=True)
+    try:
+        while not stop["why"] and web.proc.poll() is None:
+            time.sleep(0.1)
+    finally:
+        code = web.proc.poll()
+        web.close()
+    if code is not None:
+        print(f"{_PREFIX}: the web viewer server exited with code {code}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def add_subcommand(sub) -> None:
+    from gcs_tools.live_view import DEFAULT_MEMORY_LIMIT, DEFAULT_WEB_PORT
+    p = sub.add_parser("view", help="open a recording (.rrd) in the Rerun viewer, or serve it to a browser (--web)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("file", metavar="FILE.rrd")
+    p.add_argument("--web", nargs="?", type=int, const=DEFAULT_WEB_PORT, default=None, metavar="PORT",
+                   help=f"serve it to a browser: the page on PORT (default {DEFAULT_WEB_PORT}), the data on PORT+1 "
+                        "(0: free ports)")
+    p.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                   help="address to serve on (default 127.0.0.1; elsewhere anyone who reaches it can watch)")
+    p.add_argument("--rerun-memory-limit", default=DEFAULT_MEMORY_LIMIT, metavar="SIZE", help=argparse.SUPPRESS)
+    p.set_defaults(func=run)

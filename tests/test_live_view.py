@@ -1,0 +1,387 @@
+"""The live view seen working, with a real browser and a real X server.
+
+- Browser: Debian's Chromium, headless, driven by Playwright, opens the URL that
+  ``quad-sitl demo --rerun-web 0`` prints, late (the flight already under way).  The check is
+  the viewer's own state: the page's ``window._handle.save_recording()`` (the recording the web
+  viewer holds, as RRD bytes) read back with rerun's RrdReader: the vehicle's entities, from the
+  flight's start, up to the climb to 10 m.  Then the browser goes away mid-flight, which must
+  cost the flight nothing.
+- Native: a Rerun viewer under Xvfb (software Vulkan, Mesa llvmpipe) receives ``quad-sitl up
+  --rerun-connect``; checked through the viewer's control API (``rr.Viewer.get_state``:
+  its recording's ``sim`` timeline range, ``get_recording_schema``: the entities).
+- Bad input: a port already in use (the rest of the flight is recorded); ``view --web`` serves a
+  file to the browser.
+
+Screenshots (PNG) go to $QUAD_SITL_ARTIFACTS, else to pytest's tmp directory; the path is
+printed.  Without chromium or Xvfb these tests are skipped with the command that installs them;
+with QUAD_SITL_REQUIRE_LIVE_VIEW=1 (CI) a missing one is a failure.
+"""
+from __future__ import annotations
+
+import base64
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun.chunk as rc
+
+from gcs_tools.client import free_udp_ports
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = os.environ.get("QUAD_SITL_CHROMIUM", "/usr/bin/chromium")
+INSTALL = "apt-get install -y chromium xvfb x11-apps imagemagick mesa-vulkan-drivers"
+REQUIRED = os.environ.get("QUAD_SITL_REQUIRE_LIVE_VIEW") == "1"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+PANELS = ["/rates/roll/measured", "/attitude/roll/true", "/altitude/true", "/motors/1/rpm", "/motors/1/command",
+          "/battery/voltage", "/world/vehicle"]
+SAVE_JS = """() => { const u = window._handle.save_recording(); let s = '';
+  for (let i = 0; i < u.length; i += 8192) s += String.fromCharCode.apply(null, u.subarray(i, i + 8192));
+  return btoa(s); }"""
+
+
+def _missing(*what: str) -> None:
+    """Skip (or, with QUAD_SITL_REQUIRE_LIVE_VIEW=1, fail) when a tool is not installed."""
+    gone = [w for w in what if not (os.access(w, os.X_OK) if os.sep in w else shutil.which(w))]
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        gone.append("playwright (pip install playwright)")
+    if gone:
+        msg = f"not run: {', '.join(gone)} missing; install with: {INSTALL}"
+        if REQUIRED:
+            pytest.fail(msg + " (QUAD_SITL_REQUIRE_LIVE_VIEW=1)")
+        pytest.skip(msg)
+
+
+@pytest.fixture
+def artifacts(tmp_path) -> Path:
+    d = Path(os.environ.get("QUAD_SITL_ARTIFACTS") or tmp_path / "artifacts")
+    d.mkdir(parents=True, exist_ok=True)
+    print(f"\nlive-view artefacts in {d}")
+    return d
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _cli(*args) -> list[str]:
+    return [sys.executable, "-m", "gcs_tools.cli", *map(str, args)]
+
+
+def _up_ports(tmp_path) -> list[str]:
+    gcs, api, sim, fc_gcs, fc_api = free_udp_ports(5)
+    return ["--gcs", f"127.0.0.1:{gcs}", "--api", f"127.0.0.1:{api}", "--sim-port", sim, "--gcs-port", fc_gcs,
+            "--api-port", fc_api, "--state-dir", tmp_path / "state", "--wipe"]
+
+
+def _free_tcp() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Proc:
+    """A CLI child whose output lines are collected by a thread; stopped (SIGTERM, then SIGKILL)
+    by :meth:`stop`, which the tests call in ``finally``."""
+
+    def __init__(self, argv, **kw) -> None:
+        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(),
+                                  start_new_session=True, **kw)
+        self.lines: list[str] = []
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        for line in self.p.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+    def wait_line(self, needle: str, timeout: float) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for ln in list(self.lines):
+                if needle in ln:
+                    return ln
+            if self.p.poll() is not None and not self._t.is_alive():
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"no line with {needle!r}; output:\n{self.text[-3000:]}")
+
+    def wait(self, timeout: float) -> int:
+        code = self.p.wait(timeout)
+        self._t.join(2.0)
+        return code
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            self.p.terminate()
+            try:
+                self.p.wait(15)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+
+
+def rrd_summary(path) -> dict[str, tuple[int, float, float, float]]:
+    """Per entity on the ``sim`` timeline: (rows, first t, last t, max of its scalar or NaN)."""
+    out: dict[str, list] = {}
+    for ch in rc.RrdReader(str(path)).stream():
+        if ch.is_static:
+            continue
+        b = ch.to_record_batch()
+        if "sim" not in b.schema.names:
+            continue
+        t = b.column("sim").cast("int64").to_numpy() / 1e9
+        vmax = np.nan
+        if "Scalars:scalars" in b.schema.names:
+            vals = [x for row in b.column("Scalars:scalars").to_pylist() for x in (row or [])]
+            vmax = max(vals) if vals else np.nan
+        r = out.setdefault(str(ch.entity_path), [0, np.inf, -np.inf, np.nan])
+        r[0] += ch.num_rows
+        r[1], r[2] = min(r[1], t.min()), max(r[2], t.max())
+        r[3] = vmax if np.isnan(r[3]) else (r[3] if np.isnan(vmax) else max(r[3], vmax))
+    return {k: tuple(v) for k, v in out.items()}
+
+
+def _browser(pw):
+    return pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+
+
+def viewer_recording(page, path: Path) -> dict:
+    """The web viewer's own recording (save_recording) written to ``path`` and summarised;
+    {} while it has none."""
+    try:
+        raw = base64.b64decode(page.evaluate(SAVE_JS))
+    except Exception as e:  # "No active recording to save" until the first data arrives
+        if "No active recording" in str(e):
+            return {}
+        raise
+    path.write_bytes(raw)
+    return rrd_summary(path)
+
+
+def wait_viewer(page, path: Path, done, timeout: float, every_s: float = 1.0) -> dict:
+    """Poll the viewer's recording until ``done(summary)``; each save costs the viewer time, so
+    not too often."""
+    deadline = time.monotonic() + timeout
+    s: dict = {}
+    while time.monotonic() < deadline:
+        s = viewer_recording(page, path)
+        if s and done(s):
+            return s
+        time.sleep(every_s)
+    raise AssertionError(f"the web viewer's recording never got there in {timeout:g} s: "
+                         f"{ {k: v for k, v in s.items() if k in PANELS} }")
+
+
+# ====================================================================== browser
+def _open_viewer(pw, url: str, size=(1280, 800)):
+    browser = _browser(pw)
+    page = browser.new_page(viewport={"width": size[0], "height": size[1]})
+    page.goto(url)
+    page.wait_for_function("window._handle !== undefined", timeout=30000)
+    return browser, page
+
+
+def _has_panels(s: dict) -> bool:
+    return all(s.get(e, (0,))[0] > 0 for e in PANELS)
+
+
+def test_browser_watches_a_scenario_fly_live(tmp_path, artifacts):
+    _missing(CHROMIUM)
+    from playwright.sync_api import sync_playwright
+
+    sc = Proc(_cli("scenario", "hover-short", "--speed", 1, "--out", tmp_path, "--rerun-web", 0))
+    try:
+        url = sc.wait_line("live view: open http://127.0.0.1:", 60).split("open ", 1)[1].split()[0]
+        sc.wait_line("power on", 60)
+        time.sleep(3.0)  # the browser joins late: the flight is 3 s in (speed 1)
+        with sync_playwright() as pw:
+            browser, page = _open_viewer(pw, url)
+            s = wait_viewer(page, tmp_path / "viewer.rrd", _has_panels, timeout=40, every_s=3.0)
+            assert sc.p.poll() is None, "the scenario ended before the viewer had anything: not live"
+            # the climb to 3 m, as the viewer has it (it may lag the flight on a loaded machine)
+            s = wait_viewer(page, tmp_path / "viewer.rrd", lambda s: s["/altitude/true"][3] > 2.5, timeout=60,
+                            every_s=3.0)
+            shot = artifacts / "browser-scenario.png"
+            page.screenshot(path=str(shot))
+            print(f"browser screenshot {shot}: the viewer holds sim t = {s['/altitude/true'][1]:.2f}.."
+                  f"{s['/altitude/true'][2]:.2f} s, altitude up to {s['/altitude/true'][3]:.2f} m")
+            browser.close()
+        assert sc.wait(120) == 0, sc.text[-3000:]
+    finally:
+        sc.stop()
+    f = rrd_summary(tmp_path / "hover-short.rrd")
+    for e in PANELS:
+        assert s[e][0] > 0 and s[e][1] == f[e][1], (e, s[e], f[e])  # the same entities, from the same start
+    assert f["/altitude/true"][3] > 2.8, f["/altitude/true"]
+
+
+def test_up_rerun_web_a_browser_leaving_mid_flight_costs_nothing(tmp_path, artifacts):
+    _missing(CHROMIUM)
+    from playwright.sync_api import sync_playwright
+
+    rrd = tmp_path / "flight.rrd"
+    up = Proc(_cli("up", "--speed", 1, "--duration", 12, "--rerun", rrd, "--rerun-web", 0,
+                   "--rerun-memory-limit", "64MiB", *_up_ports(tmp_path)))
+    try:
+        line = up.wait_line("live view: open http://127.0.0.1:", 60)
+        assert "kept from the start up to 64MiB" in line, line
+        url = line.split("open ", 1)[1].split()[0]
+        grpc_port = line.split("data on port ", 1)[1].split(",")[0]
+        up.wait_line("quad-sitl record: recording system", 60)
+        with sync_playwright() as pw:
+            browser = _browser(pw)
+            page = browser.new_page(viewport={"width": 1024, "height": 640})
+            streams = []
+            page.on("request", lambda r: streams.append(r.url) if f":{grpc_port}/" in r.url else None)
+            page.goto(url)
+            page.wait_for_function("window._handle !== undefined", timeout=30000)
+            deadline = time.monotonic() + 20
+            while not any("ReadMessages" in u for u in streams) and time.monotonic() < deadline:
+                page.wait_for_timeout(200)
+            assert any("ReadMessages" in u for u in streams), f"the viewer never asked the proxy for data: {streams}"
+            page.wait_for_timeout(1000)
+            assert up.p.poll() is None, "the flight ended before the browser left: not mid-flight"
+            browser.close()  # gone mid-flight, its data stream open
+        assert up.wait(60) == 0, up.text[-3000:]
+    finally:
+        up.stop()
+    assert "lost 0 " in up.text and " 0 samples missing" in up.text, up.text[-3000:]
+    f = rrd_summary(rrd)
+    assert f["/altitude/true"][0] >= 0.98 * 50 * 12 and f["/altitude/true"][2] >= 11.98, f["/altitude/true"]
+
+
+def test_view_web_serves_a_recording_to_the_browser(tmp_path, artifacts):
+    _missing(CHROMIUM)
+    from playwright.sync_api import sync_playwright
+
+    from gcs_tools.recording import FlightLog
+    log = FlightLog()
+    for i in range(500):
+        log.scalar("/altitude/true", i * 0.02, 0.01 * i)
+    log.event(0.0, "armed")
+    log.write(str(tmp_path / "f.rrd"))
+    view = Proc(_cli("view", tmp_path / "f.rrd", "--web", 0))
+    try:
+        url = view.wait_line("open http://127.0.0.1:", 30).split("open ", 1)[1].split()[0]
+        with sync_playwright() as pw:
+            browser, page = _open_viewer(pw, url, (1024, 640))
+            s = wait_viewer(page, tmp_path / "viewer.rrd", lambda s: s.get("/altitude/true", (0,))[0] >= 500, 40)
+            page.screenshot(path=str(artifacts / "browser-view.png"))
+            browser.close()
+        assert abs(s["/altitude/true"][2] - 9.98) < 1e-6 and abs(s["/altitude/true"][3] - 4.99) < 1e-6, s
+    finally:
+        view.stop()
+    assert view.p.returncode == 0, view.text
+
+
+# ====================================================================== native viewer under Xvfb
+def _xvfb(tmp_path):
+    for n in range(90, 140):
+        if not os.path.exists(f"/tmp/.X11-unix/X{n}") and not os.path.exists(f"/tmp/.X{n}-lock"):
+            p = subprocess.Popen(["Xvfb", f":{n}", "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
+                                 stdout=subprocess.DEVNULL, stderr=open(tmp_path / "xvfb.log", "w"))
+            for _ in range(100):
+                if os.path.exists(f"/tmp/.X11-unix/X{n}"):
+                    return p, f":{n}"
+                if p.poll() is not None:
+                    break
+                time.sleep(0.05)
+            p.kill()
+            p.wait()
+    raise AssertionError("no free X display for Xvfb")
+
+
+def test_native_viewer_under_xvfb_receives_the_live_stream(tmp_path, artifacts):
+    _missing("Xvfb", "xwd", "convert")
+    import rerun as rr
+
+    from gcs_tools.live_view import rerun_executable
+    xvfb, display = _xvfb(tmp_path)
+    port = _free_tcp()
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    env = dict(os.environ, DISPLAY=display, WGPU_BACKEND="vulkan")
+    viewer = subprocess.Popen([rerun_executable(), "--port", str(port), "--memory-limit", "500MiB"], env=env,
+                              stdout=open(tmp_path / "viewer.log", "w"), stderr=subprocess.STDOUT,
+                              start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                break
+            except OSError:
+                assert viewer.poll() is None and time.monotonic() < deadline, (tmp_path / "viewer.log").read_text()
+                time.sleep(0.1)
+        rrd = tmp_path / "flight.rrd"
+        r = subprocess.run(_cli("up", "--speed", 2, "--duration", 4, "--rerun", rrd, "--rerun-connect", url,
+                                *_up_ports(tmp_path)), capture_output=True, text=True, timeout=90, env=_env())
+        assert r.returncode == 0, r.stderr[-3000:]
+        v = rr.Viewer.connect(url)
+        deadline = time.monotonic() + 30
+        while True:
+            st = v.get_state()
+            sims = [tl for rec in st.recordings for tl in rec.timelines if tl.name == "sim" and tl.end is not None]
+            if sims and sims[0].end >= 3.9e9 or time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
+        assert sims and sims[0].start <= 0.02e9 and sims[0].end >= 3.9e9, st
+        schema = v.get_recording_schema(paths_only=True)
+        paths = {str(e.entity_path) for e in schema.entities}
+        assert set(PANELS) <= paths, sorted(paths)
+        shot = artifacts / "native-viewer.png"
+        shot.write_bytes(v.take_screenshot())  # what the viewer paints in its window
+        xwd = artifacts / "native-xvfb-root.png"  # the X server's own picture of the screen
+        subprocess.run(f"xwd -root -silent -display {display} | convert xwd:- {xwd}", shell=True, check=True,
+                       timeout=30)
+        print(f"native viewer screenshots {shot}, {xwd}; sim timeline {sims[0].start / 1e9:.2f}.."
+              f"{sims[0].end / 1e9:.2f} s")
+        assert shot.stat().st_size > 10_000
+    finally:
+        for p in (viewer, xvfb):
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+
+# ====================================================================== bad input
+def test_web_port_in_use_is_a_clear_error_and_the_flight_is_still_recorded(tmp_path):
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port = taken.getsockname()[1]
+    try:
+        rrd = tmp_path / "flight.rrd"
+        r = subprocess.run(_cli("up", "--speed", "max", "--duration", 3, "--rerun", rrd, "--rerun-web", port,
+                                *_up_ports(tmp_path)), capture_output=True, text=True, timeout=90, env=_env())
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert f"port {port} on 127.0.0.1 is already in use" in r.stderr, r.stderr[-3000:]
+        assert "no live view, the rest is recorded as asked" in r.stderr
+        s = rrd_summary(rrd)
+        assert s["/altitude/true"][0] >= 0.95 * 50 * 3 and s["/altitude/true"][2] >= 2.98, s["/altitude/true"]
+        # the web view the only sink: nothing to record, so a clear error and exit 2
+        r = subprocess.run(_cli("record", "--listen", "udpin:127.0.0.1:0", "--rerun-web", port, "--timeout", 1),
+                           capture_output=True, text=True, timeout=30, env=_env())
+        assert r.returncode == 2 and f"port {port} on 127.0.0.1 is already in use" in r.stderr, r.stderr
+    finally:
+        taken.close()
