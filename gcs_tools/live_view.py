@@ -35,7 +35,16 @@ class LiveViewError(RuntimeError):
 
 
 def rerun_executable() -> str:
-    """Path of the ``rerun`` executable: next to this Python first (the venv's), then PATH."""
+    """Path of the ``rerun`` executable: the binary that rerun-sdk ships (``rerun_cli/rerun``,
+    itself, not the Python launcher in ``bin/`` that would leave it behind when stopped), else
+    ``rerun`` next to this Python or on PATH."""
+    try:
+        import rerun_cli
+        binary = os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
+        if os.access(binary, os.X_OK):
+            return binary
+    except ImportError:
+        pass
     here = os.path.join(os.path.dirname(sys.executable), "rerun")
     if os.access(here, os.X_OK):
         return here
@@ -159,6 +168,10 @@ class WebViewer:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        try:  # its session: anything it started (a launcher's child) goes with it
+            os.killpg(p.pid, 15)
+        except (ProcessLookupError, PermissionError):
+            pass
         self._log.close()
 
 

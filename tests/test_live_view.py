@@ -21,6 +21,7 @@ from __future__ import annotations
 import base64
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -209,12 +210,9 @@ def test_browser_watches_a_scenario_fly_live(tmp_path, artifacts):
     sc = Proc(_cli("scenario", "hover-short", "--speed", 1, "--out", tmp_path, "--rerun-web", 0))
     try:
         url = sc.wait_line("live view: open http://127.0.0.1:", 60).split("open ", 1)[1].split()[0]
-        sc.wait_line("power on", 60)
-        time.sleep(3.0)  # the browser joins late: the flight is 3 s in (speed 1)
         with sync_playwright() as pw:
             browser, page = _open_viewer(pw, url)
-            s = wait_viewer(page, tmp_path / "viewer.rrd", _has_panels, timeout=40, every_s=3.0)
-            assert sc.p.poll() is None, "the scenario ended before the viewer had anything: not live"
+            first = wait_viewer(page, tmp_path / "viewer.rrd", _has_panels, timeout=40, every_s=3.0)
             # the climb to 3 m, as the viewer has it (it may lag the flight on a loaded machine)
             s = wait_viewer(page, tmp_path / "viewer.rrd", lambda s: s["/altitude/true"][3] > 2.5, timeout=60,
                             every_s=3.0)
@@ -230,6 +228,8 @@ def test_browser_watches_a_scenario_fly_live(tmp_path, artifacts):
     for e in PANELS:
         assert s[e][0] > 0 and s[e][1] == f[e][1], (e, s[e], f[e])  # the same entities, from the same start
     assert f["/altitude/true"][3] > 2.8, f["/altitude/true"]
+    # live: the viewer first had part of the flight, not all of it sent at the end
+    assert first["/altitude/true"][2] < f["/altitude/true"][2] - 2.0, (first["/altitude/true"], f["/altitude/true"])
 
 
 def test_up_rerun_web_a_browser_leaving_mid_flight_costs_nothing(tmp_path, artifacts):
@@ -237,14 +237,15 @@ def test_up_rerun_web_a_browser_leaving_mid_flight_costs_nothing(tmp_path, artif
     from playwright.sync_api import sync_playwright
 
     rrd = tmp_path / "flight.rrd"
-    up = Proc(_cli("up", "--speed", 1, "--duration", 12, "--rerun", rrd, "--rerun-web", 0,
+    up = Proc(_cli("up", "--speed", 1, "--rerun", rrd, "--rerun-web", 0,
                    "--rerun-memory-limit", "64MiB", *_up_ports(tmp_path)))
     try:
         line = up.wait_line("live view: open http://127.0.0.1:", 60)
         assert "kept from the start up to 64MiB" in line, line
         url = line.split("open ", 1)[1].split()[0]
-        grpc_port = line.split("data on port ", 1)[1].split(",")[0]
+        web_port, grpc_port = int(url.split(":")[2].split("/")[0]), int(line.split("data on port ")[1].split(",")[0])
         up.wait_line("quad-sitl record: recording system", 60)
+        time.sleep(3.0)  # the browser joins late: the flight is 3 s in (speed 1)
         with sync_playwright() as pw:
             browser = _browser(pw)
             page = browser.new_page(viewport={"width": 1024, "height": 640})
@@ -252,19 +253,34 @@ def test_up_rerun_web_a_browser_leaving_mid_flight_costs_nothing(tmp_path, artif
             page.on("request", lambda r: streams.append(r.url) if f":{grpc_port}/" in r.url else None)
             page.goto(url)
             page.wait_for_function("window._handle !== undefined", timeout=30000)
-            deadline = time.monotonic() + 20
-            while not any("ReadMessages" in u for u in streams) and time.monotonic() < deadline:
-                page.wait_for_timeout(200)
+            # the viewer's own state (GetStateResponse): the flight's recording, on the timeline sim
+            deadline = time.monotonic() + 45
+            while time.monotonic() < deadline:
+                state = bytes(page.evaluate("() => Array.from(window._handle.viewer_state())"))
+                if b"app_id=quad-sitl" in state and b"\x03sim" in state:
+                    break
+                page.wait_for_timeout(500)
+            assert b"app_id=quad-sitl" in state and b"\x03sim" in state, state
             assert any("ReadMessages" in u for u in streams), f"the viewer never asked the proxy for data: {streams}"
-            page.wait_for_timeout(1000)
+            page.screenshot(path=str(artifacts / "browser-up.png"))
+            s = wait_viewer(page, tmp_path / "viewer.rrd", _has_panels, timeout=30, every_s=3.0)
+            assert s["/altitude/true"][1] < 0.1, f"the late browser does not see the start: {s['/altitude/true']}"
             assert up.p.poll() is None, "the flight ended before the browser left: not mid-flight"
             browser.close()  # gone mid-flight, its data stream open
+        time.sleep(2.0)
+        up.p.send_signal(signal.SIGINT)  # Ctrl-C: the flight ends
         assert up.wait(60) == 0, up.text[-3000:]
     finally:
         up.stop()
-    assert "lost 0 " in up.text and " 0 samples missing" in up.text, up.text[-3000:]
+    summary = up.wait_line("quad-sitl record: SIGTERM: received", 1)
+    assert "lost 0 " in summary and " 0 samples missing" in summary, summary
+    t_end = float(summary.split("; t = ")[1].split()[0])
     f = rrd_summary(rrd)
-    assert f["/altitude/true"][0] >= 0.98 * 50 * 12 and f["/altitude/true"][2] >= 11.98, f["/altitude/true"]
+    assert t_end > 4.0 and f["/altitude/true"][2] >= t_end - 0.04, (t_end, f["/altitude/true"])
+    assert f["/altitude/true"][0] >= 0.98 * 50 * t_end, (t_end, f["/altitude/true"])
+    for port in (web_port, grpc_port):  # the viewer's server went with the flight
+        with pytest.raises(OSError):
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
 
 
 def test_view_web_serves_a_recording_to_the_browser(tmp_path, artifacts):
@@ -353,6 +369,7 @@ def test_native_viewer_under_xvfb_receives_the_live_stream(tmp_path, artifacts):
         print(f"native viewer screenshots {shot}, {xwd}; sim timeline {sims[0].start / 1e9:.2f}.."
               f"{sims[0].end / 1e9:.2f} s")
         assert shot.stat().st_size > 10_000
+        _spawned_viewer_receives_the_flight(tmp_path, artifacts, display)
     finally:
         for p in (viewer, xvfb):
             if p.poll() is None:
@@ -362,6 +379,46 @@ def test_native_viewer_under_xvfb_receives_the_live_stream(tmp_path, artifacts):
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
+
+
+def _viewer_pids(port: int) -> list[int]:
+    import psutil
+    return sorted({c.pid for c in psutil.net_connections("tcp") if c.laddr and c.laddr.port == port
+                   and c.status == psutil.CONN_LISTEN and c.pid})
+
+
+def _spawned_viewer_receives_the_flight(tmp_path, artifacts, display) -> None:
+    """``up --rerun-spawn``: the recorder spawns the native viewer (on Rerun's port 9876) on the
+    Xvfb display and streams to it; the viewer is stopped by its pid afterwards."""
+    import psutil
+    import rerun as rr
+
+    from gcs_tools.record_cmd import DEFAULT_VIEWER_URL
+    if _viewer_pids(9876):
+        pytest.skip("not run: port 9876 (the viewer --rerun-spawn opens) is taken by another program")
+    env = dict(_env(), DISPLAY=display)
+    try:
+        with open(tmp_path / "spawn.log", "w+") as out:  # not a pipe: the viewer outlives `up` and holds it
+            code = subprocess.call(_cli("up", "--speed", 2, "--duration", 3, "--rerun-spawn", *_up_ports(tmp_path)),
+                                   stdout=out, stderr=subprocess.STDOUT, timeout=90, env=env)
+        assert code == 0, (tmp_path / "spawn.log").read_text()[-3000:]
+        v = rr.Viewer.connect(DEFAULT_VIEWER_URL)
+        deadline = time.monotonic() + 30
+        while True:
+            st = v.get_state()
+            sims = [tl for rec in st.recordings for tl in rec.timelines if tl.name == "sim" and tl.end is not None]
+            if sims and sims[0].end >= 2.9e9 or time.monotonic() > deadline:
+                break
+            time.sleep(0.5)
+        assert sims and sims[0].end >= 2.9e9, st
+        (artifacts / "native-spawned.png").write_bytes(v.take_screenshot())
+    finally:
+        for pid in _viewer_pids(9876):  # the viewer this test's recorder spawned
+            try:
+                psutil.Process(pid).terminate()
+                psutil.Process(pid).wait(5)
+            except psutil.Error:
+                pass
 
 
 # ====================================================================== bad input
@@ -385,3 +442,39 @@ def test_web_port_in_use_is_a_clear_error_and_the_flight_is_still_recorded(tmp_p
         assert r.returncode == 2 and f"port {port} on 127.0.0.1 is already in use" in r.stderr, r.stderr
     finally:
         taken.close()
+
+
+def test_web_viewer_ports_memory_limit_and_exposure_warning():
+    import psutil
+
+    from gcs_tools.cli import build_parser
+    from gcs_tools.live_view import WebViewer
+    for argv in (["up"], ["record"], ["scenario", "hover-short"], ["demo"]):
+        assert build_parser().parse_args(argv + ["--rerun-web"]).rerun_web == 9090, argv
+    while True:  # a port P with P+1 free too
+        port = _free_tcp()
+        try:
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", port + 1))
+            break
+        except OSError:
+            continue
+    w = WebViewer(port, memory_limit="32MiB")
+    try:
+        assert (w.web_port, w.grpc_port) == (port, port + 1)
+        assert w.url.startswith(f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{port + 1}%2Fproxy")
+        proc = psutil.Process(w.proc.pid)
+        assert "--server-memory-limit 32MiB" in " ".join(proc.cmdline())
+        listening = {(c.laddr.ip, c.laddr.port) for c in proc.net_connections("tcp") if c.status == psutil.CONN_LISTEN}
+        assert listening == {("127.0.0.1", port), ("127.0.0.1", port + 1)}, listening
+        assert "WARNING" not in w.banner()
+    finally:
+        w.close()
+    assert w.proc.poll() is not None
+    w = WebViewer(0, bind="127.0.0.2")  # any address but 127.0.0.1 warns (this one is still loopback)
+    try:
+        assert "WARNING: the live view listens on 127.0.0.2: anyone who can reach ports" in w.banner()
+        assert w.url.startswith("http://127.0.0.2:"), w.url
+        assert "--cors-allow-origin" in psutil.Process(w.proc.pid).cmdline()  # the page's origin is not localhost
+    finally:
+        w.close()
