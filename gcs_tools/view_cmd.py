@@ -13,20 +13,25 @@ import time
 _PREFIX = "quad-sitl view"
 
 
+def _native(exe: str, path: str, stop: dict) -> int:
+    """The native viewer on ``path`` until it is closed, or stopped with this process."""
+    p = subprocess.Popen([exe, path])
+    while p.poll() is None and not stop["why"]:
+        time.sleep(0.1)
+    if p.poll() is None:
+        p.terminate()
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+    return p.wait() if not stop["why"] else 0
+
+
 def run(args: argparse.Namespace) -> int:
     from gcs_tools.live_view import LiveViewError, WebViewer, rerun_executable
 
     if not os.path.isfile(args.file):
         print(f"{_PREFIX}: {args.file}: no such file", file=sys.stderr)
-        return 2
-    try:
-        if args.web is None:
-            if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-                raise LiveViewError("no display to open the Rerun viewer on (DISPLAY and WAYLAND_DISPLAY are unset)")
-            return subprocess.call([rerun_executable(), args.file])
-        web = WebViewer(args.web, args.bind, args.rerun_memory_limit, recording=args.file)
-    except LiveViewError as e:
-        print(f"{_PREFIX}: {e}" + ("; serve it to a browser with --web" if args.web is None else ""), file=sys.stderr)
         return 2
     stop = {"why": None}
 
@@ -35,6 +40,15 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
+    try:
+        if args.web is None:
+            if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+                raise LiveViewError("no display to open the Rerun viewer on (DISPLAY and WAYLAND_DISPLAY are unset)")
+            return _native(rerun_executable(), args.file, stop)
+        web = WebViewer(args.web, args.bind, args.rerun_memory_limit, recording=args.file)
+    except LiveViewError as e:
+        print(f"{_PREFIX}: {e}" + ("; serve it to a browser with --web" if args.web is None else ""), file=sys.stderr)
+        return 2
     print(f"{_PREFIX}: {args.file}: {web.banner().replace('live view: ', '')}; Ctrl-C stops", file=sys.stderr,
           flush=True)
     try:

@@ -97,9 +97,9 @@ class Proc:
     """A CLI child whose output lines are collected by a thread; stopped (SIGTERM, then SIGKILL)
     by :meth:`stop`, which the tests call in ``finally``."""
 
-    def __init__(self, argv, **kw) -> None:
-        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(),
-                                  start_new_session=True, **kw)
+    def __init__(self, argv, env_extra: dict | None = None) -> None:
+        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                  env=dict(_env(), **(env_extra or {})), start_new_session=True)
         self.lines: list[str] = []
         self._t = threading.Thread(target=self._read, daemon=True)
         self._t.start()
@@ -419,6 +419,22 @@ def _spawned_viewer_receives_the_flight(tmp_path, artifacts, display) -> None:
                 psutil.Process(pid).wait(5)
             except psutil.Error:
                 pass
+    # quad-sitl view FILE.rrd: the native viewer (its server on 9876 too) shows the file
+    view = Proc(_cli("view", tmp_path / "flight.rrd"), env_extra={"DISPLAY": display})
+    try:
+        deadline = time.monotonic() + 30
+        sims = []
+        while time.monotonic() < deadline and not sims:
+            try:
+                st = rr.Viewer.connect(DEFAULT_VIEWER_URL).get_state()
+                sims = [tl for rec in st.recordings for tl in rec.timelines if tl.name == "sim" and tl.end]
+            except Exception:  # not up yet
+                pass
+            time.sleep(0.5)
+        assert sims and sims[0].end >= 3.9e9, (sims, view.text[-2000:])
+    finally:
+        view.stop()
+    assert view.p.returncode == 0 and not _viewer_pids(9876), view.text[-2000:]
 
 
 # ====================================================================== bad input
