@@ -370,7 +370,10 @@ def _start_recorder(args, base, kw, procs, stopping, timeout: float = 20.0) -> i
         os.close(r)
     if buf.strip().isdigit():
         return int(buf.strip())
-    code = p.poll()
+    try:  # it closed the pipe: it is exiting
+        code = p.wait(2.0)
+    except subprocess.TimeoutExpired:
+        code = None
     why = f"exited with code {code}" if code is not None else f"did not report its port within {timeout:g} s"
     if stopping["why"]:
         why = stopping["why"]

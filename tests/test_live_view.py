@@ -456,6 +456,10 @@ def test_web_port_in_use_is_a_clear_error_and_the_flight_is_still_recorded(tmp_p
         r = subprocess.run(_cli("record", "--listen", "udpin:127.0.0.1:0", "--rerun-web", port, "--timeout", 1),
                            capture_output=True, text=True, timeout=30, env=_env())
         assert r.returncode == 2 and f"port {port} on 127.0.0.1 is already in use" in r.stderr, r.stderr
+        r = subprocess.run(_cli("up", "--duration", 1, "--rerun-web", port, *_up_ports(tmp_path)),
+                           capture_output=True, text=True, timeout=60, env=_env())
+        assert r.returncode == 1 and f"port {port} on 127.0.0.1 is already in use" in r.stderr, r.stderr
+        assert "the recorder" in r.stderr and "exited with code 2; not starting the vehicle" in r.stderr, r.stderr
     finally:
         taken.close()
 
