@@ -159,8 +159,46 @@ def rrd_summary(path) -> dict[str, tuple[int, float, float, float]]:
     return {k: tuple(v) for k, v in out.items()}
 
 
+def _varint(b: bytes, i: int) -> tuple[int, int]:
+    v = shift = 0
+    while True:
+        v |= (b[i] & 0x7F) << shift
+        shift += 7
+        i += 1
+        if not b[i - 1] & 0x80:
+            return v, i
+
+
+def sim_range(state: bytes) -> tuple[float, float] | None:
+    """(start, end) in s of the timeline ``sim`` in the web viewer's encoded GetStateResponse
+    (``viewer_state()``): Timeline {name: {"sim"}, type: 2 (duration), range: {start = 1, end = 2}
+    in ns}; proto3 leaves out a 0."""
+    key = b"\n\x05\n\x03sim\x10\x02\x1a"
+    i = state.find(key)
+    if i < 0:
+        return None
+    n, j = _varint(state, i + len(key))
+    start = end = 0
+    k = j
+    while k < j + n:
+        tag, k = _varint(state, k)
+        val, k = _varint(state, k)
+        if tag == 0x08:
+            start = val
+        elif tag == 0x10:
+            end = val
+    return start / 1e9, end / 1e9
+
+
 def _browser(pw):
-    return pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    """Chromium at low CPU priority (a wrapper runs it under ``nice``): on a small shared machine
+    its software rendering must not starve the lockstep flight it watches."""
+    import tempfile
+    wrapper = Path(tempfile.gettempdir()) / f"quad-sitl-chromium-nice-{os.getuid()}.sh"
+    if not wrapper.exists():
+        wrapper.write_text(f'#!/bin/sh\nexec nice -n 15 {CHROMIUM} "$@"\n')
+        wrapper.chmod(0o755)
+    return pw.chromium.launch(executable_path=str(wrapper), args=CHROMIUM_ARGS)
 
 
 def viewer_recording(page, path: Path) -> dict:
@@ -253,18 +291,19 @@ def test_up_rerun_web_a_browser_leaving_mid_flight_costs_nothing(tmp_path, artif
             page.on("request", lambda r: streams.append(r.url) if f":{grpc_port}/" in r.url else None)
             page.goto(url)
             page.wait_for_function("window._handle !== undefined", timeout=30000)
-            # the viewer's own state (GetStateResponse): the flight's recording, on the timeline sim
+            # the viewer's own state (GetStateResponse): the flight's recording, its timeline sim
             deadline = time.monotonic() + 45
+            rng = None
             while time.monotonic() < deadline:
                 state = bytes(page.evaluate("() => Array.from(window._handle.viewer_state())"))
-                if b"app_id=quad-sitl" in state and b"\x03sim" in state:
+                rng = sim_range(state) if b"app_id=quad-sitl" in state else None
+                if rng and rng[1] >= 1.0:
                     break
                 page.wait_for_timeout(500)
-            assert b"app_id=quad-sitl" in state and b"\x03sim" in state, state
+            assert rng and rng[1] >= 1.0, state
+            assert rng[0] < 0.1, f"the late browser does not see the start: sim {rng}"
             assert any("ReadMessages" in u for u in streams), f"the viewer never asked the proxy for data: {streams}"
             page.screenshot(path=str(artifacts / "browser-up.png"))
-            s = wait_viewer(page, tmp_path / "viewer.rrd", _has_panels, timeout=30, every_s=3.0)
-            assert s["/altitude/true"][1] < 0.1, f"the late browser does not see the start: {s['/altitude/true']}"
             assert up.p.poll() is None, "the flight ended before the browser left: not mid-flight"
             browser.close()  # gone mid-flight, its data stream open
         time.sleep(2.0)
