@@ -7,8 +7,9 @@
   flight's start, up to the climb to 10 m.  Then the browser goes away mid-flight, which must
   cost the flight nothing.
 - Native: a Rerun viewer under Xvfb (software Vulkan, Mesa llvmpipe) receives ``quad-sitl up
-  --rerun-connect``; checked through the viewer's control API (``rr.Viewer.get_state``:
-  its recording's ``sim`` timeline range, ``get_recording_schema``: the entities).
+  --rerun-connect`` and ``--rerun-spawn``, and shows ``quad-sitl view FILE.rrd``; checked through
+  the viewer's control API (``rr.Viewer.get_state``: its recording's ``sim`` timeline range,
+  ``get_recording_schema``: the entities); its screenshot is the viewer's own (``take_screenshot``).
 - Bad input: a port already in use (the rest of the flight is recorded); ``view --web`` serves a
   file to the browser.
 
@@ -37,7 +38,7 @@ from gcs_tools.client import free_udp_ports
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = os.environ.get("QUAD_SITL_CHROMIUM", "/usr/bin/chromium")
-INSTALL = "apt-get install -y chromium xvfb x11-apps imagemagick mesa-vulkan-drivers"
+INSTALL = "apt-get install -y chromium xvfb mesa-vulkan-drivers"
 REQUIRED = os.environ.get("QUAD_SITL_REQUIRE_LIVE_VIEW") == "1"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -364,7 +365,7 @@ def _xvfb(tmp_path):
 
 
 def test_native_viewer_under_xvfb_receives_the_live_stream(tmp_path, artifacts):
-    _missing("Xvfb", "xwd", "convert")
+    _missing("Xvfb")
     import rerun as rr
 
     from gcs_tools.live_view import rerun_executable
@@ -402,11 +403,9 @@ def test_native_viewer_under_xvfb_receives_the_live_stream(tmp_path, artifacts):
         assert set(PANELS) <= paths, sorted(paths)
         shot = artifacts / "native-viewer.png"
         shot.write_bytes(v.take_screenshot())  # what the viewer paints in its window
-        xwd = artifacts / "native-xvfb-root.png"  # the X server's own picture of the screen
-        subprocess.run(f"xwd -root -silent -display {display} | convert xwd:- {xwd}", shell=True, check=True,
-                       timeout=30)
-        print(f"native viewer screenshots {shot}, {xwd}; sim timeline {sims[0].start / 1e9:.2f}.."
-              f"{sims[0].end / 1e9:.2f} s")
+        # (xwd/import of the Xvfb screen show this Vulkan window black under Mesa's llvmpipe: the
+        # picture is the viewer's own, of what it paints in its window)
+        print(f"native viewer screenshot {shot}; sim timeline {sims[0].start / 1e9:.2f}..{sims[0].end / 1e9:.2f} s")
         assert shot.stat().st_size > 10_000
         _spawned_viewer_receives_the_flight(tmp_path, artifacts, display)
     finally:
