@@ -536,3 +536,11 @@ def test_web_viewer_ports_memory_limit_and_exposure_warning():
         assert "--cors-allow-origin" in psutil.Process(w.proc.pid).cmdline()  # the page's origin is not localhost
     finally:
         w.close()
+
+
+def test_up_bind_serves_the_live_view_on_that_address_with_the_warning(tmp_path):
+    r = subprocess.run(_cli("up", "--bind", "127.0.0.2", "--speed", "max", "--duration", 1, "--rerun-web", 0,
+                            *_up_ports(tmp_path)), capture_output=True, text=True, timeout=90, env=_env())
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "live view: open http://127.0.0.2:" in r.stderr and "%2F%2F127.0.0.2%3A" in r.stderr, r.stderr[-3000:]
+    assert "WARNING: the live view listens on 127.0.0.2: anyone who can reach ports" in r.stderr, r.stderr[-3000:]
