@@ -1,9 +1,11 @@
 """Scenarios: the report's experiments and more, flown through the MAVLink client on a
-two-process vehicle in lockstep (the client holds the clock, so each run is deterministic).
+two-process vehicle in lockstep (``--transport mavlink``, the default here) or on the same
+firmware and plant stepped in this process (``--transport inproc``, ``gcs_tools.inproc_link``);
+the client holds the clock, so each run is deterministic.
 
-``quad-sitl scenario list`` · ``quad-sitl scenario NAME [--out DIR] [--speed N|max] [--seed N]``
-writes DIR/NAME.rrd (Rerun), DIR/NAME.png (figures like the report's) and DIR/NAME.json
-(metrics and pass/fail reasons).
+``quad-sitl scenario list`` · ``quad-sitl scenario NAME [--out DIR] [--speed N|max] [--seed N]
+[--transport mavlink|inproc]`` writes DIR/NAME.rrd (Rerun), DIR/NAME.png (figures like the
+report's) and DIR/NAME.json (metrics and pass/fail reasons).
 """
 from __future__ import annotations
 
@@ -308,18 +310,26 @@ from gcs_tools.nav_scenarios import NAV_SCENARIOS  # noqa: E402  (they use this 
 SCENARIOS.update({s.name: s for s in NAV_SCENARIOS})
 
 
+TRANSPORTS = ("mavlink", "inproc")
+
+
 def run_scenario(name: str, out_dir: str | Path, speed: str = "max", seed: int = 1,
-                 progress: Callable[[str], None] | None = None) -> dict:
+                 progress: Callable[[str], None] | None = None, transport: str = "mavlink") -> dict:
     """Fly scenario ``name``; write NAME.rrd, NAME.png, NAME.json into out_dir; return the metrics."""
-    return run(SCENARIOS[name], out_dir, speed, seed, progress)
+    return run(SCENARIOS[name], out_dir, speed, seed, progress, transport=transport)
 
 
 def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
-        progress: Callable[[str], None] | None = None, record: bool = True) -> dict:
-    """Fly a :class:`Scenario` on a fresh two-process vehicle with the recorder attached
-    (``record=False``: no NAME.rrd)."""
-    from gcs_tools.client import launch
+        progress: Callable[[str], None] | None = None, record: bool = True, transport: str = "mavlink") -> dict:
+    """Fly a :class:`Scenario` on a fresh vehicle with the recorder attached (``record=False``:
+    no NAME.rrd): the two-process one (``transport="mavlink"``), or the same code in this
+    process (``"inproc"``: always at the maximum speed; only the world's ``extra_args``)."""
     from gcs_tools.plots import flight_figure
+
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport {transport!r}: expected one of {', '.join(TRANSPORTS)}")
+    if transport == "inproc" and str(speed).strip().lower() != "max":
+        raise ValueError(f"--speed {speed}: the in-process transport has no pace; it runs at max")
 
     name = sc.name
     out = Path(out_dir)
@@ -335,9 +345,14 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
     rec = MavlinkRecorder(log)
     ctx = Context(progress=progress, recorder=rec)
     t_wall = time.perf_counter()
-    say(f"{name}: starting the vehicle (seed {seed}, speed {speed})")
-    v = launch(seed=seed, speed=speed, hold=True, params=sc.params or None, state_dir=str(tmp),
-               extra_args=list(sc.extra_args), **kw)
+    say(f"{name}: starting the vehicle (seed {seed}, {transport}, speed {speed})")
+    if transport == "inproc":
+        from gcs_tools.inproc_link import launch_inproc
+        v = launch_inproc(seed=seed, hold=True, params=sc.params or None, extra_args=list(sc.extra_args), **kw)
+    else:
+        from gcs_tools.client import launch
+        v = launch(seed=seed, speed=speed, hold=True, params=sc.params or None, state_dir=str(tmp),
+                   extra_args=list(sc.extra_args), **kw)
     error = None
     try:
         v.add_listener(rec)
@@ -356,7 +371,7 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
         except Exception as e:  # a flight too short to measure: say so in the JSON
             m["metrics_error"] = f"{type(e).__name__}: {e}"
     m.update({"scenario": name, "description": sc.description, "seed": seed, "params": sc.params,
-              "wall_s": wall, "error": error})
+              "transport": transport, "wall_s": wall, "error": error})
     if sc.expect is not None:
         ctx.checks.extend(sc.expect(m))
     reasons = [text for ok, text in ctx.checks if not ok]
@@ -385,7 +400,12 @@ def main(args) -> int:
     if args.name not in SCENARIOS:
         print(f"quad-sitl scenario: unknown scenario {args.name!r}; try 'quad-sitl scenario list'", file=sys.stderr)
         return 2
-    m = run_scenario(args.name, args.out, args.speed, args.seed, progress=lambda s: print(s, flush=True))
+    try:
+        m = run_scenario(args.name, args.out, args.speed, args.seed, progress=lambda s: print(s, flush=True),
+                         transport=args.transport)
+    except ValueError as e:  # e.g. a speed with the in-process transport, an option it cannot take
+        print(f"quad-sitl scenario: {e}", file=sys.stderr)
+        return 2
     for k in ("max_altitude_m", "final_altitude_m", "saturation_time_fraction", "motor_command_min",
               "motor_command_max", "charge_used_mah"):
         if k in m:
@@ -401,4 +421,6 @@ def add_subcommand(sub) -> None:
     p.add_argument("--out", default="scenarios", help="output directory (default ./scenarios)")
     p.add_argument("--speed", default="max", help="lockstep pace: N (× real time) or max")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--transport", choices=TRANSPORTS, default="mavlink",
+                   help="mavlink: the two-process vehicle (default); inproc: the same code in this process, at max speed")
     p.set_defaults(func=main)

@@ -1,5 +1,7 @@
 """``quad-sitl sweep SCENARIO``: one scenario over the product of seeds × swept parameter values ×
-winds × faults, on a process pool (``--engine local``) or Ray (``--engine ray``).
+winds × faults, on a process pool (``--engine local``) or Ray (``--engine ray``); each run in
+process (``--transport inproc``, the default: ``gcs_tools.inproc_link``) or on the two-process
+vehicle (``--transport mavlink``).
 
 Writes DIR/runs/<run id>/ (the scenario's JSON and figure, .rrd with ``--record``, run.json),
 DIR/results.parquet (one row per run) and DIR/summary.png.  A run id is a stable function of the
@@ -106,11 +108,16 @@ class RunSpec:
     turbulence: float | None = None
     fault: str | None = None
     record: bool = False
+    transport: str = "inproc"
 
     @property
     def run_id(self) -> str:
-        """Readable parts and a short hash of everything that changes the flight."""
-        key = json.dumps([self.scenario, self.seed, sorted(self.params), self.wind, self.turbulence, self.fault])
+        """Readable parts and a short hash of everything that changes the flight (the transport
+        too: the two fly the same code but are not bit for bit the same)."""
+        key = [self.scenario, self.seed, sorted(self.params), self.wind, self.turbulence, self.fault]
+        if self.transport != "inproc":
+            key.append(self.transport)
+        key = json.dumps(key)
         h = hashlib.sha1(key.encode()).hexdigest()[:8]
         parts = [f"s{self.seed}"] + [f"{n}={v:g}" for n, v in self.params]
         if self.wind:
@@ -123,7 +130,7 @@ class RunSpec:
     def as_dict(self) -> dict:
         return {"run_id": self.run_id, "scenario": self.scenario, "seed": self.seed, "params": dict(self.params),
                 "wind": self.wind, "turbulence": self.turbulence, "fault": self.fault, "record": self.record,
-                "speed": "max"}
+                "speed": "max", "transport": self.transport}
 
 
 @dataclass
@@ -135,6 +142,7 @@ class Plan:
     faults: list = field(default_factory=lambda: [None])
     turbulence: float | None = None
     record: bool = False
+    transport: str = "inproc"
 
     def runs(self) -> list[RunSpec]:
         """seeds × each parameter's values × winds × faults, in that nesting order."""
@@ -143,7 +151,7 @@ class Plan:
         for seed, *vals, wind, fault in itertools.product(self.seeds, *(v for _, v in self.params),
                                                            self.winds, self.faults):
             out.append(RunSpec(self.scenario, seed, tuple(zip(names, vals)), wind, self.turbulence, fault,
-                               self.record))
+                               self.record, self.transport))
         return out
 
 
@@ -164,7 +172,8 @@ def make_plan(args) -> Plan:
         raise SweepError(f"--param {', '.join(sorted(dup))} given more than once")
     winds = list(dict.fromkeys(parse_wind(w, args.turbulence) for w in args.wind or ["none"]))
     faults = list(dict.fromkeys(parse_fault_spec(f) for f in args.fault or ["none"]))
-    return Plan(args.scenario, parse_seeds(args.seeds), params, winds, faults, args.turbulence, args.record)
+    return Plan(args.scenario, parse_seeds(args.seeds), params, winds, faults, args.turbulence, args.record,
+                getattr(args, "transport", "inproc"))
 
 
 # ---------------------------------------------------------------------- results
@@ -191,7 +200,8 @@ def load_rows(plan: Plan, runs_dir: Path) -> list[dict]:
         rec = json.loads(rec_path.read_text()) if rec_path.exists() else {}
         m = json.loads(m_path.read_text()) if m_path.exists() else {}
         row = {"run_id": spec.run_id, "scenario": plan.scenario, "seed": spec.seed, **dict(spec.params),
-               "wind": spec.wind or "none", "turbulence": spec.turbulence, "fault": spec.fault or "none"}
+               "wind": spec.wind or "none", "turbulence": spec.turbulence, "fault": spec.fault or "none",
+               "transport": spec.transport}
         taken = set(row) | set(TAIL)
         row.update({k: v for k, v in flatten({k: v for k, v in m.items() if k not in NOT_METRICS}).items()
                     if k not in taken})
@@ -317,8 +327,6 @@ def main(args) -> int:
         print(f"quad-sitl sweep: {msg}", file=sys.stderr)
         return 2
 
-    if args.transport == "inproc":
-        return fail("the in-process transport is not available yet; use --transport mavlink")
     if args.ray_address and args.engine != "ray":
         return fail("--ray-address needs --engine ray")
     if args.jobs is not None and args.jobs < 1:
@@ -341,7 +349,7 @@ def main(args) -> int:
     todo_ids = {s.run_id for s in todo}
     failed = sum(not r["pass"] for r in done_rows if r["run_id"] not in todo_ids)
     print(f"sweep {plan.scenario}: {len(specs)} runs, {len(specs) - len(todo)} already done, "
-          f"{len(todo)} to fly on {args.engine}", file=sys.stderr)
+          f"{len(todo)} to fly on {args.engine} ({plan.transport})", file=sys.stderr)
     prog = Progress(len(specs), len(specs) - len(todo), failed)
     prog.update()
     jobs = args.jobs or os.cpu_count() or 1
@@ -386,8 +394,9 @@ def add_subcommand(sub) -> None:
     p.add_argument("--engine", choices=("local", "ray"), default="local",
                    help="local: a process pool (default); ray: one Ray task per run")
     p.add_argument("--ray-address", default=None, metavar="ADDR", help="join this Ray cluster (HOST:6379)")
-    p.add_argument("--transport", choices=("mavlink", "inproc"), default="mavlink",
-                   help="mavlink: the two-process vehicle (default; inproc is not available yet)")
+    p.add_argument("--transport", choices=("inproc", "mavlink"), default="inproc",
+                   help="inproc: firmware and plant stepped in the worker's process (default); "
+                        "mavlink: the two-process vehicle")
     p.add_argument("--record", action="store_true", help="also write each run's .rrd recording")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.set_defaults(func=main)

@@ -2,7 +2,7 @@
 ``local`` (a process pool) and ``ray`` (one Ray task per run, on a local Ray or a cluster).
 
 A run is a plain dict (see ``gcs_tools.sweep.RunSpec.as_dict``): scenario, seed, swept params,
-wind, turbulence, fault, record.  Its files go to ``runs/<run id>/``: the scenario's NAME.json
+wind, turbulence, fault, record, transport (inproc or mavlink).  Its files go to ``runs/<run id>/``: the scenario's NAME.json
 (and .png, and .rrd with ``record``) and ``run.json``, the sweep's record of the run (its values,
 wall time and, when the run raised, the error).
 """
@@ -51,7 +51,8 @@ def execute(spec: dict, run_dir: str | Path) -> dict:
         sc = SCENARIOS[spec["scenario"]]
         sc = dataclasses.replace(sc, params={**sc.params, **spec["params"]},
                                  extra_args=tuple(sc.extra_args) + tuple(plant_args(spec)))
-        m = run(sc, run_dir, speed=spec.get("speed", "max"), seed=spec["seed"], record=spec.get("record", False))
+        m = run(sc, run_dir, speed=spec.get("speed", "max"), seed=spec["seed"], record=spec.get("record", False),
+                transport=spec.get("transport", "inproc"))
         rec["pass"] = bool(m.get("pass"))
     except Exception as e:  # the sweep goes on: this run is a failed row with its error
         rec["error"] = f"{type(e).__name__}: {e}"

@@ -1,6 +1,8 @@
 """``quad-sitl sweep``: argument parsing and the run product (pure), refusals before anything runs,
-and real sweeps of the shortest scenario (hover-short) on the local pool and on Ray: the table,
-the summary, resume, a failing run as a row, and the same rows from both engines."""
+and real sweeps of the shortest scenario (hover-short), in process (the default transport) on the
+local pool and on Ray: the table, the summary, resume, a failing run as a row, the same rows from
+both engines and any job count; and one run on the two-process vehicle (``--transport mavlink``)
+against the same run in process."""
 from __future__ import annotations
 
 import json
@@ -16,9 +18,10 @@ from gcs_tools.sweep import Plan, RunSpec, SweepError, flatten, load_rows, parse
 
 SCENARIO = "hover-short"
 PARAM, VALUES = "MPC_TKO_SPEED", (2.0, 3.0)  # the climb speed: the runs differ in their climb time
-# wall_s, and the count of telemetry messages heard: part of the telemetry is timed on the wall clock,
-# so the same flight hears a few more or fewer messages on a busier machine, on either engine
+# wall_s, and the count of telemetry messages heard: the heartbeat while the clock is held is timed on
+# the wall clock, so the same flight can hear a message more or fewer on a busier machine
 NOT_COMPARED = {"wall_s", "telemetry_received"}
+SEEDS = (1, 2, 3, 4)
 
 
 def sweep(*args, timeout=240):
@@ -58,7 +61,7 @@ def test_command_line_parses():
                                  "ray", "h:6379", True, "d")
     d = build_parser().parse_args(["sweep", SCENARIO, "--out", "d"])
     assert (d.seeds, d.param, d.wind, d.fault, d.jobs, d.engine, d.transport, d.record) == \
-        ("1", None, None, None, None, "local", "mavlink", False)
+        ("1", None, None, None, None, "local", "inproc", False)
 
 
 def test_the_runs_are_the_product_with_stable_ids():
@@ -78,6 +81,8 @@ def test_the_runs_are_the_product_with_stable_ids():
     assert sweep_engines.plant_args(r.as_dict()) == ["--wind", "0,5,0", "--turbulence", "1.0",
                                                      "--fault", "gps_lost@5"]
     assert sweep_engines.plant_args(RunSpec(SCENARIO, 1).as_dict()) == []
+    assert RunSpec(SCENARIO, 1).as_dict()["transport"] == "inproc"
+    assert RunSpec(SCENARIO, 1, transport="mavlink").run_id != RunSpec(SCENARIO, 1).run_id
 
 
 def test_flatten_keeps_numbers_and_booleans_under_dotted_names():
@@ -94,7 +99,6 @@ def test_flatten_keeps_numbers_and_booleans_under_dotted_names():
     (["--seeds", "one"], "--seeds 'one'"),
     (["--fault", "motor9=0.5@3"], "motor 9"),
     (["--wind", "1,2"], "--wind '1,2'"),
-    (["--transport", "inproc"], "in-process transport is not available yet"),
     (["--jobs", "0"], "--jobs 0"),
 ])
 def test_bad_arguments_are_refused_before_anything_runs(tmp_path, capsys, args, message):
@@ -127,7 +131,7 @@ def test_a_run_that_raises_is_a_failed_row(tmp_path):
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory):
     d = tmp_path_factory.mktemp("sweep") / "out"
-    args = ["--seeds", "1-2", "--param", f"{PARAM}={VALUES[0]:g},{VALUES[1]:g}", "--jobs", "2", "--out", str(d)]
+    args = ["--seeds", "1-4", "--param", f"{PARAM}={VALUES[0]:g},{VALUES[1]:g}", "--jobs", "2", "--out", str(d)]
     r = sweep(*args)
     assert r.returncode == 0, r.stderr
     return d, args, r
@@ -137,16 +141,17 @@ def test_local_sweep_writes_one_row_per_run(local_sweep):
     d, _, r = local_sweep
     t = pq.read_table(d / "results.parquet")
     rs = t.to_pylist()
-    assert len(rs) == 4
-    assert sorted((x["seed"], x[PARAM]) for x in rs) == [(s, v) for s in (1, 2) for v in VALUES]
+    assert len(rs) == 8
+    assert sorted((x["seed"], x[PARAM]) for x in rs) == [(s, v) for s in SEEDS for v in VALUES]
     names = t.column_names
-    for c in ("run_id", "seed", PARAM, "wind", "fault", "pass", "fail_reasons", "error", "wall_s",
+    for c in ("run_id", "seed", PARAM, "wind", "fault", "transport", "pass", "fail_reasons", "error", "wall_s",
               "final_altitude_m", "marks_s.hover", "telemetry_received", "crashed"):
         assert c in names, c
     assert names[-4:] == ["pass", "fail_reasons", "error", "wall_s"]
     assert str(t.schema.field("crashed").type) == "bool" and str(t.schema.field("pass").type) == "bool"
     assert all(x["pass"] and x["fail_reasons"] == "" and x["error"] is None for x in rs)
     assert all(x["wind"] == "none" and x["fault"] == "none" and x["wall_s"] > 0 for x in rs)
+    assert all(x["transport"] == "inproc" for x in rs)
     by = {(x["seed"], x[PARAM]): x for x in rs}
     assert by[(1, 2.0)]["marks_s.hover"] > by[(1, 3.0)]["marks_s.hover"]  # the swept value reached the FC
     assert (d / "summary.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -154,7 +159,7 @@ def test_local_sweep_writes_one_row_per_run(local_sweep):
         run = d / "runs" / x["run_id"]
         assert (run / f"{SCENARIO}.json").exists() and not list(run.glob("*.rrd"))  # no --record
         assert json.loads((run / f"{SCENARIO}.json").read_text())["params"][PARAM] == x[PARAM]
-    assert "4/4 done" in r.stderr and "ETA" in r.stderr
+    assert "8/8 done" in r.stderr and "ETA" in r.stderr and "(inproc)" in r.stderr
 
 
 def test_a_restarted_sweep_skips_the_runs_done(local_sweep):
@@ -163,9 +168,9 @@ def test_a_restarted_sweep_skips_the_runs_done(local_sweep):
     (d / "results.parquet").unlink()
     r = sweep(*args)
     assert r.returncode == 0, r.stderr
-    assert "4 already done, 0 to fly" in r.stderr
+    assert "8 already done, 0 to fly" in r.stderr
     assert {p: p.stat().st_mtime_ns for p in (d / "runs").rglob("*") if p.is_file()} == before
-    assert len(rows(d)) == 4  # the table rebuilt from the runs on disk
+    assert len(rows(d)) == 8  # the table rebuilt from the runs on disk
 
 
 def test_a_run_whose_checks_fail_is_a_row(tmp_path):
@@ -179,13 +184,33 @@ def test_a_run_whose_checks_fail_is_a_row(tmp_path):
 
 
 def test_ray_gives_the_same_rows_as_local(local_sweep, tmp_path):
+    """Four seeds on Ray with one job: the rows of the local pool's two jobs, value for value."""
     d, _, _ = local_sweep
-    r = sweep("--seeds", "2", "--param", f"{PARAM}={VALUES[0]:g}", "--engine", "ray", "--jobs", "1",
+    r = sweep("--seeds", "1-4", "--param", f"{PARAM}={VALUES[0]:g}", "--engine", "ray", "--jobs", "1",
+              "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    xs = rows(tmp_path)
+    assert sorted(x["seed"] for x in xs) == list(SEEDS)
+    local = {y["run_id"]: y for y in rows(d)}
+    for x in xs:
+        y = local[x["run_id"]]
+        assert set(x) == set(y)
+        diff = {k: (y[k], x[k]) for k in x if k not in NOT_COMPARED and y[k] != x[k]}
+        assert not diff, x["run_id"]
+        assert x[PARAM] == VALUES[0] and x["marks_s.hover"] == y["marks_s.hover"]
+    assert len({x["final_altitude_m"] for x in xs}) == len(SEEDS)  # the seeds fly different flights
+
+
+def test_mavlink_transport_flies_the_same_metrics_as_in_process(local_sweep, tmp_path):
+    """hover-short seed 2 on the two-process vehicle: every metric of the in-process row (the two
+    differ in which messages are heard while the clock is held, not in the flight)."""
+    d, _, _ = local_sweep
+    r = sweep("--seeds", "2", "--param", f"{PARAM}={VALUES[0]:g}", "--transport", "mavlink", "--jobs", "1",
               "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     [x] = rows(tmp_path)
-    local = {y["run_id"]: y for y in rows(d)}[x["run_id"]]
-    assert set(x) == set(local)
-    diff = {k: (local[k], x[k]) for k in x if k not in NOT_COMPARED and local[k] != x[k]}
+    assert x["transport"] == "mavlink" and "(mavlink)" in r.stderr
+    [y] = [y for y in rows(d) if (y["seed"], y[PARAM]) == (2, VALUES[0])]
+    assert set(x) == set(y)
+    diff = {k: (y[k], x[k]) for k in x if k not in NOT_COMPARED | {"run_id", "transport"} and y[k] != x[k]}
     assert not diff
-    assert x["seed"] == 2 and x[PARAM] == VALUES[0] and x["marks_s.hover"] == local["marks_s.hover"]

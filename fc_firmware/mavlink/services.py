@@ -37,15 +37,18 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
     firmware tick sends the due streams and STATUSTEXTs; ``on_wall(now)`` (often, wall clock)
     paces parameter downloads and mission uploads, watches OFFBOARD setpoint staleness and the GCS
     and RC links, and forgets silent peers.  ``plans`` are the stored plans
-    (``persist_plans(plans)`` after every change).
+    (``persist_plans(plans)`` after every change).  ``wall()`` is the clock ``on_wall``'s ``now``
+    comes from (time.monotonic; the in-process link passes its simulated one).
     """
 
     def __init__(self, fw, links: list[Link], sysid: int, home: tuple[float, float, float],
                  realtime: bool = False, persist: Callable[[str, float], None] | None = None,
                  forward_clock: Callable[[object], None] | None = None, offboard_loss_s: float = 1.0,
                  log: Callable[[str], None] | None = None, plans: PlanSet | None = None,
-                 persist_plans: Callable[[PlanSet], None] | None = None) -> None:
+                 persist_plans: Callable[[PlanSet], None] | None = None,
+                 wall: Callable[[], float] = time.monotonic) -> None:
         self.fw = fw
+        self.wall = wall  # the clock the ground is watched on (s): the wall, or simulated time in process
         self.links = links
         self.sysid = sysid
         self.home = home
@@ -62,7 +65,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self.t_us = 0
         self.last_hb_wall = 0.0
         self.next_hb_us = 0
-        self.last_sp_wall = time.monotonic()
+        self.last_sp_wall = wall()
         self.offboard_run_s = 0.0  # wall time the clock ran since the last setpoint
         self._ticked = False
         self.extra_errors = 0  # malformed datagrams on the simulator link, FC side
@@ -227,7 +230,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
                 ln.send_bytes(b"".join(bufs))
 
     def _send_heartbeat(self) -> None:
-        self.last_hb_wall = time.monotonic()
+        self.last_hb_wall = self.wall()
         self.send_all(self.heartbeat())
 
     def on_wall(self, now: float, dt_wall: float) -> None:

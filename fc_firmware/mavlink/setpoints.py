@@ -3,8 +3,6 @@ SET_POSITION_TARGET_LOCAL_NED, SET_POSITION_TARGET_GLOBAL_INT and MANUAL_CONTROL
 at most once per simulated second per kind), TIMESYNC and PING."""
 from __future__ import annotations
 
-import time
-
 from simlink import mavlink
 from simlink.geo import latlon_to_ned
 
@@ -13,7 +11,7 @@ class SetpointInput:
     """Mixin of :class:`fc_firmware.mavlink.services.Services`: setpoints and the rest."""
 
     def _setpoint_ok(self, link, addr, kind: str) -> None:
-        self.last_sp_wall = time.monotonic()
+        self.last_sp_wall = self.wall()
         self.offboard_run_s = 0.0
 
     def _rejected(self, link, addr, what: str, now: float) -> None:

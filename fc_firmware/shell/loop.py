@@ -53,6 +53,52 @@ def split_sim_datagram(mav, data: bytes, truth_lazy: bool) -> list | None:
     return split_datagram(mav, data, _LAZY if truth_lazy else frozenset(), _LEAN_SIM)
 
 
+def frame_messages(fw: Firmware, svc: Services, msgs: list) -> None:
+    """A sensor frame's messages besides HIL_SENSOR → the firmware and the services: the truth
+    (HIL_STATE_QUATERNION, or left undecoded), HIL_GPS, BATTERY_STATUS, ESC telemetry (RAW_RPM)
+    and the plant's count of dropped datagrams (SYS_STATUS).  Called before the tick, by this
+    shell and by the in-process link (``gcs_tools.inproc_link``)."""
+    for m in msgs:
+        t = m.get_type()
+        if t == "HIL_STATE_QUATERNION":
+            fw.handle_sim_message(m)
+            svc.truth = m
+        elif t == "RAW":  # truth nobody uses now: kept for REQUEST_MESSAGE
+            svc.truth = None
+            svc.truth_raw = m
+        elif t in ("HIL_GPS", "BATTERY_STATUS"):
+            fw.handle_sim_message(m)
+        elif t == "RAW_RPM" and 0 <= m.index < 4:
+            svc.rpm[m.index] = m
+        elif t == "SYS_STATUS":  # the plant's dropped datagrams on the simulator port
+            svc.plant_errors = m.errors_comm
+
+
+def ground_datagram(svc: Services, link: Link, data: bytes, addr, now: float, log) -> None:
+    """One datagram from a peer of a ground link (GCS or API): parsed (a bad or wrongly signed
+    one counted and, if signed wrong, said to the peer), the peer noted, each message to
+    ``Services.handle`` (``now``: the wall clock, s).  Called by this shell and by the
+    in-process link."""
+    st = link.stats
+    st.rx += 1
+    msgs = split_datagram(link.rx_mav, data)
+    if msgs is None:
+        if link.signing and link.signature_rejections() > st.rx_unsigned:
+            st.rx_unsigned = link.signature_rejections()
+            svc.unsigned_rejected(link, addr)
+        else:
+            st.rx_bad += 1
+        return
+    if link.heard(addr, now):
+        log(f"fc: {link.name} peer {addr[0]}:{addr[1]}")
+    for m in msgs:
+        st.rx_msgs += 1
+        try:
+            svc.handle(link, addr, m, now)
+        except Exception as e:  # a bug on one message must not stop the vehicle
+            log(f"fc: error handling {m.get_type()} from {addr}: {e!r}")
+
+
 class FcShell:
     """The FC process loop (see the module docstring)."""
 
@@ -210,20 +256,7 @@ class FcShell:
                 fw.reboot()
                 self.svc.clock_restarted()
                 fw.say(mavlink.MAV_SEVERITY_WARNING, "Simulator restarted: firmware rebooted")
-            for m in msgs:
-                t = m.get_type()
-                if t == "HIL_STATE_QUATERNION":
-                    fw.handle_sim_message(m)
-                    self.svc.truth = m
-                elif t == "RAW":  # truth nobody uses now: kept for REQUEST_MESSAGE
-                    self.svc.truth = None
-                    self.svc.truth_raw = m
-                elif t in ("HIL_GPS", "BATTERY_STATUS"):
-                    fw.handle_sim_message(m)
-                elif t == "RAW_RPM" and 0 <= m.index < 4:
-                    self.svc.rpm[m.index] = m
-                elif t == "SYS_STATUS":  # the plant's dropped datagrams on the simulator port
-                    self.svc.plant_errors = m.errors_comm
+            frame_messages(fw, self.svc, msgs)
             if not self.got_frames:
                 self.got_frames = True
                 self.log(f"fc: sensor frames from the plant at {self.sim_addr[0]}:{self.sim_addr[1]}")
@@ -302,8 +335,6 @@ class FcShell:
     # ------------------------------------------------------------------ ground links
     def _drain_ground(self, link: Link, now: float) -> None:
         sock = link.sock
-        st = link.stats
-        svc = self.svc
         while True:
             try:
                 data, addr = sock.recvfrom(4096)
@@ -311,23 +342,7 @@ class FcShell:
                 return
             except OSError:  # ICMP errors from earlier sends (nobody at a configured address)
                 continue
-            st.rx += 1
-            msgs = split_datagram(link.rx_mav, data)
-            if msgs is None:
-                if link.signing and link.signature_rejections() > st.rx_unsigned:
-                    st.rx_unsigned = link.signature_rejections()
-                    svc.unsigned_rejected(link, addr)
-                else:
-                    st.rx_bad += 1
-                continue
-            if link.heard(addr, now):
-                self.log(f"fc: {link.name} peer {addr[0]}:{addr[1]}")
-            for m in msgs:
-                st.rx_msgs += 1
-                try:
-                    svc.handle(link, addr, m, now)
-                except Exception as e:  # a bug on one message must not stop the vehicle
-                    self.log(f"fc: error handling {m.get_type()} from {addr}: {e!r}")
+            ground_datagram(self.svc, link, data, addr, now, self.log)
 
     # ------------------------------------------------------------------ loop
     def run(self) -> int:

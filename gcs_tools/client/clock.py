@@ -46,7 +46,7 @@ class ClockMixin:
                 raise LinkTimeout(f"SIM_CLOCK: the simulation did not reach the hold "
                                   f"{'at %.3f s ' % t_s if action == CLOCK_RUN_UNTIL else ''}within "
                                   f"{wall_timeout:g} s wall ({self.state()}){self._log_note()}")
-            if self._setpoints and time.monotonic() - self._last_sp_send > 0.3:
+            if self._setpoints and self._keepalive_clock() - self._last_sp_send > 0.3:
                 self.resend_setpoints()
             got = self.pump(min(left, 0.25), until=lambda m: m.get_type() == "COMMAND_ACK"
                             and m.command == SIM_CLOCK)
@@ -178,7 +178,7 @@ class ClockMixin:
                     if time.monotonic() > wall_deadline:
                         raise LinkTimeout(f"wait_until({desc}): {wall_timeout_s:g} s wall passed "
                                           f"({self.state()}){self._log_note()}")
-                    if self._setpoints and time.monotonic() - self._last_sp_send > 0.3:
+                    if self._setpoints and self._keepalive_clock() - self._last_sp_send > 0.3:
                         self.resend_setpoints()
                     self.pump(0.1)
             finally:

@@ -192,14 +192,14 @@ class CommandsMixin:
             self._setpoints.pop(kind, None)
             self._setpoints[kind] = sender
             sender()
-            self._last_sp_send = time.monotonic()
+            self._last_sp_send = self._keepalive_clock()
 
     def resend_setpoints(self) -> None:
         """Send every active offboard setpoint again (the firmware needs them at ≥ 1 Hz wall)."""
         with self._send_lock:
             for s in list(self._setpoints.values()):
                 s()
-            self._last_sp_send = time.monotonic()
+            self._last_sp_send = self._keepalive_clock()
 
     def clear_setpoints(self, keep: tuple[str, ...] = ()) -> None:
         """Stop streaming offboard setpoints (the vehicle leaves OFFBOARD after 1 s wall); the

@@ -4,7 +4,9 @@ messages, so nothing changes behind the caller's back.  A small sender thread ke
 alive on the wall clock: a GCS HEARTBEAT at 1 Hz and, while an offboard setpoint is active, the
 same setpoint again at 5 Hz (the firmware drops OFFBOARD after 1 s of wall time without one);
 re-sending an identical setpoint does not change the trajectory, so lockstep runs stay
-deterministic.
+deterministic.  On an in-process link (``gcs_tools.inproc_link``, a ``conn`` with
+``recv_datagram``) the same keep-alive runs after every simulated frame, on simulated time, with no
+thread, and reading with nothing queued steps the world instead of waiting on a socket.
 
 Units: altitude in m above home (up positive), ``vz`` and ``local_position`` NED (m, m/s),
 angles in rad (``attitude_deg``, ``rates_dps`` in degrees), simulated time in s.
@@ -98,7 +100,10 @@ class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
         self._parse_datagram: Callable[[bytes], list] | None = None  # None: pymavlink's parse_buffer
         self._setpoints: dict[str, Callable[[], None]] = {}  # kind → sender (insertion order)
         self._hb_silent = False  # go_silent(): no keep-alive heartbeats
-        self._last_hb_wall = time.monotonic()  # wall time of the last keep-alive heartbeat
+        # the keep-alive's clock (s): the wall, or the simulated one of an in-process link
+        self._keepalive_clock: Callable[[], float] = getattr(conn, "keepalive_clock", time.monotonic)
+        self._last_hb_wall = self._keepalive_clock()  # when the last keep-alive heartbeat went
+        self._next_hb = 0.0
         self._last_sp_send = 0.0
         # telemetry state
         self.heartbeat = None
@@ -139,11 +144,14 @@ class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
         self._keepalive_thread = None
         self._stop = threading.Event()
         self._rxq: deque = deque()  # parsed messages not yet taken
+        self._in_process = hasattr(conn, "recv_datagram")  # a gcs_tools.inproc_link connection
         try:
             conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
         except (AttributeError, OSError):
             pass
-        if keepalive:
+        if keepalive and hasattr(conn, "add_frame_hook"):
+            conn.add_frame_hook(self.keepalive_step)  # in process: on simulated time, no thread
+        elif keepalive:
             self._keepalive_thread = threading.Thread(target=self._keepalive, name="quad-sitl-keepalive",
                                                       daemon=True)
             self._keepalive_thread.start()
@@ -239,6 +247,8 @@ class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
             return q.popleft()
         if self._read_datagram() or timeout <= 0:
             return q.popleft() if q else None
+        if self._in_process:  # nothing came while the world stepped: nothing to wait for
+            return None
         try:
             r, _, _ = select.select([self.conn.port], [], [], timeout)
         except (OSError, ValueError):
@@ -254,18 +264,23 @@ class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
         (``post_message``: per-system message tables, loss counts, parameter caches), which
         this client keeps itself; ``message_hooks`` (the tlog writer) are still called."""
         c = self.conn
-        if not isinstance(c, mavutil.mavudp):  # another kind of link: pymavlink's own path
+        if self._in_process:  # gcs_tools.inproc_link: the FC's datagrams, the world stepped for them
+            data = c.recv_datagram()
+            if data is None:
+                return False
+        elif not isinstance(c, mavutil.mavudp):  # another kind of link: pymavlink's own path
             m = c.recv_msg()
             if m is not None:
                 self._rxq.append(m)
             return m is not None
-        try:
-            data, addr = c.port.recvfrom(65535)
-        except OSError:  # nothing waiting (EAGAIN), interrupted, or ICMP port unreachable
-            return False
-        if getattr(c, "udp_server", False) and addr not in c.clients:
-            c.clients.add(addr)  # where mavudp.write sends (the FC's link address)
-            c.clients_last_alive[addr] = time.time()
+        else:
+            try:
+                data, addr = c.port.recvfrom(65535)
+            except OSError:  # nothing waiting (EAGAIN), interrupted, or ICMP port unreachable
+                return False
+            if getattr(c, "udp_server", False) and addr not in c.clients:
+                c.clients.add(addr)  # where mavudp.write sends (the FC's link address)
+                c.clients_last_alive[addr] = time.time()
         parse = self._parse_datagram
         msgs = c.mav.parse_buffer(data) if parse is None else parse(data)
         if not msgs:
@@ -290,10 +305,10 @@ class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
                 if left <= 0:
                     return None
                 continue
-            if not self._accept(m):
-                continue
-            if until is not None and until(m):
+            if self._accept(m) and until is not None and until(m):
                 return m
+            if left <= 0 and self._in_process and not self._rxq and not self.conn.queued():
+                return None  # in process a running clock never runs dry: time is up once what came is taken
 
     def _accept(self, m) -> bool:
         """Update the state from ``m``; False if it is not from our vehicle."""
@@ -466,23 +481,27 @@ class Vehicle(CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
         """Stop the keep-alive GCS HEARTBEATs (a ground station gone silent; telemetry is still
         read).  Returns a function giving the wall seconds since the last heartbeat sent."""
         self._hb_silent = True
-        last = self._last_hb_wall
-        return lambda: time.monotonic() - last
+        last, clock = self._last_hb_wall, self._keepalive_clock
+        return lambda: clock() - last
 
     def resume_heartbeats(self) -> None:
         self._hb_silent = False
 
+    def keepalive_step(self, now: float) -> None:
+        """The keep-alive's work at time ``now`` (s, its clock): the GCS HEARTBEAT at 1 Hz and the
+        active offboard setpoints again at 5 Hz.  The keep-alive thread calls it every 50 ms of
+        wall time; an in-process link after every frame, on simulated time."""
+        if now >= self._next_hb and not self._hb_silent:
+            self._last_hb_wall = now
+            self._next_hb = now + 1.0
+            self.send_heartbeat()
+        if self._setpoints and now - self._last_sp_send >= 0.2 and self.target_system is not None:
+            self.resend_setpoints()
+
     def _keepalive(self) -> None:
-        next_hb = 0.0
         while not self._stop.is_set():
-            now = time.monotonic()
             try:
-                if now >= next_hb and not self._hb_silent:
-                    self._last_hb_wall = now
-                    next_hb = now + 1.0
-                    self.send_heartbeat()
-                if self._setpoints and now - self._last_sp_send >= 0.2 and self.target_system is not None:
-                    self.resend_setpoints()
+                self.keepalive_step(time.monotonic())
             except Exception:
                 pass
             self._stop.wait(0.05)
