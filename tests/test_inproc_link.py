@@ -4,6 +4,7 @@ the client waits, commands are obeyed or refused as over MAVLink, the ground is 
 simulated time, and a scenario flown this way passes its own checks."""
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from gcs_tools.client import CommandDenied
 from gcs_tools.inproc_link import InProcessError, launch_inproc, world_options
 from gcs_tools.scenarios import SCENARIOS, run
+from plant.airframe import load_airframe
 
 
 @pytest.fixture
@@ -113,6 +115,16 @@ def test_a_pace_or_a_process_option_is_refused_in_process(tmp_path):
     with pytest.raises(ValueError, match="runs at max"):
         run(SCENARIOS["hover-short"], tmp_path, speed="2", transport="inproc")
     sc = SCENARIOS["hover-short"]
-    import dataclasses
     with pytest.raises(InProcessError, match="--pipeline: not available in process"):
         run(dataclasses.replace(sc, extra_args=("--pipeline",)), tmp_path, transport="inproc")
+
+
+def test_every_scenario_can_be_set_up_in_process(tmp_path):
+    """Each scenario's options are the world's, and its airframe loads: none is refused in process."""
+    for name, sc in SCENARIOS.items():
+        world_options(sc.extra_args, seed=1)
+        if sc.airframe_toml:
+            af = tmp_path / f"{name}.toml"
+            af.write_text(sc.airframe_toml)
+            load_airframe(af)
+    assert {"hover-short", "mission-square", "link-loss", "gust"} <= set(SCENARIOS)
