@@ -80,6 +80,14 @@ class _PlantFrames(Frames):
         return self._build_frame()
 
 
+def _warm(scratch) -> None:
+    """One frame of a scratch plant: numba compiles (or loads) the plant's kernels now, before
+    the client's wall-clock hang guards run, not in the first frame the client waits for."""
+    _PlantFrames(scratch).frame()
+    scratch.set_commands((0.0, 0.0, 0.0, 0.0))
+    scratch.advance(0.002)
+
+
 class InProcessLink:
     """One vehicle in this process, seen as a MAVLink connection (see the module docstring).
 
@@ -102,6 +110,7 @@ class InProcessLink:
             reg.update(params)
         self.fw = Firmware(reg)
         self.plant = Plant(airframe, seed=seed, home=home, physics_hz=1000.0, wind=wind)
+        _warm(Plant(airframe, seed=seed, home=home, physics_hz=1000.0, wind=wind))
         for f in faults:
             self.plant.schedule_fault(f)
         self.log = log or (lambda s: None)
