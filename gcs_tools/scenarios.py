@@ -1,10 +1,12 @@
 """Scenarios: the report's experiments and more, flown through the MAVLink client on a
-two-process vehicle in lockstep (the client holds the clock, so each run is deterministic).
+two-process vehicle in lockstep (``--transport mavlink``, the default here) or on the same
+firmware and plant stepped in this process (``--transport inproc``, ``gcs_tools.inproc_link``);
+the client holds the clock, so each run is deterministic.
 
 ``quad-sitl scenario list`` · ``quad-sitl scenario NAME [--out DIR] [--speed N|max] [--seed N]
-[--rerun-web [PORT]]`` writes DIR/NAME.rrd (Rerun), DIR/NAME.png (figures like the report's) and
-DIR/NAME.json (metrics and pass/fail reasons); ``--rerun-web`` also serves the flight live to a
-browser while it flies (:mod:`gcs_tools.live_view`).
+[--transport mavlink|inproc] [--rerun-web [PORT]]`` writes DIR/NAME.rrd (Rerun), DIR/NAME.png
+(figures like the report's) and DIR/NAME.json (metrics and pass/fail reasons); ``--rerun-web``
+also serves the flight live to a browser while it flies (:mod:`gcs_tools.live_view`).
 """
 from __future__ import annotations
 
@@ -309,19 +311,29 @@ from gcs_tools.nav_scenarios import NAV_SCENARIOS  # noqa: E402  (they use this 
 SCENARIOS.update({s.name: s for s in NAV_SCENARIOS})
 
 
+TRANSPORTS = ("mavlink", "inproc")
+
+
 def run_scenario(name: str, out_dir: str | Path, speed: str = "max", seed: int = 1,
-                 progress: Callable[[str], None] | None = None, web=None) -> dict:
+                 progress: Callable[[str], None] | None = None, transport: str = "mavlink",
+                 web=None) -> dict:
     """Fly scenario ``name``; write NAME.rrd, NAME.png, NAME.json into out_dir; return the metrics."""
-    return run(SCENARIOS[name], out_dir, speed, seed, progress, web=web)
+    return run(SCENARIOS[name], out_dir, speed, seed, progress, transport=transport, web=web)
 
 
 def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
-        progress: Callable[[str], None] | None = None, record: bool = True, web=None) -> dict:
-    """Fly a :class:`Scenario` on a fresh two-process vehicle with the recorder attached
-    (``record=False``: no NAME.rrd; ``web``: a :class:`gcs_tools.live_view.WebViewer` that
-    is sent the flight as it flies)."""
-    from gcs_tools.client import launch
+        progress: Callable[[str], None] | None = None, record: bool = True, transport: str = "mavlink",
+        web=None) -> dict:
+    """Fly a :class:`Scenario` on a fresh vehicle with the recorder attached (``record=False``:
+    no NAME.rrd): the two-process one (``transport="mavlink"``), or the same code in this
+    process (``"inproc"``: always at the maximum speed; only the world's ``extra_args``);
+    ``web``: a :class:`gcs_tools.live_view.WebViewer` that is sent the flight as it flies."""
     from gcs_tools.plots import flight_figure
+
+    if transport not in TRANSPORTS:
+        raise ValueError(f"transport {transport!r}: expected one of {', '.join(TRANSPORTS)}")
+    if transport == "inproc" and str(speed).strip().lower() != "max":
+        raise ValueError(f"--speed {speed}: the in-process transport has no pace; it runs at max")
 
     name = sc.name
     out = Path(out_dir)
@@ -337,9 +349,14 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
     rec = MavlinkRecorder(log)
     ctx = Context(progress=progress, recorder=rec)
     t_wall = time.perf_counter()
-    say(f"{name}: starting the vehicle (seed {seed}, speed {speed})")
-    v = launch(seed=seed, speed=speed, hold=True, params=sc.params or None, state_dir=str(tmp),
-               extra_args=list(sc.extra_args), **kw)
+    say(f"{name}: starting the vehicle (seed {seed}, {transport}, speed {speed})")
+    if transport == "inproc":
+        from gcs_tools.inproc_link import launch_inproc
+        v = launch_inproc(seed=seed, hold=True, params=sc.params or None, extra_args=list(sc.extra_args), **kw)
+    else:
+        from gcs_tools.client import launch
+        v = launch(seed=seed, speed=speed, hold=True, params=sc.params or None, state_dir=str(tmp),
+                   extra_args=list(sc.extra_args), **kw)
     error = None
     live = None
     try:
@@ -366,7 +383,7 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
         except Exception as e:  # a flight too short to measure: say so in the JSON
             m["metrics_error"] = f"{type(e).__name__}: {e}"
     m.update({"scenario": name, "description": sc.description, "seed": seed, "params": sc.params,
-              "wall_s": wall, "error": error})
+              "transport": transport, "wall_s": wall, "error": error})
     if sc.expect is not None:
         ctx.checks.extend(sc.expect(m))
     reasons = [text for ok, text in ctx.checks if not ok]
@@ -421,7 +438,11 @@ def main(args) -> int:
         return 2
     web = start_web(args, "quad-sitl scenario")
     try:
-        m = run_scenario(args.name, args.out, args.speed, args.seed, progress=lambda s: print(s, flush=True), web=web)
+        m = run_scenario(args.name, args.out, args.speed, args.seed, progress=lambda s: print(s, flush=True),
+                         transport=args.transport, web=web)
+    except ValueError as e:  # e.g. a speed with the in-process transport, an option it cannot take
+        print(f"quad-sitl scenario: {e}", file=sys.stderr)
+        return 2
     finally:
         if web is not None:
             web.close()
@@ -440,5 +461,7 @@ def add_subcommand(sub) -> None:
     p.add_argument("--out", default="scenarios", help="output directory (default ./scenarios)")
     p.add_argument("--speed", default="max", help="lockstep pace: N (× real time) or max")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--transport", choices=TRANSPORTS, default="mavlink",
+                   help="mavlink: the two-process vehicle (default); inproc: the same code in this process, at max speed")
     add_web_options(p)
     p.set_defaults(func=main)
