@@ -1,6 +1,6 @@
 """``quad-sitl gcs``: a small command-line ground station for a running vehicle.
 
-    quad-sitl gcs [--listen HOST:PORT | --connect HOST:PORT] [--timeout S] COMMAND ...
+    quad-sitl gcs [--listen HOST:PORT | --connect HOST:PORT] [--sysid S] [--timeout S] COMMAND ...
 
     status [--once] [--interval S]      one screen: mode, armed, attitude, altitude, battery
     arm [--force] | disarm [--force]
@@ -18,7 +18,9 @@ The link: ``--listen`` (default 127.0.0.1:14550, where the FC sends by default) 
 and waits for the FC's telemetry; ``--connect HOST:PORT`` writes to the FC's GCS port
 (18570+I) instead, which makes this command a peer the FC answers.  The connection options go
 before or after COMMAND.  The gcs commands never touch the simulated clock: use them on a
-vehicle that runs (``quad-sitl up --speed 1``), not on one held by a test.
+vehicle that runs (``quad-sitl up --speed 1``), not on one held by a test.  Many vehicles on one
+GCS port (``quad-sitl up --count N``): ``--sysid S`` picks the one with system id S (the
+commands go out to every FC that wrote to the port; each answers only its own).
 
 Exit status: 0 done; 1 the vehicle refused (its reason is printed) or did not answer
 ("no heartbeat from ... within N s"); 2 bad usage.  ``save`` writes 'NAME VALUE' lines of
@@ -81,14 +83,19 @@ def open_vehicle(args):
         except SigningKeyError as e:
             raise GcsError(f"--signing-key: {e}", 2) from None
     try:
-        v = Vehicle.connect(url, wait=False, signing_key=key)
+        sysid = getattr(args, "sysid", None)
+        if sysid is not None and not 1 <= sysid <= 255:
+            raise GcsError(f"--sysid {sysid}: a system id is 1..255", 2)
+        v = Vehicle.connect(url, wait=False, signing_key=key, target_system=sysid)
     except OSError as e:
         raise GcsError(f"cannot open {desc}: {e.strerror or e}", 1) from None
     try:
         try:
             v.wait_heartbeat(args.timeout)
         except LinkTimeout:
-            raise GcsError(f"no heartbeat from {desc} within {args.timeout:g} s", 1) from None
+            who = f"system {sysid}" if sysid is not None else desc
+            raise GcsError(f"no heartbeat from {who}{' on ' + desc if sysid is not None else ''} within "
+                           f"{args.timeout:g} s", 1) from None
         v.pump(0.05)  # the first telemetry after the heartbeat
     except BaseException:
         v.close()
@@ -334,6 +341,8 @@ def _conn_opts(p: argparse.ArgumentParser, suppress: bool) -> None:
                    help="wall seconds to wait for the vehicle's heartbeat (default 10)")
     p.add_argument("--signing-key", default=d(None), metavar="FILE",
                    help="MAVLink 2 signing key file (32 bytes, hex, or a passphrase)")
+    p.add_argument("--sysid", type=int, default=d(None), metavar="S",
+                   help="the vehicle with system id S (up --count N: 1..N on one GCS port); default the first heard")
 
 
 def add_subcommand(sub) -> None:

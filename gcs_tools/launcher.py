@@ -10,6 +10,8 @@ Ports for instance I (simlink.protocol): simulator link 4560+I (plant binds), GC
 18570+I sending to --gcs (default 127.0.0.1:14550), API link bound at 14580+I sending to --api
 (default 127.0.0.1:14540+I); system id 1+I.
 
+Many vehicles (``up --count N``: one plant process for the world, N FCs): ``gcs_tools.fleet_up``.
+
 Recording (``--rerun FILE.rrd``, ``--rerun-spawn``, ``--rerun-connect [URL]``, ``--tlog FILE``):
 ``up`` starts a third child first, ``python -m gcs_tools.cli record --listen udpin:127.0.0.1:0 …``,
 which binds an ephemeral port and reports it through a pipe; that address is added to the
@@ -87,12 +89,13 @@ def end_process_group(pgid: int, grace_s: float = 2.0) -> None:
 
 
 # ---------------------------------------------------------------------- options
-def _common(p: argparse.ArgumentParser) -> None:
+def _common(p: argparse.ArgumentParser, ports=int) -> None:
     p.add_argument("--instance", type=int, default=0, metavar="I",
                    help=f"vehicle instance: sim port {SIM_PORT_BASE}+I, system id 1+I, API {API_PEER_BASE}+I "
                         "(default 0)")
-    p.add_argument("--sim-port", type=int, default=None, metavar="P",
-                   help=f"simulator-link UDP port (default {SIM_PORT_BASE}+I)")
+    p.add_argument("--sim-port", type=ports, default=None, metavar="P",
+                   help=f"simulator-link UDP port (default {SIM_PORT_BASE}+I)"
+                        + ("; with --count N: vehicle i on P+i, or P0,P1,... one each" if ports is not int else ""))
     p.add_argument("--realtime", action="store_true", help="both sides on the wall clock instead of lockstep")
     p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
                    help="home position (deg, deg, m AMSL); default " + ",".join(f"{x:.10g}" for x in DEFAULT_HOME))
@@ -102,7 +105,12 @@ def _common(p: argparse.ArgumentParser) -> None:
 def _plant_opts(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", default="1", metavar="N|max", help="lockstep pace: N x real time, or max (default 1)")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
-    p.add_argument("--airframe", default=None, metavar="FILE", help="plant airframe TOML")
+    p.add_argument("--airframe", action="append", default=None, metavar="[I:]FILE",
+                   help="plant airframe TOML (with --count: I:FILE for vehicle I only)")
+    p.add_argument("--count", type=int, default=1, metavar="N",
+                   help="N vehicles in one world: vehicle i on sim port 4560+I+i, system id 1+I+i (default 1)")
+    p.add_argument("--spacing", type=float, default=None, metavar="M",
+                   help="with --count: the homes M metres apart, east of the first (default 5)")
     p.add_argument("--hold", action="store_true", help="start with the simulated clock held (SIM_CLOCK)")
     p.add_argument("--pipeline", action="store_true",
                    help="pipelined lockstep: the plant integrates the next frame while the FC ticks, so each "
@@ -124,20 +132,22 @@ def _plant_opts(p: argparse.ArgumentParser) -> None:
                    help="fault injection, e.g. motor2=0.5@30, gyro_stuck@20, baro_frozen@20, gps_lost@20 (repeatable)")
 
 
-def _fc_opts(p: argparse.ArgumentParser) -> None:
+def _fc_opts(p: argparse.ArgumentParser, fleet: bool = False) -> None:
+    ports = options.ports if fleet else int
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing on the GCS/API links: key file (32 bytes, 64 hex digits, or a passphrase)")
     p.add_argument("--gcs", action="append", default=None, metavar="HOST:PORT",
                    help=f"send GCS telemetry here (repeatable; default {DEFAULT_GCS})")
     p.add_argument("--api", action="append", default=None, metavar="HOST:PORT",
                    help=f"send API telemetry here (repeatable; default {LOOPBACK}:{API_PEER_BASE}+I)")
-    p.add_argument("--gcs-port", type=int, default=None, metavar="P",
+    p.add_argument("--gcs-port", type=ports, default=None, metavar="P",
                    help=f"local GCS-link port (default {GCS_BIND_BASE}+I)")
-    p.add_argument("--api-port", type=int, default=None, metavar="P",
+    p.add_argument("--api-port", type=ports, default=None, metavar="P",
                    help=f"local API-link port (default {API_BIND_BASE}+I)")
     p.add_argument("--sim-host", default=LOOPBACK, metavar="HOST", help=f"where the plant is (default {LOOPBACK})")
-    p.add_argument("--params", default=None, metavar="FILE",
-                   help="parameter overrides: TOML or 'NAME VALUE' lines, applied after the stored ones")
+    p.add_argument("--params", default=None, metavar="[I:]FILE", action="append" if fleet else "store",
+                   help="parameter overrides: TOML or 'NAME VALUE' lines, applied after the stored ones"
+                        + (" (with --count: I:FILE for vehicle I only)" if fleet else ""))
     p.add_argument("--wipe", action="store_true", help="forget the stored parameters of this instance")
     p.add_argument("--state-dir", default=None, metavar="DIR",
                    help="where parameters persist (default $XDG_STATE_HOME/quad-sitl or ~/.local/state/quad-sitl)")
@@ -243,7 +253,10 @@ def _validate(args: argparse.Namespace) -> str | None:
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
-    problem = _validate(args)
+    from gcs_tools import fleet_up
+    if args.count != 1:
+        return fleet_up.cmd_up_fleet(args)
+    problem = fleet_up.one_vehicle(args) or _validate(args)
     if problem:
         print(f"quad-sitl up: {problem}", file=sys.stderr)
         return 2
@@ -375,7 +388,7 @@ def _start_recorder(args, base, kw, procs, stopping, timeout: float = 20.0) -> i
 def add_subcommands(sub) -> None:
     """Register ``plant``, ``fc`` and ``up`` on the ``quad-sitl`` sub-parser."""
     p = sub.add_parser("plant", help="run the plant process (simulator side of the HIL link)")
-    _common(p)
+    _common(p, options.ports)
     _plant_opts(p)
     p.set_defaults(func=_cmd_plant)
     f = sub.add_parser("fc", help="run the flight-controller process (MAVLink GCS/API links)")
@@ -383,8 +396,11 @@ def add_subcommands(sub) -> None:
     _fc_opts(f)
     f.set_defaults(func=_cmd_fc)
     u = sub.add_parser("up", help="start the plant and the flight controller as two processes")
-    _common(u)
+    _common(u, options.ports)
     _plant_opts(u)
-    _fc_opts(u)
+    _fc_opts(u, fleet=True)
     _record_opts(u)
+    u.add_argument("--stop-on-death", action="store_true",
+                   help="with --count: stop everything when one flight controller dies (default: report it, "
+                        "the others fly on)")
     u.set_defaults(func=_cmd_up)

@@ -12,7 +12,11 @@ Fixtures
   ``vehicle_factory``  ``vehicle_factory(seed=None, params=None, args=(), **launch_kw)`` → a new
                        Vehicle each call (all of them torn down after the test); ``launch_kw``
                        as :func:`gcs_tools.client.launch` (speed, hold, params_file, airframe,
-                       home, link_loss, ...).
+                       home, link_loss, ...); ``count=N``: a list of N Vehicles in one world.
+  ``fleet``            a list of N Vehicles in one world (``quad-sitl up --count N``, N = 3 or
+                       ``@pytest.mark.sitl(count=N)``), 5 m apart east, system ids 1..N, each on
+                       its own API link; one shared clock held at t = 0 (``fleet[0].run_for(5)``
+                       runs them all), torn down after the test.
 
 Options and marker
   ``--sitl-seed N``    default seed (0); ``--sitl-speed`` (max); ``--sitl-timeout`` startup hang
@@ -56,10 +60,15 @@ def pytest_runtest_makereport(item, call):
     rep = outcome.get_result()
     vehicles = getattr(item, _ITEM_KEY, None)
     if rep.failed and vehicles:
+        seen = set()
         for i, v in enumerate(vehicles):
             p = v.process
             if p is None:
                 continue
+            if id(p) in seen:  # the vehicles of one world share their log
+                rep.sections.append((f"quad-sitl vehicle {i} state", v.state()))
+                continue
+            seen.add(id(p))
             state = "running" if p.alive else f"exited {p.proc.returncode}"
             rep.sections.append((f"quad-sitl vehicle {i} ({state}, log {p.log_path})", p.log_tail(40)))
             rep.sections.append((f"quad-sitl vehicle {i} state", v.state()))
@@ -80,9 +89,10 @@ class VehicleFactory:
         self.defaults = {"seed": _opt(cfg, "sitl_seed", 0), "speed": _opt(cfg, "sitl_speed", "max"),
                          "startup_timeout": _opt(cfg, "sitl_timeout", 60.0)}
 
-    def __call__(self, seed: int | None = None, params: dict | None = None, args=(), **kw) -> Vehicle:
+    def __call__(self, seed: int | None = None, params: dict | None = None, args=(), **kw):
         opts = dict(self.defaults)
         opts.update(self.marker_kw)
+        opts.pop("count", None)  # the marker's count is the fleet fixture's
         if seed is not None:
             opts["seed"] = seed
         if params is not None:
@@ -94,9 +104,10 @@ class VehicleFactory:
         opts.setdefault("log_path", str(d / "up.log"))
         (d / "state").mkdir(exist_ok=True)
         v = launch(extra_args=extra, **opts)
-        self.vehicles.append(v)
+        vs = v if isinstance(v, list) else [v]
+        self.vehicles.extend(vs)
         item = self.request.node
-        setattr(item, _ITEM_KEY, getattr(item, _ITEM_KEY, []) + [v])
+        setattr(item, _ITEM_KEY, getattr(item, _ITEM_KEY, []) + vs)
         return v
 
     def teardown(self) -> None:
@@ -123,3 +134,8 @@ def vehicle_factory(request, tmp_path_factory):
 @pytest.fixture
 def vehicle(vehicle_factory) -> Vehicle:
     return vehicle_factory()
+
+
+@pytest.fixture
+def fleet(vehicle_factory) -> list[Vehicle]:
+    return vehicle_factory(count=int(vehicle_factory.marker_kw.get("count", 3)))

@@ -70,3 +70,76 @@ def home(s: str | None) -> tuple[float, float, float]:
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
         raise ValueError(f"--home {s!r}: latitude/longitude out of range")
     return lat, lon, alt
+
+
+# ---------------------------------------------------------------------- many vehicles (--count N)
+def ports(s: str) -> int | tuple[int, ...]:
+    """--sim-port / --gcs-port / --api-port of a command that may start many vehicles: 'P' (one
+    port; with --count N the first, vehicle i on P+i) or 'P0,P1,...' (one for each vehicle).
+    Raises ValueError."""
+    parts = [p.strip() for p in str(s).split(",")]
+    try:
+        vals = tuple(int(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"expected a port or comma-separated ports, not {s!r}") from None
+    for p in vals:
+        if not 0 < p < 65536:
+            raise ValueError(f"port {p} out of range in {s!r}")
+    return vals[0] if len(vals) == 1 else vals
+
+
+def fleet_ports(spec, count: int, default, opt: str) -> list[int]:
+    """The ports of ``count`` vehicles from a :func:`ports` value: None → ``default(i)`` for each
+    vehicle i, P → P+i, a list → itself (it must have ``count`` entries)."""
+    if spec is None:
+        return [default(i) for i in range(count)]
+    if isinstance(spec, int):
+        if spec + count - 1 >= 65536:
+            raise ValueError(f"{opt} {spec}: {count} vehicles need ports up to {spec + count - 1}")
+        return [spec + i for i in range(count)]
+    if len(spec) != count:
+        raise ValueError(f"{opt}: {len(spec)} ports given for {count} vehicles")
+    return list(spec)
+
+
+def split_vehicle(value: str, count: int, opt: str) -> tuple[int | None, str]:
+    """One value of a per-vehicle option: 'I:VALUE' → (I, VALUE) for vehicle I (0-based, below
+    ``count``), anything else → (None, value), for every vehicle.  Raises ValueError."""
+    s = str(value)
+    head, sep, rest = s.partition(":")
+    if not sep or not head.isdigit() or not rest:
+        return None, s
+    i = int(head)
+    if not 0 <= i < count:
+        raise ValueError(f"{opt} {s!r}: vehicle {i} does not exist (vehicles 0..{count - 1})")
+    return i, rest
+
+
+def per_vehicle(values, count: int, opt: str) -> list[list[str]]:
+    """A repeatable per-vehicle option (``--params FILE``, ``--params 2:FILE``, ...) → for each
+    of ``count`` vehicles its values: the plain ones (every vehicle) then its own, in order."""
+    out: list[list[str]] = [[] for _ in range(count)]
+    for v in values or ():
+        i, rest = split_vehicle(v, count, opt)
+        for k in (range(count) if i is None else (i,)):
+            out[k].append(rest)
+    return out
+
+
+def one_per_vehicle(values, count: int, opt: str) -> list[str | None]:
+    """A per-vehicle option that takes one value (``--airframe``, ``--params``): the vehicle's
+    own ('I:FILE') if given, else the plain one, else None.  Two plain ones, or two for one
+    vehicle, raise ValueError."""
+    plain: list[str] = []
+    own: dict[int, str] = {}
+    for v in values or ():
+        i, rest = split_vehicle(v, count, opt)
+        if i is None:
+            plain.append(rest)
+        elif i in own:
+            raise ValueError(f"{opt}: vehicle {i} given twice ({own[i]!r}, {rest!r})")
+        else:
+            own[i] = rest
+    if len(plain) > 1:
+        raise ValueError(f"{opt}: given twice for every vehicle ({plain[0]!r}, {plain[1]!r})")
+    return [own.get(i, plain[0] if plain else None) for i in range(count)]

@@ -1,6 +1,10 @@
 """The simulated clock in the client's hands: SIM_CLOCK (COMMAND_LONG 31010) holds the
 simulation, runs it to a simulated time and holds it again, or lets it run free; waits for a
-condition in simulated seconds.  Wall-clock time-outs are only hang guards."""
+condition in simulated seconds.  Wall-clock time-outs are only hang guards.
+
+The vehicles of one world (``launch(count=N)``) share one clock: each Vehicle's ``_fleet`` is
+the list of them all, and a clock call on any one holds or runs the whole world, pumps the
+others' telemetry while it waits, and leaves every one with the same clock state."""
 from __future__ import annotations
 
 import time
@@ -27,6 +31,7 @@ class ClockMixin:
         if action == CLOCK_RUN:
             self.clock_held = False
             self._clock_target_s = None
+            self._share_clock()
             return ack
 
         def final(a) -> bool:
@@ -50,6 +55,7 @@ class ClockMixin:
                 self.resend_setpoints()
             got = self.pump(min(left, 0.25), until=lambda m: m.get_type() == "COMMAND_ACK"
                             and m.command == SIM_CLOCK)
+            self._pump_siblings()
             if got is None:
                 continue
             if got.result not in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS):
@@ -64,7 +70,37 @@ class ClockMixin:
             self._clock_target_s = float(t_s) if abs(self._clock_ack_s - t_s) < 0.05 else self._clock_ack_s
         else:
             self._clock_target_s = self._clock_ack_s
+        self._share_clock()
         return ack
+
+    # ------------------------------------------------------------------ one world, many vehicles
+    def _siblings(self) -> list["Vehicle"]:
+        """The other vehicles of this one's world (``launch(count=N)``), none for one vehicle."""
+        return [s for s in (getattr(self, "_fleet", None) or ()) if s is not self and not s._closed]
+
+    def _pump_siblings(self) -> None:
+        for s in self._siblings():
+            s.pump(0.0)
+
+    def _share_clock(self) -> None:
+        """The world's clock is one: give every sibling this vehicle's clock state, and take what
+        their links brought meanwhile."""
+        for s in self._siblings():
+            s.clock_held = self.clock_held
+            s._clock_target_s = self._clock_target_s
+            if self._clock_ack_s is not None:
+                s._clock_ack_s = self._clock_ack_s
+            s.pump(0.0)
+
+    def _fleet_setpoints(self) -> bool:
+        return bool(self._setpoints) or any(s._setpoints for s in self._siblings())
+
+    def _resend_fleet_setpoints(self) -> None:
+        if self._setpoints:
+            self.resend_setpoints()
+        for s in self._siblings():
+            if s._setpoints:
+                s.resend_setpoints()
 
     @property
     def clock_time_s(self) -> float:
@@ -104,12 +140,13 @@ class ClockMixin:
                 if base >= t_sim_s - 1e-9:
                     break
                 nxt = t_sim_s
-                if self._setpoints or predicate is not None:
+                setpoints = self._fleet_setpoints()
+                if setpoints or predicate is not None:
                     nxt = min(t_sim_s, base + chunk_s)
                     if t_sim_s - nxt < 1e-6:
                         nxt = t_sim_s
-                if self._setpoints:
-                    self.resend_setpoints()
+                if setpoints:
+                    self._resend_fleet_setpoints()
                 self._clock(CLOCK_RUN_UNTIL, nxt, wall_timeout)
                 if self.clock_time_s < nxt - 1e-6:
                     # the simulation held early (should not happen): stop rather than spin
@@ -136,6 +173,7 @@ class ClockMixin:
                 if time.monotonic() > deadline:
                     raise LinkTimeout(f"simulated time stuck at {self.sim_time_s:.3f} s ({self.state()})")
                 self.pump(0.1)
+                self._pump_siblings()
 
     def wait_until(self, predicate: Callable[["Vehicle"], bool], sim_timeout_s: float,
                    wall_timeout_s: float = 60.0, step_s: float = 0.1, what: str | None = None) -> "Vehicle":
@@ -181,6 +219,7 @@ class ClockMixin:
                     if self._setpoints and time.monotonic() - self._last_sp_send > 0.3:
                         self.resend_setpoints()
                     self.pump(0.1)
+                    self._pump_siblings()
             finally:
                 self.remove_listener(watch)
             if hit[0]:

@@ -88,8 +88,11 @@ def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, para
            link_loss: float | None = None, extra_args: list[str] | tuple = (), state_dir: str | None = None,
            wipe: bool = True, log_path: str | None = None, startup_timeout: float = 60.0,
            python: str | None = None, env: dict | None = None, signing_key_file: str | None = None,
-           bind_tries: int = 3, **client_kw) -> Vehicle:
+           bind_tries: int = 3, count: int | None = None, **client_kw) -> Vehicle | list[Vehicle]:
     """Start ``python -m gcs_tools.cli up`` on free ports and return a connected :class:`Vehicle`.
+
+    With ``count`` N it returns a list of N Vehicles in one world (``up --count N``, see
+    :func:`gcs_tools.client.fleet.launch_fleet`), sharing the clock.
 
     The vehicle's ``process`` attribute is the :class:`SitlProcess`; ``vehicle.shutdown()``
     closes the connection and stops the processes.  With ``hold`` the simulation starts held
@@ -99,6 +102,13 @@ def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, para
     ``up`` says "cannot bind" and exits, and this starts it again on new ports, up to
     ``bind_tries`` times in all.
     """
+    if count is not None:
+        from gcs_tools.client.fleet import launch_fleet
+        return launch_fleet(count, seed=seed, speed=speed, hold=hold, params=params, params_file=params_file,
+                            airframe=airframe, home=home, link_loss=link_loss, extra_args=extra_args,
+                            state_dir=state_dir, wipe=wipe, log_path=log_path, startup_timeout=startup_timeout,
+                            python=python, env=env, signing_key_file=signing_key_file, bind_tries=bind_tries,
+                            **client_kw)
     for attempt in range(max(1, bind_tries)):
         try:
             return _launch_once(seed=seed, speed=speed, hold=hold, params=params, params_file=params_file,

@@ -43,8 +43,15 @@ def main(args) -> int:
     from plant.airframe import AirframeError, load_airframe
     from plant.faults import FaultError, parse_fault
 
+    if (getattr(args, "count", None) or 1) > 1:
+        from plant.shell.world_main import main as world_main
+        return world_main(args)
     try:
-        af = load_airframe(args.airframe) if args.airframe else None
+        airframe = options.one_per_vehicle(args.airframe if isinstance(args.airframe, list) else
+                                           [args.airframe] if args.airframe else [], 1, "--airframe")[0]
+        if isinstance(args.sim_port, tuple):
+            raise ValueError("--sim-port: one port for one vehicle")
+        af = load_airframe(airframe) if airframe else None
         speed = options.speed(args.speed)
         home = options.home(args.home)
         wind = parse_wind(getattr(args, "wind", None), getattr(args, "turbulence", 0.0) or 0.0,

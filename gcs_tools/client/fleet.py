@@ -1,0 +1,178 @@
+"""Many vehicles in one world from the ground: :func:`launch_fleet` (``launch(count=N)``) starts
+``python -m gcs_tools.cli up --count N`` on free ports and returns N connected Vehicles that
+share the world's clock.
+
+Vehicle i is connected to its FC's API link (``--api i:127.0.0.1:PORT``, the client's own socket,
+which hears only that FC), so each Vehicle sees one system id (1+i); the GCS telemetry of all of
+them goes to one sink socket (extra ``--gcs`` addresses in ``extra_args`` see all N vehicles, as a
+ground station on 14550 would).  ``vehicles[k].hold()`` / ``run_until(t)`` / ``wait_until(...)``
+on any of them hold and run the whole world (``gcs_tools.client.clock``).
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+from simlink.protocol import LOOPBACK
+
+from gcs_tools.client.errors import LinkTimeout, VehicleError
+from gcs_tools.client.processes import SitlProcess, _PortTaken, free_udp_ports, launch
+from gcs_tools.client.vehicle import Vehicle
+from gcs_tools.launcher import child_env
+
+PIDS_RE = re.compile(r"plant pid (\d+), fc pids ([\d, ]+)")
+READY = "flight controllers connected"  # the world's line once every FC said hello
+
+
+def launch_fleet(count: int, *, bind_tries: int = 3, **kw) -> list[Vehicle]:
+    """``count`` vehicles in one world (``quad-sitl up --count N``), connected, the clock held at
+    t = 0 with ``hold`` (the default); ``kw`` as :func:`gcs_tools.client.launch` (``params`` and
+    ``params_file``, ``airframe``, ``seed``: vehicle i gets seed+i).  One vehicle: the plain
+    two-process vehicle, in a list."""
+    if count < 1:
+        raise ValueError("count must be at least 1")
+    if count == 1:
+        return [launch(bind_tries=bind_tries, **kw)]
+    for attempt in range(max(1, bind_tries)):
+        try:
+            return _launch_fleet_once(count, **kw)
+        except _PortTaken:
+            if attempt + 1 >= max(1, bind_tries):
+                raise
+    raise AssertionError("unreachable")
+
+
+def _launch_fleet_once(n: int, *, seed=0, speed="max", hold=True, params=None, params_file=None, airframe=None,
+                       home=None, link_loss=None, extra_args=(), state_dir=None, wipe=True, log_path=None,
+                       startup_timeout=60.0, python=None, env=None, signing_key_file=None,
+                       **client_kw) -> list[Vehicle]:
+    extra_args = list(extra_args)
+    if signing_key_file is not None:
+        client_kw.setdefault("signing_key", signing_key_file)
+        extra_args += ["--signing-key", str(signing_key_file)]
+    vs: list[Vehicle] = []
+    sinks = []
+    try:
+        for _ in range(n):
+            vs.append(Vehicle.connect(f"udpin:{LOOPBACK}:0", wait=False, **client_kw))
+        gcs_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the GCS telemetry of all: absorbed
+        gcs_sink.bind((LOOPBACK, 0))
+        sinks.append(gcs_sink)
+        ports = free_udp_ports(3 * n)  # none of them the clients' or the sink's (still bound)
+        sim, fc_gcs, fc_api = ports[:n], ports[n:2 * n], ports[2 * n:]
+        for v, p in zip(vs, fc_api):
+            v.conn.port.connect((LOOPBACK, p))  # hear only this vehicle's FC
+        if state_dir is None:
+            state_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
+        os.makedirs(state_dir, exist_ok=True)
+        if log_path is None:
+            log_path = os.path.join(state_dir, "up.log")
+        args = [python or sys.executable, "-m", "gcs_tools.cli", "up", "--count", str(n), "--speed", str(speed),
+                "--seed", str(seed), "--gcs", f"{LOOPBACK}:{gcs_sink.getsockname()[1]}",
+                "--sim-port", ",".join(map(str, sim)), "--gcs-port", ",".join(map(str, fc_gcs)),
+                "--api-port", ",".join(map(str, fc_api)), "--state-dir", str(state_dir)]
+        for i, v in enumerate(vs):
+            args += ["--api", f"{i}:{LOOPBACK}:{v.local_port}"]
+        if wipe:
+            args.append("--wipe")
+        if hold:
+            args.append("--hold")
+        if params:
+            if params_file:
+                raise ValueError("give params or params_file, not both")
+            params_file = os.path.join(state_dir, "params-override.txt")
+            with open(params_file, "w") as f:
+                f.write("".join(f"{k} {float(val)!r}\n" for k, val in params.items()))
+        if params_file:
+            args += ["--params", str(params_file)]
+        if airframe:
+            args += ["--airframe", str(airframe)]
+        if home is not None:
+            args += ["--home", home if isinstance(home, str) else ",".join(str(x) for x in home)]
+        if link_loss:
+            args += ["--link-loss", str(link_loss)]
+        args += [str(a) for a in extra_args]
+        e = child_env(env)
+        e.setdefault("PYTHONUNBUFFERED", "1")
+        e["MAVLINK20"] = "1"
+        with open(log_path, "ab") as logf:
+            logf.write(("$ " + " ".join(args) + "\n").encode())
+            logf.flush()
+            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT, env=e,
+                                    start_new_session=True)
+        sp = SitlProcess(proc, args, log_path, {"gcs": gcs_sink.getsockname()[1], "api": [v.local_port for v in vs],
+                                                "sim": sim, "fc_gcs": fc_gcs, "fc_api": fc_api}, sinks)
+        sinks = []
+        for i, v in enumerate(vs):
+            v.process = sp
+            v._fleet = vs
+            v.fleet_index = i
+    except BaseException:
+        for s in sinks:
+            s.close()
+        for v in vs:
+            v.close()
+        raise
+    try:
+        deadline = time.monotonic() + startup_timeout
+        waiting = list(vs)
+        while True:
+            if not sp.alive:
+                tail = sp.log_tail()
+                cls = _PortTaken if "cannot bind" in tail else VehicleError
+                raise cls(f"quad-sitl up --count {n} exited with code {sp.proc.returncode} before every vehicle's "
+                          f"heartbeat; log {log_path}:\n{tail}")
+            if time.monotonic() > deadline:
+                raise LinkTimeout(f"quad-sitl up --count {n}: no heartbeat from vehicle"
+                                  f"{'s' if len(waiting) > 1 else ''} {', '.join(str(v.fleet_index) for v in waiting)} "
+                                  f"or not every FC connected within {startup_timeout:g} s; log {log_path}:\n"
+                                  f"{sp.log_tail()}")
+            for v in list(waiting):
+                try:
+                    v.wait_heartbeat(0.2)
+                    waiting.remove(v)
+                except LinkTimeout:
+                    pass
+            if not waiting and READY in sp.log_tail(200):
+                break
+            time.sleep(0.01)
+        if hold:
+            vs[0].hold()
+    except BaseException:
+        shutdown_fleet(vs)
+        raise
+    return vs
+
+
+def shutdown_fleet(vehicles: list[Vehicle], timeout: float = 5.0) -> int | None:
+    """Close every connection and stop the world's processes (once)."""
+    code = None
+    for v in vehicles:
+        code = v.shutdown(timeout)
+    return code
+
+
+def fleet_pids(vehicle_or_process) -> dict[str, int]:
+    """The pids ``up --count N`` reported: {"plant": pid, "fc0": pid, "fc1": pid, ...}."""
+    sp = getattr(vehicle_or_process, "process", vehicle_or_process)
+    with open(sp.log_path, errors="replace") as f:
+        m = PIDS_RE.search(f.read())
+    if not m:
+        raise VehicleError(f"no pids in {sp.log_path}:\n{sp.log_tail()}")
+    out = {"plant": int(m.group(1))}
+    for i, p in enumerate(x for x in m.group(2).split(",") if x.strip()):
+        out[f"fc{i}"] = int(p)
+    return out
+
+
+def kill_fc(vehicle: Vehicle, sig: int = signal.SIGKILL) -> int:
+    """Kill this vehicle's flight-controller process (a fault test); returns its pid."""
+    pid = fleet_pids(vehicle)[f"fc{vehicle.fleet_index}"]
+    os.kill(pid, sig)
+    return pid
