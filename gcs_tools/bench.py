@@ -387,6 +387,19 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0)
 
 
 def main(args) -> int:
+    if args.fleet is not None:
+        from gcs_tools import fleet_bench
+        try:
+            counts = fleet_bench.parse_counts(args.fleet)
+        except ValueError as e:
+            print(f"quad-sitl bench: {e}", file=sys.stderr)
+            return 2
+        d = fleet_bench.run(counts, args.seconds)
+        if args.json:
+            print(json.dumps(d))
+        else:
+            fleet_bench.print_table(d)
+        return 0
     if args.soak:
         d = soak(args.soak_minutes)
         if args.json:
@@ -443,4 +456,7 @@ def add_subcommand(sub) -> None:
                         "real-time run shrink too, for a quick check)")
     b.add_argument("--soak", action="store_true", help="only the memory soak: a 30-minute simulated flight")
     b.add_argument("--soak-minutes", type=float, default=30.0, help=argparse.SUPPRESS)
+    b.add_argument("--fleet", nargs="?", const="", default=None, metavar="N[,N...]",
+                   help="only many vehicles in one world: aggregate simulated vehicle-seconds per wall second in "
+                        "lockstep at max speed for each N (default 1,2,5,10); --seconds simulated s each")
     b.set_defaults(func=main)

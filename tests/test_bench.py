@@ -129,3 +129,16 @@ def test_same_core_round_trip_is_measured_and_the_echo_process_ends():
     assert 0.5 < rt < 10_000  # µs: a real round trip through the kernel, on any machine
     assert ceiling(rt) == pytest.approx(2000.0 / rt)
     assert set(os.sched_getaffinity(0)) == before  # this process's placement is given back
+
+
+def test_bench_fleet_json(tmp_path):
+    """`bench --fleet`: one row per count, every vehicle airborne, vehicle-seconds = N x world rate."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MAVLINK20="1")
+    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "bench", "--json", "--fleet", "1,2", "--seconds", "4"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rows = json.loads(r.stdout.strip().splitlines()[-1])["fleet"]
+    assert [x["vehicles"] for x in rows] == [1, 2]
+    for x in rows:
+        assert x["airborne"] == x["vehicles"] and x["fc_lost"] == 0, x
+        assert x["rtf"] > 0 and x["vehicle_s_per_s"] == pytest.approx(x["vehicles"] * x["rtf"]), x
