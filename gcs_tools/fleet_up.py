@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import shlex
 import signal
 import subprocess
@@ -63,9 +64,10 @@ class FleetPlan:
             raise ValueError(f"--spacing {spacing!r}: must be a distance >= 0 m")
         if args.pipeline:
             raise ValueError("--pipeline is for one vehicle (not with --count)")
-        if args.rerun or args.rerun_spawn or args.rerun_connect or args.tlog:
-            raise ValueError("recording (--rerun, --rerun-spawn, --rerun-connect, --tlog) is for one vehicle for "
-                             "now (not with --count)")
+        if args.tlog:
+            raise ValueError("--tlog is for one vehicle (with --count, --rerun records the whole fleet)")
+        self.recording = bool(args.rerun or args.rerun_spawn or args.rerun_connect)
+        _check_recording(args)
         options.speed(args.speed)
         home = options.home(args.home)
         for s in args.gcs or ():
@@ -133,6 +135,69 @@ def _check_files(airframes, params, faults) -> None:
         raise ValueError(str(e)) from None
 
 
+def _check_recording(args) -> None:
+    if args.rerun and not os.path.isdir(os.path.dirname(os.path.abspath(args.rerun))):
+        raise ValueError(f"--rerun: directory {os.path.dirname(os.path.abspath(args.rerun))} does not exist")
+    if args.rerun_spawn or args.rerun_connect:
+        from gcs_tools.record_cmd import RecordError, check_spawn, check_viewer_url
+        try:
+            if args.rerun_spawn:
+                check_spawn()
+            if args.rerun_connect:
+                check_viewer_url(args.rerun_connect)
+        except RecordError as e:
+            raise ValueError(str(e)) from None
+
+
+def _start_recorder(args, plan: FleetPlan, kw: dict, stopping: dict, timeout: float = 20.0):
+    """Start ``python -m gcs_tools.fleet_record`` and give each FC its port as an extra --api
+    (the world starts held unless --hold: the recorder lets it run once its streams are set).
+    Returns the process, or None (said why)."""
+    import select
+    r, w = os.pipe()
+    cmd = [sys.executable, "-m", "gcs_tools.fleet_record", "--count", str(plan.count), "--ready-fd", str(w)]
+    if args.rerun:
+        cmd += ["--out", args.rerun]
+    if args.rerun_spawn:
+        cmd.append("--rerun-spawn")
+    if args.rerun_connect:
+        cmd += ["--rerun-connect", args.rerun_connect]
+    if args.signing_key:
+        cmd += ["--signing-key", args.signing_key]
+    release = not args.hold and not args.realtime
+    if release:
+        cmd.append("--release-clock")
+    try:
+        p = subprocess.Popen(cmd, pass_fds=(w,), **kw)
+    finally:
+        os.close(w)
+    buf = b""
+    deadline = time.monotonic() + timeout
+    try:
+        while not buf.endswith(b"\n") and time.monotonic() < deadline and not stopping["why"]:
+            ready, _, _ = select.select([r], [], [], 0.2)
+            if ready:
+                chunk = os.read(r, 256)
+                if not chunk:
+                    break
+                buf += chunk
+    finally:
+        os.close(r)
+    ports = buf.decode(errors="replace").strip().split(",")
+    if len(ports) != plan.count or not all(x.isdigit() for x in ports):
+        code = p.poll()
+        why = stopping["why"] or (f"exited with code {code}" if code is not None
+                                  else f"did not report its ports within {timeout:g} s")
+        print(f"quad-sitl up: the recorder (pid {p.pid}) {why}; not starting the vehicles", file=sys.stderr, flush=True)
+        L.stop_processes([p], L.STOP_GRACE_S)
+        return None
+    for a, port in zip(plan.fcs, ports):
+        a += ["--api", f"{LOOPBACK}:{port}"]
+    if release:
+        plan.plant.append("--hold")
+    return p
+
+
 def cmd_up_fleet(args: argparse.Namespace) -> int:
     try:
         plan = FleetPlan(args)
@@ -150,19 +215,23 @@ def cmd_up_fleet(args: argparse.Namespace) -> int:
     kw = dict(env=L.child_env(), preexec_fn=L._pdeathsig if sys.platform.startswith("linux") else None,
               start_new_session=True)
     n = plan.count
-    plant = None
+    plant = recorder = None
     fcs: list[subprocess.Popen] = []
 
     def say(text: str) -> None:
         print(f"quad-sitl up: {text}", file=sys.stderr, flush=True)
 
     try:
+        if plan.recording:
+            recorder = _start_recorder(args, plan, kw, stopping)
+            if recorder is None:
+                return 1
         plant = subprocess.Popen(base + ["plant"] + plan.plant, **kw)
         for a in plan.fcs:
             fcs.append(subprocess.Popen(base + ["fc"] + a, **kw))
         say(f"a world of {n} vehicles: plant pid {plant.pid}, fc pids {', '.join(str(p.pid) for p in fcs)} "
             f"(systems {', '.join(map(str, plan.sysids))}); GCS telemetry of all to "
-            f"{', '.join(args.gcs or [DEFAULT_GCS])}")
+            f"{', '.join(args.gcs or [DEFAULT_GCS])}" + (f"; recorder pid {recorder.pid}" if recorder else ""))
         dead: set[int] = set()
         while True:
             if stopping["why"]:
@@ -197,6 +266,8 @@ def cmd_up_fleet(args: argparse.Namespace) -> int:
             time.sleep(0.05)
     finally:
         L.stop_processes([p for p in [plant] + fcs if p is not None], L.STOP_GRACE_S)
+        if recorder is not None:  # last: it drains what the FCs sent and writes its files
+            L.stop_processes([recorder], L.RECORDER_STOP_GRACE_S)
 
 
 def _how(code: int) -> str:
