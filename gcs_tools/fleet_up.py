@@ -59,6 +59,8 @@ class FleetPlan:
         if n < 1:
             raise ValueError("--count must be at least 1")
         inst = args.instance
+        if inst < 0 or 1 + inst + n - 1 > 255:
+            raise ValueError(f"--instance {inst} --count {n}: system ids 1+I .. I+N must be 1..255")
         spacing = DEFAULT_SPACING_M if args.spacing is None else args.spacing
         if not (math.isfinite(spacing) and spacing >= 0.0):
             raise ValueError(f"--spacing {spacing!r}: must be a distance >= 0 m")

@@ -61,8 +61,11 @@ class VehicleLink(PlantShell):
         self.last_act_wall = 0.0
         super().__init__(plant, port, **kw)
 
-    # the clock state the FC's hello is answered with: the world's (or "stands" while it waits)
-    held = property(lambda self: self.world.held or self.told_standby, lambda self, v: None)
+    # the clock state the FC's hello is answered with: the world's, or "stands" while the world
+    # waits for another FC and until this FC's next frame has gone out (an ACTIVE answer before
+    # that frame would have it find its last frame long ago and take the plant for lost)
+    held = property(lambda self: self.world.held or self.told_standby or self in self.world._activate,
+                    lambda self, v: None)
 
     @property
     def name(self) -> str:
