@@ -394,7 +394,10 @@ def main(args) -> int:
         except ValueError as e:
             print(f"quad-sitl bench: {e}", file=sys.stderr)
             return 2
-        d = fleet_bench.run(counts, args.seconds)
+        if not 0 <= args.fleet_realtime <= 64:
+            print("quad-sitl bench: --fleet-realtime must be 0..64", file=sys.stderr)
+            return 2
+        d = fleet_bench.run(counts, args.seconds, args.fleet_realtime)
         if args.json:
             print(json.dumps(d))
         else:
@@ -459,4 +462,7 @@ def add_subcommand(sub) -> None:
     b.add_argument("--fleet", nargs="?", const="", default=None, metavar="N[,N...]",
                    help="only many vehicles in one world: aggregate simulated vehicle-seconds per wall second in "
                         "lockstep at max speed for each N (default 1,2,5,10); --seconds simulated s each")
+    b.add_argument("--fleet-realtime", type=int, default=0, metavar="N",
+                   help="with --fleet: also N vehicles hovering in real time (period errors of the world and "
+                        "its FCs over --seconds, at least 10, of wall time)")
     b.set_defaults(func=main)

@@ -72,8 +72,48 @@ def fleet_rtf(n: int, seconds: float = 20.0) -> dict:
         return out
 
 
-def run(counts=DEFAULT_COUNTS, seconds: float = 20.0) -> dict:
-    return {"fleet": [fleet_rtf(n, seconds) for n in counts]}
+def fleet_realtime(n: int, seconds: float = 30.0) -> dict:
+    """``n`` vehicles in real time (``up --count n --realtime``), each armed and hovering at 5 m
+    for ``seconds`` of wall time: the world's frame-period error (p50, p99, max, misses) and the
+    worst FC's tick-period error."""
+    from gcs_tools.client import launch
+
+    with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-fleet-rt-") as d:
+        env = dict(os.environ, QUAD_SITL_STATS_DIR=d)
+        os.makedirs(os.path.join(d, "state"))
+        vs = launch(count=n, seed=1, speed="1", hold=False, env=env, startup_timeout=120.0,
+                    state_dir=os.path.join(d, "state"), extra_args=["--realtime"])
+        try:
+            for v in vs:
+                v.arm_when_ready(sim_timeout_s=20.0, step_s=0.25)
+                v.takeoff(5.0)
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                for v in vs:
+                    v.pump(0.01)
+            airborne = sum(1 for v in vs if v.armed and v.altitude > 1.0)
+        finally:
+            for v in vs:
+                v.shutdown()
+        stats = [json.load(open(os.path.join(d, f))) for f in os.listdir(d) if f.endswith(".json")]
+    plant = [s["period"] for s in stats if s.get("role") == "plant" and "period" in s]
+    fcs = [s["period"] for s in stats if s.get("role") == "fc" and "period" in s]
+    out = {"vehicles": n, "wall_s": seconds, "airborne": airborne, "fcs_reporting": len(fcs)}
+    if plant:
+        p = plant[0]
+        out.update({f"world_{k}": p[k] for k in ("err_p50_ms", "err_p99_ms", "err_max_ms", "deadline_misses")})
+    if fcs:
+        out["fc_err_p99_ms_worst"] = max(f["err_p99_ms"] for f in fcs)
+        out["fc_deadline_misses"] = sum(f["deadline_misses"] for f in fcs)
+    return out
+
+
+def run(counts=DEFAULT_COUNTS, seconds: float = 20.0, realtime: int = 0) -> dict:
+    """The lockstep table for ``counts``; with ``realtime`` N, also N vehicles in real time."""
+    out = {"fleet": [fleet_rtf(n, seconds) for n in counts]}
+    if realtime:
+        out["fleet_realtime"] = fleet_realtime(realtime, max(10.0, seconds))
+    return out
 
 
 def print_table(d: dict) -> None:
@@ -84,3 +124,9 @@ def print_table(d: dict) -> None:
         print(f"  {r['vehicles']:>8d} {r['sim_s']:>6.1f} {r['wall_s']:>7.2f} {r['rtf']:>18.2f} "
               f"{r['vehicle_s_per_s']:>19.2f} {r['startup_s']:>10.1f}"
               + ("" if r["airborne"] == r["vehicles"] else f"   ({r['airborne']} airborne!)"))
+    rt = d.get("fleet_realtime")
+    if rt:
+        print(f"  real time, {rt['vehicles']} vehicles hovering for {rt['wall_s']:.0f} s ({rt['airborne']} airborne): "
+              f"world frame-period error p50 {rt.get('world_err_p50_ms', float('nan')):.3f} "
+              f"p99 {rt.get('world_err_p99_ms', float('nan')):.3f} max {rt.get('world_err_max_ms', float('nan')):.2f} ms, "
+              f"misses {rt.get('world_deadline_misses', '-')}; worst FC p99 {rt.get('fc_err_p99_ms_worst', float('nan')):.3f} ms")

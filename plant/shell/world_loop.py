@@ -38,7 +38,7 @@ from plant.shell.loop import FC_LOST_S, RESEND_MAX_S, RESEND_MIN_S, STALL_S, Pla
 from plant.world import World
 from simlink import mavlink
 from simlink.protocol import CLOCK_HOLD, CLOCK_RUN, CLOCK_RUN_UNTIL
-from simlink.runtime import write_stats
+from simlink.runtime import PeriodStats, write_stats
 
 STARTUP_WAIT_S = 60.0  # wall: wait this long for every FC's first hello before starting without it
 WAIT_STANDBY_S = 0.1  # wall: waiting this long for a slow FC, tell the others the clock stands
@@ -110,6 +110,7 @@ class WorldShell:
         self.exit_code = 0
         self.frames = 0
         self.run_wall_s = 0.0
+        self.period = PeriodStats()  # real time: wall period of the world's frames
         self.resend_fixed = resend_s
         self.resend_s = resend_s if resend_s is not None else RESEND_MAX_S
         self.rtt_s = 0.0
@@ -287,10 +288,12 @@ class WorldShell:
                          f"state {ln.state_digest()}")
                 ln.sock.close()
             self.log(f"plant: world stopped at t = {self._time_us() * 1e-6:.3f} s; state {self.state_digest()}")
-            write_stats("plant", {"mode": "realtime" if self.realtime else "lockstep", "vehicles": len(self.links),
-                                  "frames": self.frames, "sim_s": self._time_us() * 1e-6,
-                                  "resends": sum(ln.stats.resends for ln in self.links),
-                                  "run_wall_s": self.run_wall_s})
+            d = {"mode": "realtime" if self.realtime else "lockstep", "vehicles": len(self.links),
+                 "frames": self.frames, "sim_s": self._time_us() * 1e-6,
+                 "resends": sum(ln.stats.resends for ln in self.links), "run_wall_s": self.run_wall_s}
+            if self.realtime:
+                d["period"] = self.period.summary()
+            write_stats("plant", d)
         return self.exit_code
 
     def state_digest(self) -> str:
@@ -461,6 +464,7 @@ class WorldShell:
             dt = dt_us * 1e-6
             for ln in links:
                 ln._send(ln._build_frame(), lossy=True)
+            self.period.mark(time.perf_counter(), dt)
             self.frames += 1
             next_t += dt
             while not self.stop:
