@@ -7,8 +7,9 @@ named as the dataclass that declares them (field names, types and defaults come 
 in the interpreter, for debugging (numpy records are slow there, but the numbers are the same).
 Compiled code calls only compiled functions: a plain helper shared with Python callers is
 compiled where it is used with :func:`jit` (``_dcm = jit(dcm)``), not copied.  Python calls a
-block through its :func:`entry` point (``simlink.jit``), made at import with example arguments: importing a block
-compiles it (about 10 s for the firmware's, once; then 0.5 s from numba's cache in __pycache__).
+block through its :func:`entry` point (``simlink.jit``), made at import with example arguments:
+importing a block compiles it (10–20 s for the firmware's, once; then about 0.5 s from numba's
+cache in __pycache__).
 
 Numba's cache checks only the source file of the function called from Python: after editing a
 block in another file (a helper it calls), touch the file of the entry point, or delete the
@@ -115,7 +116,3 @@ def copy_into(arr: np.ndarray, values: object) -> None:
     for f in fields(values):
         arr[f.name] = getattr(values, f.name)
 
-
-def field_names(cls: type) -> tuple[str, ...]:
-    """The dataclass's field names, in record order."""
-    return tuple(f.name for f in fields(cls))

@@ -251,7 +251,7 @@ class Estimator:
         """One GPS sample: position (deg, deg, m AMSL), NED velocity (m/s), fix type (3 = 3-D).
 
         Timestamped with the estimator's simulated time (the time of the last ``update``)."""
-        fix = int(fix_type) if -1 < fix_type < 256 else -1
+        fix = int(fix_type) if 0 <= fix_type < 256 else -1
         if not _gps_in(self._S, self._P, float(lat_deg), float(lon_deg), float(alt_m), float(vn), float(ve),
                       float(vd), fix):
             self._count("n_bad_gps")

@@ -22,9 +22,8 @@ import time
 from simlink.protocol import LOOPBACK
 
 from gcs_tools.client.errors import LinkTimeout, VehicleError
-from gcs_tools.client.processes import SitlProcess, _PortTaken, free_udp_ports, launch
+from gcs_tools.client.processes import SitlProcess, _PortTaken, free_udp_ports, launch, up_env, up_options
 from gcs_tools.client.vehicle import Vehicle
-from gcs_tools.launcher import child_env
 
 PIDS_RE = re.compile(r"plant pid (\d+), fc pids ([\d, ]+)")
 READY = "flight controllers connected"  # the world's line once every FC said hello
@@ -79,28 +78,9 @@ def _launch_fleet_once(n: int, *, seed=0, speed="max", hold=True, params=None, p
                 "--api-port", ",".join(map(str, fc_api)), "--state-dir", str(state_dir)]
         for i, v in enumerate(vs):
             args += ["--api", f"{i}:{LOOPBACK}:{v.local_port}"]
-        if wipe:
-            args.append("--wipe")
-        if hold:
-            args.append("--hold")
-        if params:
-            if params_file:
-                raise ValueError("give params or params_file, not both")
-            params_file = os.path.join(state_dir, "params-override.txt")
-            with open(params_file, "w") as f:
-                f.write("".join(f"{k} {float(val)!r}\n" for k, val in params.items()))
-        if params_file:
-            args += ["--params", str(params_file)]
-        if airframe:
-            args += ["--airframe", str(airframe)]
-        if home is not None:
-            args += ["--home", home if isinstance(home, str) else ",".join(str(x) for x in home)]
-        if link_loss:
-            args += ["--link-loss", str(link_loss)]
-        args += [str(a) for a in extra_args]
-        e = child_env(env)
-        e.setdefault("PYTHONUNBUFFERED", "1")
-        e["MAVLINK20"] = "1"
+        args += up_options(state_dir, wipe=wipe, hold=hold, params=params, params_file=params_file,
+                           airframe=airframe, home=home, link_loss=link_loss, extra_args=extra_args)
+        e = up_env(env)
         with open(log_path, "ab") as logf:
             logf.write(("$ " + " ".join(args) + "\n").encode())
             logf.flush()

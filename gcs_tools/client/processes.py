@@ -83,6 +83,41 @@ class SitlProcess:
         return p.returncode
 
 
+def up_options(state_dir: str, *, wipe: bool, hold: bool, params: dict | None, params_file: str | None,
+               airframe: str | None, home, link_loss: float | None, extra_args) -> list[str]:
+    """The ``quad-sitl up`` options that :func:`launch` and ``launch(count=N)`` share: ``params``
+    ({name: value}) written to a 'NAME VALUE' file in ``state_dir``, or ``params_file``."""
+    args = []
+    if wipe:
+        args.append("--wipe")
+    if hold:
+        args.append("--hold")
+    if params:
+        if params_file:
+            raise ValueError("give params or params_file, not both")
+        params_file = os.path.join(state_dir, "params-override.txt")
+        os.makedirs(state_dir, exist_ok=True)
+        with open(params_file, "w") as f:
+            f.write("".join(f"{k} {float(val)!r}\n" for k, val in params.items()))
+    if params_file:
+        args += ["--params", str(params_file)]
+    if airframe:
+        args += ["--airframe", str(airframe)]
+    if home is not None:
+        args += ["--home", home if isinstance(home, str) else ",".join(str(x) for x in home)]
+    if link_loss:
+        args += ["--link-loss", str(link_loss)]
+    return args + [str(a) for a in extra_args]
+
+
+def up_env(env: dict | None) -> dict:
+    """The environment of a ``quad-sitl up`` child: ``env`` (or ours), unbuffered, MAVLink 2."""
+    e = child_env(env)
+    e.setdefault("PYTHONUNBUFFERED", "1")
+    e["MAVLINK20"] = "1"
+    return e
+
+
 def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, params: dict | None = None,
            params_file: str | None = None, airframe: str | None = None, home: tuple | str | None = None,
            link_loss: float | None = None, extra_args: list[str] | tuple = (), state_dir: str | None = None,
@@ -152,29 +187,9 @@ def _launch_once(*, seed, speed, hold, params, params_file, airframe, home, link
         args = [python or sys.executable, "-m", "gcs_tools.cli", "up", "--speed", str(speed), "--seed", str(seed),
                 "--gcs", f"{LOOPBACK}:{gcs_port}", "--api", f"{LOOPBACK}:{api_port}", "--sim-port", str(sim_port),
                 "--gcs-port", str(fc_gcs_port), "--api-port", str(fc_api_port), "--state-dir", str(state_dir)]
-        if wipe:
-            args.append("--wipe")
-        if hold:
-            args.append("--hold")
-        if params:
-            if params_file:
-                raise ValueError("give params or params_file, not both")
-            params_file = os.path.join(state_dir, "params-override.txt")
-            os.makedirs(state_dir, exist_ok=True)
-            with open(params_file, "w") as f:
-                f.write("".join(f"{k} {float(val)!r}\n" for k, val in params.items()))
-        if params_file:
-            args += ["--params", str(params_file)]
-        if airframe:
-            args += ["--airframe", str(airframe)]
-        if home is not None:
-            args += ["--home", home if isinstance(home, str) else ",".join(str(x) for x in home)]
-        if link_loss:
-            args += ["--link-loss", str(link_loss)]
-        args += [str(a) for a in extra_args]
-        e = child_env(env)
-        e.setdefault("PYTHONUNBUFFERED", "1")
-        e["MAVLINK20"] = "1"
+        args += up_options(state_dir, wipe=wipe, hold=hold, params=params, params_file=params_file,
+                           airframe=airframe, home=home, link_loss=link_loss, extra_args=extra_args)
+        e = up_env(env)
         logf = open(log_path, "ab")
         try:
             logf.write(("$ " + " ".join(args) + "\n").encode())
