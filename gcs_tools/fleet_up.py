@@ -68,6 +68,8 @@ class FleetPlan:
             raise ValueError("--pipeline is for one vehicle (not with --count)")
         if args.tlog:
             raise ValueError("--tlog is for one vehicle (with --count, --rerun records the whole fleet)")
+        if getattr(args, "rerun_web", None) is not None:
+            raise ValueError("--rerun-web is for one vehicle (with --count, --rerun records the whole fleet)")
         self.recording = bool(args.rerun or args.rerun_spawn or args.rerun_connect)
         _check_recording(args)
         options.speed(args.speed)
@@ -158,12 +160,7 @@ def _start_recorder(args, plan: FleetPlan, kw: dict, stopping: dict, timeout: fl
     import select
     r, w = os.pipe()
     cmd = [sys.executable, "-m", "gcs_tools.fleet_record", "--count", str(plan.count), "--ready-fd", str(w)]
-    if args.rerun:
-        cmd += ["--out", args.rerun]
-    if args.rerun_spawn:
-        cmd.append("--rerun-spawn")
-    if args.rerun_connect:
-        cmd += ["--rerun-connect", args.rerun_connect]
+    cmd += L.recorder_sinks(args)
     if args.signing_key:
         cmd += ["--signing-key", args.signing_key]
     release = not args.hold and not args.realtime

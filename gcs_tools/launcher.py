@@ -341,18 +341,26 @@ def _stop_all(procs: dict) -> None:
         stop_processes([procs["recorder"]], RECORDER_STOP_GRACE_S)
 
 
+def recorder_sinks(args) -> list[str]:
+    """The recorder's Rerun outputs that ``up`` passes on: ``--out``, ``--rerun-spawn``,
+    ``--rerun-connect`` (to ``record`` and to the fleet's recorder alike)."""
+    out = []
+    if args.rerun:
+        out += ["--out", args.rerun]
+    if args.rerun_spawn:
+        out.append("--rerun-spawn")
+    if args.rerun_connect:
+        out += ["--rerun-connect", args.rerun_connect]
+    return out
+
+
 def _start_recorder(args, base, kw, procs, stopping, timeout: float = 20.0) -> int | None:
     """Start ``record --listen udpin:127.0.0.1:0`` and return the port it bound (None on failure)."""
     import select
     r, w = os.pipe()
     cmd = base + ["record", "--listen", f"udpin:{LOOPBACK}:0", "--ready-fd", str(w), "--idle-timeout", "0",
                   "--timeout", "120"]
-    if args.rerun:
-        cmd += ["--out", args.rerun]
-    if args.rerun_spawn:
-        cmd.append("--rerun-spawn")
-    if args.rerun_connect:
-        cmd += ["--rerun-connect", args.rerun_connect]
+    cmd += recorder_sinks(args)
     if args.tlog:
         cmd += ["--tlog", args.tlog]
     if args.rerun_web is not None:

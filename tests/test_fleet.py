@@ -277,3 +277,12 @@ def test_close_vehicles_are_one_collision_event_each_contact():
     assert w.collisions() == []
     w.plants[2].place(z=0.0, y=-SPACING_M - 0.2)  # vehicle 2 at 4.8 m east: 0.2 m from vehicle 1
     assert [(c.i, c.j) for c in w.collisions()] == [(1, 2)]
+
+
+def test_options_for_one_vehicle_are_refused_with_count(tmp_path):
+    """--pipeline, --tlog and --rerun-web are one vehicle's: with --count a clear error, exit 2."""
+    for extra, what in ((["--pipeline"], "--pipeline"), (["--tlog", str(tmp_path / "f.tlog")], "--tlog"),
+                        (["--rerun-web", "0"], "--rerun-web")):
+        r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "up", "--count", "2", "--state-dir", str(tmp_path),
+                            *extra], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and f"{what} is for one vehicle" in r.stderr, (extra, r.returncode, r.stderr[-500:])

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import sys
 
-from plant.shell.main import parse_wind
+from plant.shell.main import link_fault_error, parse_wind
 from simlink import options
 from simlink.protocol import sim_port, system_id
 from simlink.runtime import apply_placement, run_process_loop
@@ -49,11 +49,9 @@ def main(args) -> int:
     except (AirframeError, ValueError, FaultError) as e:
         print(f"quad-sitl plant: {e}", file=sys.stderr)
         return 2
-    if not 0.0 <= (getattr(args, "link_delay", 0.0) or 0.0) <= 1000.0:
-        print("quad-sitl plant: --link-delay must be in [0, 1000] ms", file=sys.stderr)
-        return 2
-    if not 0.0 <= args.link_loss < 1.0:
-        print("quad-sitl plant: --link-loss must be in [0, 1)", file=sys.stderr)
+    why = link_fault_error(args)
+    if why:
+        print(f"quad-sitl plant: {why}", file=sys.stderr)
         return 2
     apply_placement(ports[0], args.realtime)
     frame_hz = float(getattr(args, "loop_hz", None) or 500)
