@@ -5,6 +5,7 @@ pymavlink.  Also the wire encodings of values: float32 rounding and PX4's bytewi
 """
 from __future__ import annotations
 
+import inspect
 import math
 import struct
 
@@ -65,23 +66,36 @@ HIL_ACTUATOR_CONTROLS = Lean(mavlink.MAVLink_hil_actuator_controls_message)
 RAW_RPM = Lean(mavlink.MAVLink_raw_rpm_message)
 
 _ENCODERS: dict = {}
+_ARG_ENCODERS: dict = {}
 
 
-def _encoder(cls):
-    """A function msg → payload bytes for a pymavlink message class: its fields in wire order
-    read straight off the object (what the class's generated ``pack`` feeds its Struct)."""
+def _packer(cls, ref):
+    """A function → payload bytes for a pymavlink message class: the class's Struct fed its fields
+    in wire order, each read by the expression ``ref(name, index, is_char)`` (index: constructor
+    position; what the class's generated ``pack`` does)."""
     types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    pos = {name: i for i, name in enumerate(cls.fieldnames)}
     parts = []
     for name, alen in zip(cls.ordered_fieldnames, cls.array_lengths):
         if types.get(name) == "char":
-            parts.append(f"m._{name}_raw")
+            parts.append(ref(name, pos[name], True))
         elif alen:
-            parts += [f"m.{name}[{i}]" for i in range(alen)]
+            parts += [f"{ref(name, pos[name], False)}[{i}]" for i in range(alen)]
         else:
-            parts.append(f"m.{name}")
+            parts.append(ref(name, pos[name], False))
     pack = cls.unpacker.pack
-    fn = eval(f"lambda m: pack({', '.join(parts)})", {"pack": pack})  # noqa: S307 (generated from pymavlink)
-    return fn, bytes((cls.crc_extra,))
+    return eval(f"lambda m: pack({', '.join(parts)})", {"pack": pack})  # noqa: S307 (generated from pymavlink)
+
+
+def _encoder(cls):
+    """(msg → payload bytes, crc_extra): the fields read straight off a message object."""
+    return _packer(cls, lambda n, i, char: f"m._{n}_raw" if char else f"m.{n}"), bytes((cls.crc_extra,))
+
+
+def _frame(cls, enc, payload_of, obj, mav) -> bytes:
+    seq = mav.seq
+    mav.seq = (seq + 1) & 0xFF
+    return mav2_frame(cls.id, enc[1], payload_of(obj), seq, mav.srcSystem, mav.srcComponent)
 
 
 def encode(msg, mav) -> bytes:
@@ -91,14 +105,40 @@ def encode(msg, mav) -> bytes:
     enc = _ENCODERS.get(cls)
     if enc is None:
         enc = _ENCODERS[cls] = _encoder(cls)
+    if mav.signing.sign_outgoing:
+        return msg.pack(mav)
+    return _frame(cls, enc, enc[0], msg, mav)
+
+
+def encode_args(cls, args: tuple, mav) -> bytes:
+    """``cls(*args).pack(mav)`` without the message object: ``args`` in the constructor's order,
+    arrays at their full length, char fields as bytes.  Same bytes as pymavlink's (not for a
+    link that signs: see :func:`encode`)."""
+    enc = _ARG_ENCODERS.get(cls)
+    if enc is None:
+        params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+        defaults = tuple(p.default for p in params)  # the extension fields' defaults complete args
+        enc = _ARG_ENCODERS[cls] = (_packer(cls, lambda n, i, char: f"m[{i}]"), bytes((cls.crc_extra,)),
+                                    defaults)
+    if len(args) < len(enc[2]):
+        args = tuple(args) + enc[2][len(args):]
+    return _frame(cls, enc, enc[0], args, mav)
+
+
+def reframe(raw, lean: Lean, mav) -> bytes | None:
+    """An undecoded unsigned MAVLink 2 frame (a :class:`RawFrame` of ``lean``'s message) sent on
+    as this sender's (mav's seq, system and component): the payload's bytes kept, as decoding and
+    packing again would make them; None if its CRC fails or it is signed."""
+    data = raw.data
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] & 1 or n != data[1] + 12:
+        return None
+    end = n - 2
+    if crc16(data[1:end] + lean.crc_extra) != (data[end] | data[end + 1] << 8):
+        return None
     seq = mav.seq
     mav.seq = (seq + 1) & 0xFF
-    if mav.signing.sign_outgoing:
-        mav.seq = seq
-        buf = msg.pack(mav)
-        mav.seq = (seq + 1) & 0xFF
-        return buf
-    return mav2_frame(cls.id, enc[1], enc[0](msg), seq, mav.srcSystem, mav.srcComponent)
+    return mav2_frame(lean.id, lean.crc_extra, data[10:end], seq, mav.srcSystem, mav.srcComponent)
 
 
 class RawFrame:

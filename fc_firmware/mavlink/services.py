@@ -26,7 +26,7 @@ from fc_firmware.mavlink.telemetry import Telemetry
 from fc_firmware.modes import Mode
 from fc_firmware.navigator.plan import PlanSet
 from simlink import mavlink
-from simlink.codec import RawFrame
+from simlink.codec import HIL_STATE_QUATERNION, RawFrame, encode_args, reframe
 from simlink.protocol import FC_COMPID, SIM_CLOCK
 
 
@@ -216,18 +216,37 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
                 if t_us >= due:
                     nxt = due + iv
                     due = nd[mid] = nxt if nxt > t_us else t_us + iv
-                    m = self.build(mid)
-                    if m is not None:
-                        if isinstance(m, list):
-                            for one in m:
-                                bufs.append(ln.pack(one))
-                        else:
-                            bufs.append(ln.pack(m))
+                    self._stream(ln, mid, bufs)
                 if due < nxt_any:
                     nxt_any = due
             ln.next_any = nxt_any
             if bufs:
                 ln.send_bytes(b"".join(bufs))
+
+    def _stream(self, ln: Link, mid: int, bufs: list) -> None:
+        """The frames of stream mid, due now on link ln, appended to bufs: packed from their
+        fields (no message objects) unless the link signs; the plant's truth passed on as its
+        bytes (re-framed as ours) unless it was decoded."""
+        if ln.signing:
+            m = self.build(mid)
+            if m is not None:
+                bufs.extend(ln.pack(one) for one in (m if isinstance(m, list) else (m,)))
+            return
+        if mid == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and self.truth is None and self.truth_raw is not None:
+            buf = reframe(self.truth_raw, HIL_STATE_QUATERNION, ln.mav)
+            if buf is not None:
+                bufs.append(buf)
+                return
+        f = self.fields(mid)
+        if f is None:
+            return
+        mav = ln.mav
+        if isinstance(f, list):
+            bufs.extend(encode_args(cls, args, mav) for cls, args in f)
+        elif isinstance(f, tuple):
+            bufs.append(encode_args(f[0], f[1], mav))
+        else:
+            bufs.append(ln.pack(f))
 
     def _send_heartbeat(self) -> None:
         self.last_hb_wall = self.wall()

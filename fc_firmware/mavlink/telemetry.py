@@ -21,7 +21,8 @@ from simlink.geo import ned_to_latlon
 from simlink.protocol import PID_ARRAY_ID, PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_ID, RPM_ARRAY_NAME
 
 # the array streams' names and layouts: simlink.protocol
-_ZEROS = (0.0,) * 58  # DEBUG_FLOAT_ARRAY's data: 58 floats, the used ones first
+# DEBUG_FLOAT_ARRAY's data is 58 floats, the used ones first: the padding after 12 and after 4
+_PAD12, _PAD4 = [0.0] * 46, [0.0] * 54
 
 # as PX4 says it (PARAM_FLOAT and PARAM_ENCODE_BYTEWISE both: integers travel bytewise in param_value)
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -78,59 +79,72 @@ class Telemetry:
         return int(round(lat * 1e7)), int(round(lon * 1e7))
 
     def build(self, mid: int):
-        """The message with id mid as of now (None if this FC does not provide it)."""
+        """The message with id mid as of now (None if this FC does not provide it; a list where
+        one id is several messages)."""
+        f = self.fields(mid)
+        if f is None or not isinstance(f, (tuple, list)):
+            return f  # None, or a message object
+        if isinstance(f, list):
+            return [cls(*args) for cls, args in f]
+        return f[0](*f[1])
+
+    def fields(self, mid: int):
+        """What :meth:`build` makes, as ``(message class, constructor arguments)`` (a list of those
+        where one id is several messages; arrays at full length, char fields as bytes), which the
+        streams pack with ``simlink.codec.encode_args`` and no message object; or a message
+        object; or None."""
         fw = self.fw
         e = fw.est.status
         ms = (self.t_us // 1000) & 0xFFFFFFFF
         M = mavlink
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
-            return M.MAVLink_attitude_message(ms, e.roll, e.pitch, e.yaw, e.p, e.q, e.r)
+            return M.MAVLink_attitude_message, (ms, e.roll, e.pitch, e.yaw, e.p, e.q, e.r)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return M.MAVLink_attitude_quaternion_message(ms, e.qw, e.qx, e.qy, e.qz, e.p, e.q, e.r)
+            return M.MAVLink_attitude_quaternion_message, (ms, e.qw, e.qx, e.qy, e.qz, e.p, e.q, e.r)
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return M.MAVLink_local_position_ned_message(ms, e.x, e.y, e.z, e.vx, e.vy, e.vz)
+            return M.MAVLink_local_position_ned_message, (ms, e.x, e.y, e.z, e.vx, e.vy, e.vz)
         if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon = self._lat_lon(e.x, e.y)
             hdg = int(round(math.degrees(e.yaw) % 360.0 * 100)) % 36000
-            return M.MAVLink_global_position_int_message(
+            return M.MAVLink_global_position_int_message, (
                 ms, lat, lon, int(round((self.home[2] + e.alt) * 1000)), int(round(e.alt * 1000)),
                 _i16(e.vx * 100), _i16(e.vy * 100), _i16(e.vz * 100), hdg)
         if mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
             g = fw.last_gps
             if g is None or self.t_us - g.time_usec > 1_500_000:  # none yet, or the receiver went silent
-                return M.MAVLink_gps_raw_int_message(self.t_us, M.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 65535, 65535,
+                return M.MAVLink_gps_raw_int_message, (self.t_us, M.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 65535, 65535,
                                                      65535, 65535, 255)
-            return M.MAVLink_gps_raw_int_message(g.time_usec, g.fix_type, g.lat, g.lon, g.alt, g.eph, g.epv,
+            return M.MAVLink_gps_raw_int_message, (g.time_usec, g.fix_type, g.lat, g.lon, g.alt, g.eph, g.epv,
                                                  g.vel, g.cog, g.satellites_visible)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
             q = fw.q_sp
             r = fw.rate_sp
-            return M.MAVLink_attitude_target_message(ms, 0, list(q), r[0], r[1], r[2], max(0.0, min(1.0, fw.collective)))
+            return M.MAVLink_attitude_target_message, (ms, 0, list(q), r[0], r[1], r[2], max(0.0, min(1.0, fw.collective)))
         if mid == M.MAVLINK_MSG_ID_VFR_HUD:
             gs = math.hypot(e.vx, e.vy)
-            return M.MAVLink_vfr_hud_message(gs, gs, int(round(math.degrees(e.yaw) % 360.0)) % 360,
+            return M.MAVLink_vfr_hud_message, (gs, gs, int(round(math.degrees(e.yaw) % 360.0)) % 360,
                                              int(round(max(0.0, min(1.0, fw.collective)) * 100)),
                                              self.home[2] + e.alt, -e.vz)
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             return self._sys_status()
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_MC, int(fw.landed_state))
+            return M.MAVLink_extended_sys_state_message, (M.MAV_VTOL_STATE_MC, int(fw.landed_state))
         if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
             return self._battery_status()
         if mid == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
             m = fw.motor
             pwm = [int(round(1000 + 1000 * max(0.0, min(1.0, u)))) for u in m]
-            return M.MAVLink_servo_output_raw_message(self.t_us & 0xFFFFFFFF, 0, pwm[0], pwm[1], pwm[2], pwm[3],
+            return M.MAVLink_servo_output_raw_message, (self.t_us & 0xFFFFFFFF, 0, pwm[0], pwm[1], pwm[2], pwm[3],
                                                       0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             if not self.home_set():
                 return None  # no home before the first fix (MAVSDK: is_home_position_ok)
             lat0, lon0, alt0 = self.home
-            return M.MAVLink_home_position_message(int(round(lat0 * 1e7)), int(round(lon0 * 1e7)),
+            return M.MAVLink_home_position_message, (int(round(lat0 * 1e7)), int(round(lon0 * 1e7)),
                                                    int(round(alt0 * 1000)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
                                                    0.0, 0.0, 0.0, self.t_us)
         if mid == M.MAVLINK_MSG_ID_SYSTEM_TIME:
-            return M.MAVLink_system_time_message(int(time.time() * 1e6), ms)
+            return M.MAVLink_system_time_message, (int(time.time() * 1e6), ms)
         if mid == M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
             if self.truth is None and self.truth_raw is not None:
                 self.truth = self.truth_raw.decode()
@@ -140,7 +154,7 @@ class Telemetry:
         if mid == M.MAVLINK_MSG_ID_DEBUG_VECT:
             rs = fw.rate.status
             vp = fw.alt.status.vz_pid
-            return [M.MAVLink_debug_vect_message(name, self.t_us, ps.p, ps.i, ps.d)
+            return [(M.MAVLink_debug_vect_message, (name, self.t_us, ps.p, ps.i, ps.d))
                     for name, ps in zip(PID_VECT_NAMES, (rs.roll, rs.pitch, rs.yaw, vp))]
         if mid == M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
             rs = fw.rate.status
@@ -148,23 +162,23 @@ class Telemetry:
             data = []
             for ps in (rs.roll, rs.pitch, rs.yaw, vp):
                 data += (ps.p, ps.i, ps.d)
-            out = [M.MAVLink_debug_float_array_message(self.t_us, PID_ARRAY_NAME, PID_ARRAY_ID, data + list(_ZEROS[12:]))]
+            out = [(M.MAVLink_debug_float_array_message, (self.t_us, PID_ARRAY_NAME, PID_ARRAY_ID, data + _PAD12))]
             if any(self.rpm):
                 rpm = [float(m.frequency) if m is not None else 0.0 for m in self.rpm]
-                out.append(M.MAVLink_debug_float_array_message(self.t_us, RPM_ARRAY_NAME, RPM_ARRAY_ID,
-                                                               rpm + list(_ZEROS[4:])))
+                out.append((M.MAVLink_debug_float_array_message,
+                            (self.t_us, RPM_ARRAY_NAME, RPM_ARRAY_ID, rpm + _PAD4)))
             return out
         if mid == M.MAVLINK_MSG_ID_RAW_RPM:
-            return [M.MAVLink_raw_rpm_message(m.index, m.frequency) for m in self.rpm if m is not None] or None
+            return [(M.MAVLink_raw_rpm_message, (m.index, m.frequency)) for m in self.rpm if m is not None] or None
         if mid == M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-            return M.MAVLink_named_value_float_message(ms, b"MIXSAT", 1.0 if fw.mixer.status.saturated else 0.0)
+            return M.MAVLink_named_value_float_message, (ms, b"MIXSAT", 1.0 if fw.mixer.status.saturated else 0.0)
         if mid == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
             a = fw.alt.status
-            return M.MAVLink_position_target_local_ned_message(
+            return M.MAVLink_position_target_local_ned_message, (
                 ms, M.MAV_FRAME_LOCAL_NED, 0b110111111000, fw.x_sp, fw.y_sp, -a.alt_sp, 0.0, 0.0, -a.climb_sp,
                 0.0, 0.0, 0.0, fw.yaw_sp, 0.0)
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return M.MAVLink_autopilot_version_message(
+            return M.MAVLink_autopilot_version_message, (
                 CAPABILITIES, (1 << 24) | (15 << 16) | (0 << 8) | 255, 0, 0, 1, [0] * 8, [0] * 8, [0] * 8,
                 0x3185, 0x5153, 0x5153_0000 + self.sysid)
         return None
@@ -203,7 +217,7 @@ class Telemetry:
         # errors_count1: setpoints, parameter writes and commands refused for their values
         refused = fw.rejected_setpoints + fw.params.rejected + self.refused_values
         unsigned = sum(ln.stats.rx_unsigned for ln in self.links)  # errors_count2
-        return mavlink.MAVLink_sys_status_message(
+        return mavlink.MAVLink_sys_status_message, (
             present, enabled, health, 0,
             min(65534, int(round(b.voltage_filt * 1000))) if b.valid else 65535,
             _i16(b.current_filt * 100) if b.valid else -1,
@@ -223,7 +237,7 @@ class Telemetry:
                   2: mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL,
                   3: mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY}.get(int(b.level), 0)
         tr = int(b.time_remaining_s) if b.time_remaining_s >= 0 else 0
-        return mavlink.MAVLink_battery_status_message(
+        return mavlink.MAVLink_battery_status_message, (
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts,
             _i16(b.current_filt * 100) if b.valid else -1, int(b.mah_used), -1,
             int(round(max(0.0, min(1.0, b.remaining)) * 100)) if b.valid else -1, tr, charge)
