@@ -33,7 +33,7 @@ from gcs_tools.client import free_udp_ports
 from gcs_tools.launcher import end_process_group, stop_processes
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SPEED = "3"  # times real time; lockstep simply runs slower on a loaded machine
+SPEED = "6"  # times real time; lockstep simply runs slower on a loaded machine
 HOME = (47.397742, 8.545594, 488.0)
 
 

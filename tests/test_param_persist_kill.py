@@ -1,44 +1,43 @@
 """A SIGKILL in the middle of saving parameters never leaves a half-written parameter file."""
+import itertools
+import multiprocessing
 import os
 import random
 import signal
-import subprocess
-import sys
-import textwrap
 import time
 
+from fc_firmware.firmware import make_registry
 from fc_firmware.shell.param_store import ParamStore
 
-WRITER = textwrap.dedent("""
-    import sys, itertools
-    sys.path.insert(0, sys.argv[2])
-    from fc_firmware.shell.param_store import ParamStore
-    from fc_firmware.firmware import make_registry
+def _writer(path, ready) -> None:
+    """Save the whole parameter table over and over (every float parameter changed each time)."""
     reg = make_registry()
-    store = ParamStore(sys.argv[1], 0)
+    store = ParamStore(path, 0)
     store.load()
     names = [n for n in reg.names() if reg.definition(n).kind == "float"]
-    print("ready", flush=True)
+    ready.set()
     for k in itertools.count():
         for n in names:  # every parameter changed, so each save writes the whole table
             d = reg.definition(n)
             store.values[n] = d.min + (d.max - d.min) * ((k * 7919 + hash(n)) % 1000) / 1000.0
         store.save()
-""")
 
 
 def test_sigkill_while_saving_never_leaves_a_torn_file(tmp_path):
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    # the writers are forked from this process: no interpreter start and imports per kill
+    ctx = multiprocessing.get_context("fork")
     rng = random.Random(7)
     loads = 0
     for i in range(25):
-        p = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path), root], stdout=subprocess.PIPE, text=True)
+        ready = ctx.Event()
+        p = ctx.Process(target=_writer, args=(tmp_path, ready), daemon=True)
+        p.start()
         try:
-            assert p.stdout.readline().strip() == "ready"
+            assert ready.wait(30.0), "the writer never started"
             time.sleep(rng.uniform(0.0, 0.15))  # kill at a random point of a save
         finally:
-            p.send_signal(signal.SIGKILL)
-            p.wait()
+            os.kill(p.pid, signal.SIGKILL)
+            p.join()
         store = ParamStore(tmp_path, 0)
         values, problem = store.load()
         assert problem is None, f"kill {i}: {problem}"

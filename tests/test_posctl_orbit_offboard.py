@@ -375,7 +375,7 @@ def test_local_ned_velocity_type_mask_2503_flies(vehicle):
 
 # ====================================================================== MAVSDK-Python
 def test_mavsdk_offboard_position_velocity_and_do_orbit(tmp_path):
-    from test_gcs_compat import Sitl, _mavsdk4, _wait, mavsdk_system, mavsdk_takeoff_to_hold
+    from test_gcs_compat import SPEED, Sitl, _mavsdk4, _wait, mavsdk_system, mavsdk_takeoff_to_hold
     _mavsdk4()
     from mavsdk.plugins.action import Action, OrbitYawBehavior
     from mavsdk.plugins.offboard import Offboard, PositionGlobalYaw, PositionNedYaw, VelocityNedYaw
@@ -408,7 +408,7 @@ def test_mavsdk_offboard_position_velocity_and_do_orbit(tmp_path):
             vv = tel.position_velocity_ned().velocity
             return math.hypot(vv.north_m_s + 2.0, vv.east_m_s - 1.0) < 0.3
         _wait(vel_ok, 20.0, "velocity (-2, 1) m/s", state)
-        time.sleep(1.0)  # ~3 s simulated at SPEED 3: still at that velocity
+        time.sleep(3.0 / float(SPEED))  # ~3 s simulated: still at that velocity
         vv = tel.position_velocity_ned().velocity
         print(f"\nMAVSDK Offboard velocity: ({vv.north_m_s:.2f}, {vv.east_m_s:.2f}) m/s for (-2, 1)")
         assert vel_ok(), state()

@@ -236,7 +236,7 @@ def test_bad_frame_and_latitude_are_denied_and_counted(vehicle, frame, lat_e7, w
 def test_mavsdk_goto_location_flies_there_and_holds(tmp_path):
     """MAVSDK 4's ``action.goto_location(lat, lon, alt AMSL, yaw deg)``: DO_SET_MODE 4/3, then
     COMMAND_INT DO_REPOSITION frame 0, p4 yaw rad (navigation.md), on a freely running clock."""
-    from test_gcs_compat import Sitl, _mavsdk4, _wait, mavsdk_system, mavsdk_takeoff_to_hold
+    from test_gcs_compat import SPEED, Sitl, _mavsdk4, _wait, mavsdk_system, mavsdk_takeoff_to_hold
     _mavsdk4()
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
@@ -260,7 +260,7 @@ def test_mavsdk_goto_location_flies_there_and_holds(tmp_path):
             n, e = latlon_to_ned(p.latitude_deg, p.longitude_deg, home.latitude_deg, home.longitude_deg)
             return math.hypot(n - 25.0, e) < 1.0 and abs(p.relative_altitude_m - 12.0) < 0.5
         _wait(there, 60.0, "at 25 m north, 12 m", state)
-        time.sleep(2.0)  # ~6 s simulated at SPEED 3: still there, in HOLD, facing east
+        time.sleep(6.0 / float(SPEED))  # ~6 s simulated: still there, in HOLD, facing east
         assert there(), state()
         assert tel.flight_mode() == FlightMode.HOLD, state()
         assert abs(tel.heading().heading_deg - 90.0) < 5.0, tel.heading().heading_deg
