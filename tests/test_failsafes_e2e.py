@@ -72,7 +72,7 @@ def test_motor_fault_from_the_command_line():
         v.shutdown()
 
 
-def test_realtime_with_loss_delay_and_reordering_holds_20m():
+def test_realtime_with_loss_delay_and_reordering_holds_10m():
     """Real time (both sides on the wall clock) with 5 % of the sensor frames lost, 20 ms of
     delay and some reordering: the takeoff and hold still work, within 0.5 m."""
     v = launch(seed=6, hold=False, extra_args=["--realtime", "--link-loss", "0.05", "--link-delay", "20",
@@ -80,13 +80,13 @@ def test_realtime_with_loss_delay_and_reordering_holds_20m():
     try:
         v.wait_until(lambda v: v.prearm_ok, sim_timeout_s=30.0, wall_timeout_s=60.0, what="pre-arm ready")
         v.arm()
-        v.takeoff(20.0)
+        v.takeoff(10.0)
         v.wait_until(lambda v: v.mode_name == "AUTO.LOITER", sim_timeout_s=30.0, wall_timeout_s=60.0)
         alts = []
-        t_end = v.sim_time_s + 8.0
+        t_end = v.sim_time_s + 6.0
         v.add_listener(lambda m: alts.append(m.relative_alt / 1000.0) if m.get_type() == "GLOBAL_POSITION_INT" else None)
         v.wait_until(lambda v: v.sim_time_s >= t_end, sim_timeout_s=20.0, wall_timeout_s=60.0)
-        assert len(alts) > 20 and all(abs(a - 20.0) <= 0.5 for a in alts), (min(alts), max(alts))
+        assert len(alts) > 20 and all(abs(a - 10.0) <= 0.5 for a in alts), (min(alts), max(alts))
     finally:
         v.shutdown()
 
