@@ -28,6 +28,10 @@ height, m above home), climbing at most MPC_TKO_SPEED (m/s, and ALT_VEL_UP) as P
 
 Land detector (PX4-like): landed when, for LND_TIME s continuously, the collective is low (at
 or below thr_min + 0.3·(hover − thr_min)), |vz| < LND_VZ_MAX and all body rates < 20 deg/s.
+Ground contact first, as PX4's: a climb-rate setpoint descending at 0.9·LND_SPEED or faster
+while |vz| < LND_VZ_MAX, for LND_TIME / 3 s; while it lasts the altitude controller holds the
+collective at thr_min (``AltitudeController.ground_contact``), so that a climb-rate integrator
+held by the mixer's saturation on the ground cannot keep the collective above "low".
 Airborne again when the collective rises above hover·0.9 while the vehicle climbs or the
 altitude is above 0.5 m.  Landed → auto-disarm after COM_DISARM_LAND s (COM_DISARM_PRFL s if it
 never took off).  The landed state for EXTENDED_SYS_STATE is MAV_LANDED_STATE_*.
@@ -42,6 +46,7 @@ from fc_firmware.battery_monitor import BatteryLevel
 from fc_firmware.control.altitude import AltitudeParams
 from fc_firmware.modes import MODE_NAMES, Mode
 from fc_firmware.params import ParamDef, ParamFields, ParamRegistry, RegistryParams
+from fc_firmware.setpoints import V_VZ
 from simlink import mavlink
 
 if TYPE_CHECKING:
@@ -164,6 +169,8 @@ class LandDetectorStatus:
     landed: bool = True
     maybe_landed: bool = True
     low_thrust: bool = True
+    ground_contact: bool = False  # descending commanded, not moving (see the module docstring)
+    t_contact: float = 0.0
     t_cond: float = 0.0
     t_landed: float = 0.0  # s landed while armed
 
@@ -183,22 +190,33 @@ class LandDetector:
     def reset(self, landed: bool = True) -> None:
         st = self.status
         st.landed = st.maybe_landed = landed
+        st.ground_contact = False
+        st.t_contact = 0.0
         st.t_cond = 0.0
         st.t_landed = 0.0
 
     def update(self, dt: float, armed: bool, collective: float, thr_min: float, thr_hover: float,
-               vz: float, rate_max: float, alt: float, climbing: bool) -> bool:
-        """Collective and thresholds in thrust space, vz m/s NED, rate_max rad/s, alt m above home."""
+               vz: float, rate_max: float, alt: float, climbing: bool, descending: bool = False) -> bool:
+        """Collective and thresholds in thrust space, vz m/s NED, rate_max rad/s, alt m above home;
+        ``descending``: a climb-rate setpoint asks for a descent at 0.9·LND_SPEED or more."""
         st = self.status
         low = collective <= thr_min + 0.3 * (thr_hover - thr_min)
         st.low_thrust = low
         if not armed:
             st.landed = True
             st.maybe_landed = True
+            st.ground_contact = False
+            st.t_contact = 0.0
             st.t_cond = 0.0
             st.t_landed = 0.0
             return True
         still = abs(vz) < self.params.vz_max and rate_max < math.radians(20.0)
+        if descending and abs(vz) < self.params.vz_max:
+            st.t_contact += dt
+            st.ground_contact = st.t_contact >= self.params.lnd_time / 3.0
+        else:
+            st.t_contact = 0.0
+            st.ground_contact = False
         if st.landed:
             if collective > 0.9 * thr_hover and (climbing or alt > 0.5):
                 st.landed = False
@@ -240,8 +258,10 @@ class Commander:
         a = fw.alt.params
         rmax = max(abs(e.p), abs(e.q), abs(e.r))
         was_landed = fw.land.status.landed
+        sp = fw.sp
+        descending = sp.v_kind == V_VZ and sp.vz >= 0.9 * fw.params["LND_SPEED"]
         landed = fw.land.update(dt, fw.armed, fw.collective, a.thr_min, a.thr_hover, e.vz, rmax,
-                                e.alt, e.vz < -0.3)
+                                e.alt, e.vz < -0.3, descending)
         if fw.armed:
             if landed and not was_landed:
                 fw.say(mavlink.MAV_SEVERITY_INFO, "Landing detected")

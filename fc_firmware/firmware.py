@@ -373,6 +373,8 @@ class Firmware(FirmwareApi):
             self.collective = self.alt.update(sp.z, e.z, e.vz, dt, tilt_cos, sat, sp.vz_ff)
         elif sp.v_kind == V_VZ:
             self.collective = self.alt.update_vz(sp.vz, e.vz, dt, tilt_cos, sat)
+            if self.land.status.ground_contact and self.armed:  # descending, stopped: idle (commander)
+                self.collective = self.alt.ground_contact()
         else:
             self.collective = sp.thrust
 

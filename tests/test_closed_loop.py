@@ -257,6 +257,40 @@ def test_land_detector_disarms_after_auto_land():
     assert s.plant.max_touchdown_speed < 1.0
 
 
+@pytest.mark.parametrize("seed", [1, 3])
+def test_touchdown_is_told_within_lnd_time_and_a_third(seed):
+    """AUTO.LAND: from the touchdown (the plant on the ground) the descent's ground contact idles
+    the collective at ALT_THR_MIN after LND_TIME / 3, and the landing is detected LND_TIME later
+    (the climb-rate integrator, held by the mixer's saturation on the ground, used to keep the
+    collective above "low" for seconds, or for good: battery-endurance, seed 3)."""
+    s = hover_at(3.0, seed=seed)
+    assert s.fw.land_now()[0]
+    assert s.run_until(lambda s: s.plant.on_ground, 20.0)
+    t_touch = s.t
+    lnd = s.fw.params["LND_TIME"]
+    assert s.run_until(lambda s: s.fw.land.status.ground_contact, lnd)
+    s.run_for(0.1)
+    assert s.fw.collective == s.fw.alt.params.thr_min
+    assert s.run_until(lambda s: s.fw.land.status.landed, lnd + 0.5)
+    assert s.t - t_touch <= lnd * 4 / 3 + 0.5, s.t - t_touch
+    assert s.run_until(lambda s: not s.fw.armed, s.fw.params["COM_DISARM_LAND"] + 0.5)
+
+
+def test_ground_contact_needs_a_descent_asked_for_and_no_vertical_speed():
+    from fc_firmware.commander import LandDetector, LandParams
+    d = LandDetector(LandParams(lnd_time=0.9, vz_max=0.3))
+    d.reset(landed=False)
+    args = dict(armed=True, collective=0.2, thr_min=0.05, thr_hover=0.2, rate_max=0.0, alt=5.0, climbing=False)
+    for _ in range(40):  # 0.4 s descending (setpoint), not moving: contact after 0.3 s
+        d.update(0.01, vz=0.0, descending=True, **args)
+    assert d.status.ground_contact and not d.status.landed
+    d.update(0.01, vz=0.5, descending=True, **args)  # moving down: in the air
+    assert not d.status.ground_contact
+    for _ in range(100):  # holding altitude (no descent asked for): never a contact
+        d.update(0.01, vz=0.0, descending=False, **args)
+    assert not d.status.ground_contact
+
+
 def test_prearm_refuses_with_reason_and_force_arms():
     s = InProcessSim(seed=1, params={"BAT_ARM_V": 4.3})
     assert s.wait_ready(10.0)

@@ -190,8 +190,9 @@ def _check_battery(m, series):
     t_landed, _ = _event_s(m, "Landing detected")
     assert t_land < t_em < t_landed  # EMERGENCY while landing
     t_dis, _ = _event_s(m, "Disarmed")
-    near(t_dis, 265.4, rel=BATTERY_REL)
-    near(m["charge_used_mah"], 975.0, rel=BATTERY_REL)
+    near(t_landed, 260.4, rel=BATTERY_REL)
+    near(t_dis, 262.3, rel=BATTERY_REL)
+    near(m["charge_used_mah"], 966.0, rel=BATTERY_REL)
 
 
 def _check_gust(m, series):

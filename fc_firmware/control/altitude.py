@@ -136,6 +136,16 @@ class AltitudeController:
         st.have_sp = False
         st.thrust = self.params.thr_hover if thrust is None or not math.isfinite(thrust) else thrust
 
+    def ground_contact(self) -> float:
+        """On ground contact in a descent (the land detector's): the collective at ALT_THR_MIN and
+        the climb-rate PID zeroed, as PX4 idles the thrust so that landing can be told."""
+        self.pid_vz.reset()
+        st = self.status
+        st.thrust = self.params.thr_min
+        st.sat_pos = False
+        st.sat_neg = True
+        return st.thrust
+
     def _tilt(self, tilt_cos: float) -> float:
         st = self.status
         if not math.isfinite(tilt_cos):
