@@ -387,6 +387,22 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0)
 
 
 def main(args) -> int:
+    if args.sweep is not None:
+        from gcs_tools import sweep_bench
+        engines = tuple(e for e in args.sweep_engines.split(",") if e)
+        if not engines or any(e not in ("local", "ray") for e in engines):
+            print(f"quad-sitl bench: --sweep-engines {args.sweep_engines!r}: local, ray or local,ray", file=sys.stderr)
+            return 2
+        try:
+            d = sweep_bench.run(args.sweep or "battery-endurance", args.sweep_seeds, args.sweep_transport, engines)
+        except RuntimeError as e:
+            print(f"quad-sitl bench: {e}", file=sys.stderr)
+            return 1
+        if args.json:
+            print(json.dumps(d))
+        else:
+            sweep_bench.print_table(d)
+        return 0
     if args.fleet is not None:
         from gcs_tools import fleet_bench
         try:
@@ -465,4 +481,13 @@ def add_subcommand(sub) -> None:
     b.add_argument("--fleet-realtime", type=int, default=0, metavar="N",
                    help="with --fleet: also N vehicles hovering in real time (period errors of the world and "
                         "its FCs over --seconds, at least 10, of wall time)")
+    b.add_argument("--sweep", nargs="?", const="", default=None, metavar="SCENARIO",
+                   help="only the sweep's scaling: --sweep-seeds runs of SCENARIO (default battery-endurance) on "
+                        "the pool with 1 and 2 jobs and on a local Ray with 2; simulated s per wall s, the 1 -> 2 "
+                        "jobs ratio and Ray's cost per run")
+    b.add_argument("--sweep-seeds", default="1-4", metavar="A-B", help="with --sweep: the seeds (default 1-4)")
+    b.add_argument("--sweep-transport", choices=("inproc", "mavlink"), default="inproc",
+                   help="with --sweep: the runs' transport (default inproc)")
+    b.add_argument("--sweep-engines", default="local,ray", metavar="E[,E]",
+                   help="with --sweep: local (1 and 2 jobs), ray (2 CPUs), or both (default)")
     b.set_defaults(func=main)
