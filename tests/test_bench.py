@@ -147,3 +147,24 @@ def test_bench_fleet_json(tmp_path):
     for x in rows:
         assert x["airborne"] == x["vehicles"] and x["fc_lost"] == 0, x
         assert x["rtf"] > 0 and x["vehicle_s_per_s"] == pytest.approx(x["vehicles"] * x["rtf"]), x
+
+
+def test_bench_sweep_json(tmp_path):
+    """`bench --sweep`: the same run on the pool with 1 and 2 jobs; the ratios are what the
+    figures say, and the rows are the same."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MAVLINK20="1")
+    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "bench", "--json", "--sweep", "hover-short",
+                        "--sweep-seeds", "1", "--sweep-engines", "local"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    d = json.loads(r.stdout.strip().splitlines()[-1])
+    for label in ("jobs1", "jobs2"):
+        x = d[label]
+        assert x["runs"] == x["passed"] == 1 and x["sim_s"] > 10.0, d
+        assert x["sim_s_per_wall_s"] == pytest.approx(x["sim_s"] / x["wall_s"])
+        assert 0 < x["run_wall_min_s"] <= x["run_wall_mean_s"] <= x["run_wall_max_s"] < x["wall_s"]
+    assert d["jobs_scaling"] == pytest.approx(d["jobs2"]["sim_s_per_wall_s"] / d["jobs1"]["sim_s_per_wall_s"])
+    assert d["rows_identical"] is True and "ray2" not in d and "ray_overhead_pct" not in d
+    bad = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "bench", "--sweep", "--sweep-engines", "slurm"],
+                         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=60)
+    assert bad.returncode == 2 and "--sweep-engines 'slurm'" in bad.stderr
