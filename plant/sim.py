@@ -50,7 +50,7 @@ class Plant:
     def __init__(self, airframe: Airframe | None = None, seed: int = 0, noise: bool = True,
                  ideal_voltage: float | None = None, wind: Wind | None = None,
                  home: tuple[float, float, float] = DEFAULT_HOME, physics_hz: float = 1000.0,
-                 gravity: bool = True, drag: bool = True) -> None:
+                 gravity: bool = True, drag: bool = True, phase_us: int = 0) -> None:
         af = airframe or Airframe()
         self.af = af
         self.motor = MotorModel(af.motor)
@@ -105,6 +105,8 @@ class Plant:
         sc[fr.SC_GPS_US] = int(round(1e6 / sp.gps_rate_hz))
         sc[fr.SC_BATT_US] = int(round(1e6 / sp.battery_rate_hz))
         sc[fr.SC_ESC_US] = ESC_PERIOD_US
+        # the slower sensors' first samples at phase_us (µs): vehicles of one world on different frames
+        sc[fr.SC_NEXT_GPS] = sc[fr.SC_NEXT_BATT] = sc[fr.SC_NEXT_ESC] = phase_us
         self._tq = np.zeros(fr.TQ_SIZE)
         self.due = 0  # plant.frame.DUE_* bits of this frame's slower messages
         self._gps_a = math.exp(-1.0 / (sp.gps_rate_hz * sp.gps_noise_tau_s))

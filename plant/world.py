@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from simlink.geo import ned_to_latlon
+from simlink.protocol import phase_us
 
 if TYPE_CHECKING:  # plant.sim (numba) only where vehicles are built: the launcher needs fleet_homes alone
     from plant.sim import Plant
@@ -90,7 +91,7 @@ class World:
             af = airframes[i] if airframes is not None else None
             seed = seeds[i] if seeds is not None else i
             wind = winds[i] if winds is not None else None
-            plants.append(Plant(af, seed=seed, home=homes[i], physics_hz=physics_hz, wind=wind))
+            plants.append(Plant(af, seed=seed, home=homes[i], physics_hz=physics_hz, wind=wind, phase_us=phase_us(i)))
         return cls(plants, [(0.0, i * spacing_m, 0.0) for i in range(count)])
 
     def __len__(self) -> int:

@@ -70,6 +70,17 @@ HIL_SENSOR_BARO = (mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE | mavlink.HIL_SENSOR_
 # PX4's "force" magic for ARM_DISARM param2: arm/disarm despite failed checks
 FORCE_MAGIC = 21196
 
+# Vehicles of one world do their slower periodic work on different frames, not all on the same
+# one: vehicle k (0-based; the FC's system id − 1) starts its slower sensors (plant: GPS, battery,
+# ESC) and its telemetry streams and heartbeat (FC) at phase_us(k) of simulated time.
+PHASE_STEP_US, PHASES = 2000, 25  # 0, 2, ... 48 ms
+
+
+def phase_us(k: int) -> int:
+    """Vehicle k's phase (simulated µs) for its slower periodic work (see above)."""
+    return (k % PHASES) * PHASE_STEP_US
+
+
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m AMSL (PX4's Zurich default)
 
 # FC telemetry that has no message of its own in common.xml (no PID_TUNING, no ESC_STATUS): the

@@ -286,3 +286,45 @@ def test_options_for_one_vehicle_are_refused_with_count(tmp_path):
         r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "up", "--count", "2", "--state-dir", str(tmp_path),
                             *extra], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and f"{what} is for one vehicle" in r.stderr, (extra, r.returncode, r.stderr[-500:])
+
+
+def test_vehicles_do_their_slower_work_on_different_frames():
+    """Vehicle k samples GPS, battery and ESC telemetry (plant) and sends its streams and
+    heartbeat (FC) from simulated time ``phase_us(k)`` on: the world's vehicles do not all do
+    their slower work on the same frame (the FCs' real-time tick jitter came from those bursts).
+    Vehicle 0, a lone vehicle, is unchanged: its phase is 0."""
+    from fc_firmware.mavlink.link import Link
+    from fc_firmware.mavlink.services import Services
+    from gcs_tools.inproc import InProcessSim
+    from plant.world import World
+    from simlink import mavlink as M
+    from simlink.protocol import phase_us
+
+    w = World.build(3, (47.397742, 8.545594, 488.0), SPACING_M)
+    due = [{"gps": [], "batt": [], "esc": []} for _ in range(3)]
+    for _ in range(250):  # 0.5 s of 2-ms frames
+        w.advance(0.002)
+        for i, p in enumerate(w.plants):
+            for kind in ("gps", "batt", "esc"):
+                if getattr(p, kind + "_due"):
+                    due[i][kind].append(p.time_us)
+    for kind, period in (("gps", 100_000), ("batt", 100_000), ("esc", 20_000)):
+        for i in range(3):
+            assert due[i][kind] and all(t % period == phase_us(i) for t in due[i][kind]), (kind, i, due[i][kind])
+        assert not set(due[0][kind]) & set(due[1][kind]) and not set(due[1][kind]) & set(due[2][kind])
+    assert phase_us(0) == 0 and phase_us(1) == 2000 and phase_us(25) == 0
+
+    s = InProcessSim(seed=1)
+    first = {}
+    for sysid in (1, 3):
+        sent = []
+        ln = Link("gcs", type("Sock", (), {"sendto": lambda self, b, a: sent.append(bytes(b))})(), sysid,
+                  [("127.0.0.1", 9)])
+        svc = Services(s.fw, [ln], sysid, (47.0, 8.0, 488.0))
+        t = 0
+        while not sent:
+            svc.on_tick(t)
+            t += 2000
+        first[sysid] = t - 2000
+        assert M.MAVLink(None, 0, 0).decode(bytearray(sent[0])).get_type() == "HEARTBEAT"
+    assert first == {1: 0, 3: phase_us(2)}

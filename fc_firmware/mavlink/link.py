@@ -64,6 +64,12 @@ class Link:
         self.next_due[msg_id] = now_us
         self.next_any = 0
 
+    def start_streams(self, t_us: int) -> None:
+        """Every stream's next message due at simulated t_us (power-on, a restarted clock)."""
+        for mid in self.next_due:
+            self.next_due[mid] = t_us
+        self.next_any = 0
+
     def enable_signing(self, key: bytes, link_id: int) -> None:
         """MAVLink 2 signing: sign what is sent, accept only messages signed with ``key``."""
         signing.enable(self.mav, self.rx_mav, key, link_id)

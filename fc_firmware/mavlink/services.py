@@ -27,7 +27,7 @@ from fc_firmware.modes import Mode
 from fc_firmware.navigator.plan import PlanSet
 from simlink import mavlink
 from simlink.codec import HIL_STATE_QUATERNION, RawFrame, encode_args, reframe
-from simlink.protocol import FC_COMPID, SIM_CLOCK
+from simlink.protocol import FC_COMPID, SIM_CLOCK, phase_us
 
 
 class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, Telemetry, LinkLossWatch):
@@ -64,7 +64,12 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self.truth_raw: RawFrame | None = None
         self.t_us = 0
         self.last_hb_wall = 0.0
-        self.next_hb_us = 0
+        # the streams' and heartbeat's phase (simulated µs): vehicles of one world (system ids
+        # 1, 2, ...) send on different ticks, not all on the same one
+        self.phase_us = phase_us(sysid - 1)
+        self.next_hb_us = self.phase_us
+        for ln in links:
+            ln.start_streams(self.phase_us)
         self.last_sp_wall = wall()
         self.offboard_run_s = 0.0  # wall time the clock ran since the last setpoint
         self._ticked = False
@@ -175,12 +180,10 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
     def clock_restarted(self) -> None:
         """Simulated time began again at 0 (a restarted plant): streams and heartbeat from now."""
         self.t_us = 0
-        self.next_hb_us = 0
+        self.next_hb_us = self.phase_us
         self.next_mission_current_us = 0
         for ln in self.links:
-            for mid in ln.next_due:
-                ln.next_due[mid] = 0
-            ln.next_any = 0
+            ln.start_streams(self.phase_us)
 
     def clock_ack(self, ack) -> None:
         """The plant's answer to SIM_CLOCK: to every peer of every link."""
