@@ -354,9 +354,11 @@ def soak(minutes: float = 30.0, sample_s: float = 60.0, setpoint_hz: float = 50.
     return out
 
 
-def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0) -> dict:
+def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0, repeats: int = 3) -> dict:
     """Every measurement of one run; real-time factors also as fractions of the machine's own
-    ceiling (``gcs_tools.ceiling``), which is what carries from one machine to another."""
+    ceiling (``gcs_tools.ceiling``), which is what carries from one machine to another.  The
+    lockstep flights (strict, pipelined, each with and without the recorder) are interleaved
+    ``repeats`` times and each figure is the best of its repeats."""
     out = {
         "plant_step_us": plant_step_us(),
         "firmware_tick_us": firmware_tick_us(),
@@ -364,18 +366,28 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0)
     out.update(codec_us())
     out["inproc_rtf_500hz"] = inproc_rtf(seconds, 500)
     out["inproc_rtf_1000hz"] = inproc_rtf(seconds, 1000)
-    ls = lockstep_rtf(flight_s)
+    # the four lockstep flights, interleaved `repeats` times; each figure is the best of its
+    # repeats (on a shared VM a single pair differs by ±15 % from one run to the next)
+    kinds = {"strict": {}, "strict_rec": {"recorder": True}, "pipe": {"pipeline": True},
+             "pipe_rec": {"recorder": True, "pipeline": True}}
+    runs: dict = {k: [] for k in kinds}
+    for _ in range(max(1, repeats)):
+        for k, kw in kinds.items():
+            runs[k].append(lockstep_rtf(flight_s, **kw))
+    ls, lr, lp, lpr = (max(runs[k], key=lambda r: r["rtf"]) for k in kinds)
+    out["lockstep_repeats"] = max(1, repeats)
+    out["lockstep_rtf_all"] = [round(r["rtf"], 2) for r in runs["strict"]]
+    out["lockstep_rtf_recorder_all"] = [round(r["rtf"], 2) for r in runs["strict_rec"]]
+    out["pipelined_rtf_all"] = [round(r["rtf"], 2) for r in runs["pipe"]]
+    out["pipelined_rtf_recorder_all"] = [round(r["rtf"], 2) for r in runs["pipe_rec"]]
     out["lockstep_rtf"] = ls["rtf"]
     out["lockstep_plant_rtf_running"] = ls.get("plant_rtf_running")
-    lr = lockstep_rtf(flight_s, recorder=True)
     out["lockstep_rtf_recorder"] = lr["rtf"]
     out["recorder_cost_pct"] = 100.0 * (1.0 - lr["rtf"] / ls["rtf"])
     out["recorder_write_s"] = lr.get("write_s")
     out["recorder_msgs"] = lr.get("recorded_msgs")
     out["recorder_lost_msgs"] = lr.get("lost_msgs")
-    lp = lockstep_rtf(flight_s, pipeline=True)
     out["pipelined_rtf"] = lp["rtf"]
-    lpr = lockstep_rtf(flight_s, recorder=True, pipeline=True)
     out["pipelined_rtf_recorder"] = lpr["rtf"]
     out["pipelined_recorder_cost_pct"] = 100.0 * (1.0 - lpr["rtf"] / lp["rtf"])
     if realtime_s > 0:
@@ -435,7 +447,8 @@ def main(args) -> int:
               f"{'armed' if d['final_armed'] else 'disarmed'}, {d['final_altitude_m']:.2f} m")
         return 0
     s = args.seconds
-    d = run(s, flight_s=60.0 if s >= 20 else max(3.0, s * 3), realtime_s=60.0 if s >= 20 else s)
+    d = run(s, flight_s=60.0 if s >= 20 else max(3.0, s * 3), realtime_s=60.0 if s >= 20 else s,
+            repeats=3 if s >= 20 else 1)
     if args.json:
         print(json.dumps(d))
         return 0
@@ -454,6 +467,9 @@ def main(args) -> int:
           f"(cost {f('recorder_cost_pct', '.1f')} %, write {f('recorder_write_s', '.2f')} s)")
     print(f"  two processes, pipelined lockstep        {f('pipelined_rtf')} × real time "
           f"(with the recorder {f('pipelined_rtf_recorder', '.1f')}×, cost {f('pipelined_recorder_cost_pct', '.1f')} %)")
+    print(f"  lockstep figures: the best of {d.get('lockstep_repeats', 1)} interleaved flights each "
+          f"(strict {d.get('lockstep_rtf_all')}, with the recorder {d.get('lockstep_rtf_recorder_all')}; "
+          f"pipelined {d.get('pipelined_rtf_all')}, with the recorder {d.get('pipelined_rtf_recorder_all')})")
     print(f"  the machine's ceiling: same-CPU round trip {f('same_core_round_trip_us', '.1f')} µs → "
           f"{f('ceiling_rtf', '.0f')}× real time at zero compute; strict lockstep "
           f"{100 * d.get('lockstep_ceiling_frac', 0):.1f} %, pipelined {100 * d.get('pipelined_ceiling_frac', 0):.1f} %, "
