@@ -8,8 +8,9 @@ from simlink import mavlink as M
 from simlink.codec import f32
 
 
-def _hovering():
-    s = InProcessSim(seed=4)
+def hovering(seed: int = 4):
+    """A vehicle hovering at 5 m for 2500 ticks in process, with its Services ticked along (no links)."""
+    s = InProcessSim(seed=seed)
     s.takeoff(5.0)
     svc = Services(s.fw, [], 1, (47.0, 8.0, 488.0))
     for _ in range(2500):
@@ -21,7 +22,7 @@ def _hovering():
 
 
 def test_debug_float_arrays_carry_the_debug_vects_and_the_raw_rpms():
-    s, svc = _hovering()
+    s, svc = hovering()
     vects = svc.build(M.MAVLINK_MSG_ID_DEBUG_VECT)
     pid, rpm = svc.build(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)
     assert [v.name for v in vects] == [n.decode() for n in PID_VECT_NAMES]

@@ -2,24 +2,12 @@
 (``Services._stream``, ``simlink.codec.encode_args``), and the plant's truth is passed on as its
 bytes (``simlink.codec.reframe``): byte for byte what pymavlink makes of the same messages, for
 every stream the FC provides, from the state of a hovering vehicle."""
+from test_telemetry_arrays import hovering
+
 from fc_firmware.mavlink.link import DEFAULT_RATES, Link
-from fc_firmware.mavlink.services import Services
-from gcs_tools.inproc import InProcessSim
 from gcs_tools.recorder import STREAMS_HZ
 from simlink import mavlink as M
 from simlink.codec import RawFrame
-
-
-def _hovering():
-    s = InProcessSim(seed=5)
-    s.takeoff(5.0)
-    svc = Services(s.fw, [], 1, (47.0, 8.0, 488.0))
-    for _ in range(2500):
-        s.step()
-        for m in s.plant.rpm_messages() if s.plant.esc_due else ():
-            svc.rpm[m.index] = m
-        svc.on_tick(s.fw.time_us)
-    return s, svc
 
 
 def _stream_ids():
@@ -28,7 +16,7 @@ def _stream_ids():
 
 
 def test_streams_packed_from_fields_are_pymavlinks_bytes():
-    s, svc = _hovering()
+    s, svc = hovering(seed=5)
     truth = M.MAVLink_hil_state_quaternion_message(
         s.fw.time_us, [0.999, 0.01, -0.02, 0.03], 0.1, -0.2, 0.3, 470000000, 80000000, 488500, 12, -3, 40,
         100, 200, 5, -7, -9800)
