@@ -24,7 +24,6 @@ maximum: nothing waits for the wall clock.
 from __future__ import annotations
 
 import argparse
-import math
 import time
 from collections import deque
 from typing import Callable
@@ -36,8 +35,8 @@ from fc_firmware.shell.loop import frame_messages, ground_datagram, sim_lean_par
 from plant.shell.frames import Frames
 from simlink import mavlink
 from simlink.codec import encode, parse_actuators
-from simlink.protocol import (CLOCK_HOLD, CLOCK_RUN, CLOCK_RUN_UNTIL, DEFAULT_HOME, PLANT_COMPID, PLANT_SYSID,
-                              SIM_CLOCK, SIM_FAULT, system_id)
+from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
+from simlink.protocol import DEFAULT_HOME, PLANT_COMPID, PLANT_SYSID, SIM_CLOCK, SIM_FAULT, system_id
 from simlink.udp import LinkStats
 
 PEER = ("inproc", 0)  # the client's address on the FC's GCS link
@@ -86,7 +85,7 @@ def _warm(scratch) -> None:
     scratch.advance(0.002)
 
 
-class InProcessLink:
+class InProcessLink(ClockRules):
     """One vehicle in this process, seen as a MAVLink connection (see the module docstring).
 
     What :class:`~gcs_tools.client.Vehicle` uses of a pymavlink connection: ``mav`` (an encoder
@@ -243,28 +242,12 @@ class InProcessLink:
         if msg.command == SIM_FAULT:
             self._fault(msg)
             return
-        mode = msg.param1
-        if mode == CLOCK_HOLD:
-            if self.held:
-                self._acks.append(self._ack())
-            else:
-                self.hold_requested = True
-                self.run_until_us = None
-        elif mode == CLOCK_RUN_UNTIL and math.isfinite(msg.param2):
-            until = int(round(msg.param2 * 1e6))
-            if until <= self.last_done_us:
-                self.held = True
-                self.run_until_us = None
-                self._acks.append(self._ack())
-            else:
-                self.run_until_us = until
-                self.hold_requested = False
-                self.held = False
-        elif mode == CLOCK_RUN:
-            self.run_until_us = None
-            self.hold_requested = False
-            self.held = False  # no ACCEPTED ack: the FC's IN_PROGRESS is the only answer
-        else:
+        what = self.apply_clock(msg.param1, msg.param2, self.last_done_us)
+        if what in (ACK_NOW, HELD_NOW):
+            self._acks.append(self._ack())
+        elif what == RUN:
+            self.held = False
+        elif what == DENY:
             self._acks.append(self._ack(mavlink.MAV_RESULT_DENIED))
 
     def _fault(self, m) -> None:

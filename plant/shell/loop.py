@@ -52,8 +52,8 @@ from plant.shell.frames import Frames
 from plant.shell.link import SimLinkIO
 from simlink import mavlink
 from simlink.codec import parse_actuators, split_datagram
-from simlink.protocol import (CLOCK_HOLD, CLOCK_RUN, CLOCK_RUN_UNTIL, PIPELINED, PLANT_COMPID, PLANT_SYSID,
-                              SIM_CLOCK, SIM_FAULT)
+from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
+from simlink.protocol import PIPELINED, PLANT_COMPID, PLANT_SYSID, SIM_CLOCK, SIM_FAULT
 from simlink.runtime import PIPE_SPIN_S, SPIN_S, PeriodStats, write_stats
 from simlink.udp import LinkStats, udp_socket
 
@@ -68,7 +68,7 @@ RESEND_MIN_S, RESEND_MAX_S = 0.005, 0.05
 RT_SPIN_S = float(os.environ.get("QUAD_SITL_RT_SPIN_US", "0")) * 1e-6
 
 
-class PlantShell(SimLinkIO, Frames):
+class PlantShell(SimLinkIO, Frames, ClockRules):
     """The plant process loop (see the module docstring)."""
 
     def __init__(self, plant: Plant, port: int, bind: str = "127.0.0.1", speed: float = 1.0,
@@ -193,27 +193,12 @@ class PlantShell(SimLinkIO, Frames):
         if self.realtime:
             self._deny_clock()
             return
-        if mode == CLOCK_HOLD:
-            if self.held:
-                self._ack_clock(100)
-            else:
-                self.hold_requested = True
-                self.run_until_us = None
-        elif mode == CLOCK_RUN_UNTIL and math.isfinite(m.param2):
-            until = int(round(m.param2 * 1e6))
-            if until <= self.last_done_us:
-                self.held = True
-                self.run_until_us = None
-                self._ack_clock(100)
-            else:
-                self.run_until_us = until
-                self.hold_requested = False
-                self._resume()
-        elif mode == CLOCK_RUN:
-            self.run_until_us = None
-            self.hold_requested = False
-            self._resume()  # no ACCEPTED ack: the FC's IN_PROGRESS is the only answer
-        else:
+        what = self.apply_clock(mode, m.param2, self.last_done_us)
+        if what in (ACK_NOW, HELD_NOW):
+            self._ack_clock(100)
+        elif what == RUN:
+            self._resume()
+        elif what == DENY:
             self._deny_clock()
 
     def _resume(self) -> None:

@@ -37,7 +37,7 @@ import time
 from plant.shell.loop import FC_LOST_S, RESEND_MAX_S, RESEND_MIN_S, STALL_S, PlantShell
 from plant.world import World
 from simlink import mavlink
-from simlink.protocol import CLOCK_HOLD, CLOCK_RUN, CLOCK_RUN_UNTIL
+from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
 from simlink.runtime import PeriodStats, write_stats
 
 STARTUP_WAIT_S = 60.0  # wall: wait this long for every FC's first hello before starting without it
@@ -87,7 +87,7 @@ class VehicleLink(PlantShell):
         self._send(self._pack(hb), lossy=False)
 
 
-class WorldShell:
+class WorldShell(ClockRules):
     """The many-vehicle plant loop (see the module docstring)."""
 
     def __init__(self, world: World, ports: list[int], sysids: list[int], bind: str = "127.0.0.1",
@@ -144,29 +144,20 @@ class WorldShell:
         if self.realtime:
             link._deny_clock()
             return
-        if mode == CLOCK_HOLD:
-            if self.held:
-                link.last_done_us = self.last_done_us
-                link._ack_clock(100)
-            else:
-                self.hold_requested = True
-                self.run_until_us = None
-                self._ask(link)
-        elif mode == CLOCK_RUN_UNTIL and math.isfinite(m.param2):
-            until = int(round(m.param2 * 1e6))
-            self._ask(link)
-            if until <= self.last_done_us:
-                self._enter_hold()
-            else:
-                self.run_until_us = until
-                self.hold_requested = False
-                self._resume()
-        elif mode == CLOCK_RUN:
-            self.run_until_us = None
-            self.hold_requested = False
-            self._resume()  # no ACCEPTED ack: the FC's IN_PROGRESS is the only answer
-        else:
+        what = self.apply_clock(mode, m.param2, self.last_done_us)
+        if what == ACK_NOW:
+            link.last_done_us = self.last_done_us
+            link._ack_clock(100)
+        elif what == DENY:
             link._deny_clock()
+        elif what == RUN and self.run_until_us is None:
+            self._resume()  # runs freely: not an asker of the next hold's ack
+        else:
+            self._ask(link)
+            if what == HELD_NOW:
+                self._enter_hold()
+            elif what == RUN:
+                self._resume()
 
     def _ask(self, link: VehicleLink) -> None:
         if link not in self.askers:
@@ -377,7 +368,6 @@ class WorldShell:
 
     def _run_lockstep(self) -> None:
         links = self.links
-        world = self.world
         self._pace_wall = time.perf_counter()
         self._pace_sim = self._time_us()
         t_prev = 0.0
