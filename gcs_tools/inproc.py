@@ -1,8 +1,9 @@
 """Plant core + firmware core stepped together in one process (no sockets).
 
-The glue passes the same pymavlink message objects that travel over UDP between the two
-processes: the plant's sensor frame (HIL_SENSOR, and HIL_GPS / BATTERY_STATUS when due, plus
-HIL_STATE_QUATERNION truth) into the firmware, HIL_ACTUATOR_CONTROLS back.  One firmware tick
+The glue passes the messages that travel over UDP between the two processes: the plant's
+sensor frame (HIL_SENSOR, in one reused ``simlink.codec.SensorFrame`` as the FC's shell reads
+it, with the plant's float64 values; HIL_GPS / BATTERY_STATUS when due, plus
+HIL_STATE_QUATERNION truth, as pymavlink objects) into the firmware, HIL_ACTUATOR_CONTROLS back.  One firmware tick
 per frame at SYS_LOOP_HZ; the plant integrates the frame in 1 kHz (or finer) substeps.
 """
 from __future__ import annotations
@@ -15,6 +16,7 @@ from fc_firmware.params import ParamRegistry
 from plant.aero import Wind
 from plant.airframe import Airframe
 from plant.sim import Plant
+from simlink.codec import SensorFrame
 
 
 class InProcessSim:
@@ -37,6 +39,7 @@ class InProcessSim:
         self.truth = truth
         self.sensor_enabled = True
         self.messages: list[tuple[float, int, str]] = []
+        self._sensor = SensorFrame()
 
     @property
     def t(self) -> float:
@@ -45,13 +48,15 @@ class InProcessSim:
 
     def step(self) -> None:
         pl, fw = self.plant, self.fw
-        msgs = pl.sensor_messages()
-        for m in msgs[1:]:
-            fw.handle_sim_message(m)
+        sensor = self._sensor
+        sensor.fill(pl.hil_sensor_fields())
+        if pl.due:
+            for m in pl.due_messages():
+                fw.handle_sim_message(m)
         if self.truth:
             fw.handle_sim_message(pl.hil_state_quaternion())
         if self.sensor_enabled:
-            out = fw.tick(msgs[0])
+            out = fw.tick(sensor)
         else:
             out = fw.tick_stale(pl.time_us)
         pl.set_commands(out.controls)

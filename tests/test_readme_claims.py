@@ -246,13 +246,12 @@ def test_imu_stale_on_the_ground_disarms(how):
     if how == "frames stop":
         s.sensor_enabled = False  # the firmware ticks without a frame (tick_stale), as the shell does
     else:
-        real = s.plant.sensor_messages
+        real = s.plant.hil_sensor_fields
 
-        def no_imu():
-            msgs = real()
-            msgs[0].fields_updated = int(msgs[0].fields_updated) & ~0x3F  # HIL_SENSOR without acc/gyro
-            return msgs
-        s.plant.sensor_messages = no_imu
+        def no_imu():  # HIL_SENSOR without acc/gyro (fields_updated is the 15th field)
+            f = real()
+            return f[:14] + (int(f[14]) & ~0x3F,) + f[15:]
+        s.plant.hil_sensor_fields = no_imu
     t_stop = s.t
     assert s.run_until(lambda s: not fw.armed, 2.0), "still armed 2 s after the IMU data stopped"
     to = fw.params["FS_SENS_TO"]
