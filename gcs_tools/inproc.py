@@ -1,10 +1,10 @@
 """Plant core + firmware core stepped together in one process (no sockets).
 
 The glue passes the messages that travel over UDP between the two processes: the plant's
-sensor frame (HIL_SENSOR, in one reused ``simlink.codec.SensorFrame`` as the FC's shell reads
-it, with the plant's float64 values; HIL_GPS / BATTERY_STATUS when due, plus
-HIL_STATE_QUATERNION truth, as pymavlink objects) into the firmware, HIL_ACTUATOR_CONTROLS back.  One firmware tick
-per frame at SYS_LOOP_HZ; the plant integrates the frame in 1 kHz (or finer) substeps.
+sensor frame into the firmware (HIL_SENSOR in one reused ``simlink.codec.SensorFrame``, as the
+FC's shell reads it, with the plant's float64 values; HIL_GPS and BATTERY_STATUS when due, and
+HIL_STATE_QUATERNION truth, as pymavlink objects), HIL_ACTUATOR_CONTROLS back.  One firmware
+tick per frame at SYS_LOOP_HZ; the plant integrates the frame in 1 kHz (or finer) substeps.
 """
 from __future__ import annotations
 

@@ -92,10 +92,12 @@ def _encoder(cls):
     return _packer(cls, lambda n, i, char: f"m._{n}_raw" if char else f"m.{n}"), bytes((cls.crc_extra,))
 
 
-def _frame(cls, enc, payload_of, obj, mav) -> bytes:
+def _frame(cls, enc, obj, mav) -> bytes:
+    """The frame of ``obj`` (a message or its arguments, as ``enc``'s packer reads them), with
+    mav's next sequence number, system and component."""
     seq = mav.seq
     mav.seq = (seq + 1) & 0xFF
-    return mav2_frame(cls.id, enc[1], payload_of(obj), seq, mav.srcSystem, mav.srcComponent)
+    return mav2_frame(cls.id, enc[1], enc[0](obj), seq, mav.srcSystem, mav.srcComponent)
 
 
 def encode(msg, mav) -> bytes:
@@ -107,7 +109,7 @@ def encode(msg, mav) -> bytes:
         enc = _ENCODERS[cls] = _encoder(cls)
     if mav.signing.sign_outgoing:
         return msg.pack(mav)
-    return _frame(cls, enc, enc[0], msg, mav)
+    return _frame(cls, enc, msg, mav)
 
 
 def encode_args(cls, args: tuple, mav) -> bytes:
@@ -122,7 +124,7 @@ def encode_args(cls, args: tuple, mav) -> bytes:
                                     defaults)
     if len(args) < len(enc[2]):
         args = tuple(args) + enc[2][len(args):]
-    return _frame(cls, enc, enc[0], args, mav)
+    return _frame(cls, enc, args, mav)
 
 
 def reframe(raw, lean: Lean, mav) -> bytes | None:

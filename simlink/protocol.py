@@ -71,8 +71,8 @@ HIL_SENSOR_BARO = (mavlink.HIL_SENSOR_UPDATED_ABS_PRESSURE | mavlink.HIL_SENSOR_
 FORCE_MAGIC = 21196
 
 # Vehicles of one world do their slower periodic work on different frames, not all on the same
-# one: vehicle k (0-based; the FC's system id − 1) starts its slower sensors (plant: GPS, battery,
-# ESC) and its telemetry streams and heartbeat (FC) at phase_us(k) of simulated time.
+# one: vehicle k starts its slower sensors (plant: GPS, battery, ESC; k its index in the world)
+# and its telemetry streams and heartbeat (FC: k its system id − 1) at phase_us(k) of simulated time.
 PHASE_STEP_US, PHASES = 2000, 25  # 0, 2, ... 48 ms
 
 
