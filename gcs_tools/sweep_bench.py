@@ -71,8 +71,9 @@ def run(scenario: str = "battery-endurance", seeds: str = "1-4", transport: str 
             wall = _sweep(scenario, seeds, engine, jobs, transport, where)
             rs = rows[label] = _rows(where)
             sim = sum(r.get("marks_s.end") or 0.0 for r in rs)
-            walls = [r["wall_s"] for r in rs]
-            out[label] = {"runs": len(rs), "passed": sum(bool(r["pass"]) for r in rs), "wall_s": wall, "sim_s": sim, "sim_s_per_wall_s": sim / wall,
+            walls = [r["wall_s"] for r in rs if r.get("wall_s") is not None] or [math.nan]  # None: the worker died
+            out[label] = {"runs": len(rs), "passed": sum(bool(r["pass"]) for r in rs), "wall_s": wall,
+                          "sim_s": sim, "sim_s_per_wall_s": sim / wall,
                           "run_wall_mean_s": sum(walls) / len(walls), "run_wall_min_s": min(walls),
                           "run_wall_max_s": max(walls)}
     if "jobs1" in out and "jobs2" in out:
