@@ -17,12 +17,12 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
 
 from simlink.protocol import LOOPBACK
 
-from gcs_tools.client.errors import LinkTimeout, VehicleError
-from gcs_tools.client.processes import SitlProcess, _PortTaken, free_udp_ports, launch, up_env, up_options
+from gcs_tools.client.errors import VehicleError
+from gcs_tools.client.processes import (SitlProcess, _PortTaken, free_udp_ports, launch, up_env, up_options,
+                                        wait_started)
 from gcs_tools.client.vehicle import Vehicle
 
 PIDS_RE = re.compile(r"plant pid (\d+), fc pids ([\d, ]+)")
@@ -100,28 +100,7 @@ def _launch_fleet_once(n: int, *, seed=0, speed="max", hold=True, params=None, p
             v.close()
         raise
     try:
-        deadline = time.monotonic() + startup_timeout
-        waiting = list(vs)
-        while True:
-            if not sp.alive:
-                tail = sp.log_tail()
-                cls = _PortTaken if "cannot bind" in tail else VehicleError
-                raise cls(f"quad-sitl up --count {n} exited with code {sp.proc.returncode} before every vehicle's "
-                          f"heartbeat; log {log_path}:\n{tail}")
-            if time.monotonic() > deadline:
-                raise LinkTimeout(f"quad-sitl up --count {n}: no heartbeat from vehicle"
-                                  f"{'s' if len(waiting) > 1 else ''} {', '.join(str(v.fleet_index) for v in waiting)} "
-                                  f"or not every FC connected within {startup_timeout:g} s; log {log_path}:\n"
-                                  f"{sp.log_tail()}")
-            for v in list(waiting):
-                try:
-                    v.wait_heartbeat(0.2)
-                    waiting.remove(v)
-                except LinkTimeout:
-                    pass
-            if not waiting and READY in sp.log_tail(200):
-                break
-            time.sleep(0.01)
+        wait_started(sp, vs, READY, startup_timeout, f"quad-sitl up --count {n}")
         if hold:
             vs[0].hold()
     except BaseException:

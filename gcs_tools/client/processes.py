@@ -157,6 +157,40 @@ def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, para
     raise AssertionError("unreachable")
 
 
+def wait_started(sp: SitlProcess, vehicles: list[Vehicle], ready: str, startup_timeout: float, what: str) -> None:
+    """Wait until every one of ``vehicles`` has sent a HEARTBEAT and the line ``ready`` stands in
+    the log of ``sp`` (a starting ``quad-sitl up``, named ``what`` in errors).  Raises
+    :class:`_PortTaken` (start again on other ports) or VehicleError if it exits first, LinkTimeout
+    after ``startup_timeout`` wall seconds."""
+    deadline = time.monotonic() + startup_timeout
+    waiting = list(vehicles)
+    one = len(vehicles) == 1
+    while True:
+        if not sp.alive:
+            tail = sp.log_tail()
+            cls = _PortTaken if "cannot bind" in tail else VehicleError
+            before = "a heartbeat" if one else "every vehicle's heartbeat"
+            raise cls(f"{what} exited with code {sp.proc.returncode} before {before}; log {sp.log_path}:\n{tail}")
+        if time.monotonic() > deadline:
+            if not waiting:
+                who = f"no {ready!r} in its log"
+            elif one:
+                who = "no heartbeat"
+            else:
+                who = (f"no heartbeat from vehicle{'s' if len(waiting) > 1 else ''} "
+                       f"{', '.join(str(vehicles.index(v)) for v in waiting)}")
+            raise LinkTimeout(f"{what}: {who} within {startup_timeout:g} s; log {sp.log_path}:\n{sp.log_tail()}")
+        for v in list(waiting):
+            try:
+                v.wait_heartbeat(0.5 if one else 0.2)
+                waiting.remove(v)
+            except LinkTimeout:
+                pass
+        if not waiting and ready in sp.log_tail(200):
+            return
+        time.sleep(0.01)
+
+
 class _PortTaken(VehicleError):
     """``up`` exited before a heartbeat because a port it was given was taken."""
 
@@ -208,23 +242,8 @@ def _launch_once(*, seed, speed, hold, params, params_file, airframe, home, link
         v.close()
         raise
     try:
-        deadline = time.monotonic() + startup_timeout
-        while True:
-            if not sp.alive:
-                tail = sp.log_tail()
-                cls = _PortTaken if "cannot bind" in tail else VehicleError
-                raise cls(f"quad-sitl up exited with code {sp.proc.returncode} before a heartbeat; "
-                          f"log {log_path}:\n{tail}")
-            if time.monotonic() > deadline:
-                raise LinkTimeout(f"no heartbeat from quad-sitl up within {startup_timeout:g} s; "
-                                  f"log {log_path}:\n{sp.log_tail()}")
-            try:
-                v.wait_heartbeat(0.5)
-            except LinkTimeout:
-                continue
-            if "plant: simulator link on" in sp.log_tail():  # the FC is up, and the plant has bound its port
-                break
-            time.sleep(0.01)
+        # the FC is up, and the plant has bound its port
+        wait_started(sp, [v], "plant: simulator link on", startup_timeout, "quad-sitl up")
         if hold:
             v.hold()
     except BaseException:
