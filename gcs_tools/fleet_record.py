@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import time
 
@@ -95,21 +94,10 @@ def run(args: argparse.Namespace) -> int:
     import rerun as rr
 
     from gcs_tools.client import Vehicle, VehicleError
-    from gcs_tools.record_cmd import wait_for_vehicle
+    from gcs_tools.record_cmd import recorder_process, wait_for_vehicle
     from gcs_tools.recorder import MavlinkRecorder
 
-    stop = {"why": None}
-
-    def _on_signal(signum, frame):
-        stop["why"] = signal.Signals(signum).name
-
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
-    if args.nice:
-        try:
-            os.nice(args.nice)
-        except OSError:
-            pass
+    stop = recorder_process(args.nice)
     n = args.count
     vs = [Vehicle.connect(f"udpin:{LOOPBACK}:0", wait=False, signing_key=args.signing_key) for _ in range(n)]
     for v in vs:

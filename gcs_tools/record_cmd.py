@@ -189,7 +189,10 @@ def wait_for_vehicle(v, timeout: float, stop: dict) -> bool:
     return False
 
 
-def run(args: argparse.Namespace) -> int:
+def recorder_process(nice: int) -> dict:
+    """Set this recording process up: SIGTERM and SIGINT stop it (the returned ``{"why": None}``
+    gets the signal's name, for the loop to end on), and it runs ``nice`` steps lower (the vehicle
+    first: the socket buffer carries the recorder through a busy moment)."""
     stop = {"why": None}
 
     def _on_signal(signum, frame):
@@ -197,11 +200,16 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    if args.nice:
-        try:  # the vehicle first: the socket buffer carries the recorder through a busy moment
-            os.nice(args.nice)
+    if nice:
+        try:
+            os.nice(nice)
         except OSError:
             pass
+    return stop
+
+
+def run(args: argparse.Namespace) -> int:
+    stop = recorder_process(args.nice)
     if not (args.out or args.rerun_spawn or args.rerun_connect or args.tlog or args.rerun_web is not None):
         print(f"{_PREFIX}: nothing to write: give --out FILE.rrd, --rerun-spawn, --rerun-connect URL, "
               f"--rerun-web [PORT] or --tlog FILE", file=sys.stderr)
