@@ -80,8 +80,7 @@ class FleetPlan:
         for lst in apis:
             for s in lst:
                 options.host_port(s, "--api")
-        if not 0.0 <= args.link_loss < 1.0:
-            raise ValueError("--link-loss must be in [0, 1)")
+        options.link_faults(args)
         if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
             raise ValueError("--duration must be a positive number of seconds")
         params = options.one_per_vehicle(args.params, n, "--params")

@@ -219,10 +219,9 @@ def _validate(args: argparse.Namespace) -> str | None:
         for what in ("gcs", "api"):
             for s in getattr(args, what) or ():
                 options.host_port(s, f"--{what}")
+        options.link_faults(args)
     except ValueError as e:
         return str(e)
-    if not 0.0 <= args.link_loss < 1.0:
-        return "--link-loss must be in [0, 1)"
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         return "--duration must be a positive number of seconds"
     if args.airframe:

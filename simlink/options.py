@@ -29,6 +29,15 @@ def host_port(s: str, what: str = "address", resolve: bool = True) -> tuple[str,
     return host, p
 
 
+def link_faults(args) -> None:
+    """The test-only link faults of ``up``/``plant``, ``--link-delay`` (ms) and ``--link-loss``
+    (a fraction): ValueError if out of range."""
+    if not 0.0 <= (getattr(args, "link_delay", 0.0) or 0.0) <= 1000.0:
+        raise ValueError("--link-delay must be in [0, 1000] ms")
+    if not 0.0 <= args.link_loss < 1.0:
+        raise ValueError("--link-loss must be in [0, 1)")
+
+
 def listen_url(s: str) -> str:
     """A place to listen for a vehicle: 'HOST:PORT', ':PORT', 'PORT' or a mavutil URL → a mavutil
     URL ('udpin:HOST:PORT'; the host defaults to 127.0.0.1; port 0 is any free port)."""

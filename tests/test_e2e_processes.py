@@ -398,6 +398,19 @@ def test_bad_params_file_is_a_clear_error(tmp_path):
     assert r.returncode == 2 and "line 1" in r.stderr and "outside" in r.stderr
 
 
+@pytest.mark.parametrize("cmd, want", [
+    (["up", "--link-delay", "5000"], "quad-sitl up: --link-delay must be in [0, 1000] ms"),
+    (["up", "--link-loss", "1.5"], "quad-sitl up: --link-loss must be in [0, 1)"),
+    (["up", "--count", "2", "--link-loss", "-0.1"], "quad-sitl up: --link-loss must be in [0, 1)"),
+    (["plant", "--link-delay", "-1"], "quad-sitl plant: --link-delay must be in [0, 1000] ms"),
+    (["plant", "--count", "2", "--link-loss", "1"], "quad-sitl plant: --link-loss must be in [0, 1)"),
+])
+def test_link_faults_out_of_range_are_a_clear_error(cmd, want):
+    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", *cmd, "--duration", "1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1] == want, r.stderr
+
+
 def test_set_mode_changes_the_heartbeat_custom_mode(vehicle):
     v = vehicle()
     v.heartbeat()

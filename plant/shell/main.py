@@ -38,15 +38,6 @@ def parse_wind(wind: str | None, turbulence: float, gusts: list[str] | None, see
     return w if w.active else None
 
 
-def link_fault_error(args) -> str | None:
-    """What is wrong with the test-only link faults ``--link-delay`` / ``--link-loss`` (None: fine)."""
-    if not 0.0 <= (getattr(args, "link_delay", 0.0) or 0.0) <= 1000.0:
-        return "--link-delay must be in [0, 1000] ms"
-    if not 0.0 <= args.link_loss < 1.0:
-        return "--link-loss must be in [0, 1)"
-    return None
-
-
 def main(args) -> int:
     """``quad-sitl plant`` (args from gcs_tools.launcher)."""
     from plant.airframe import AirframeError, load_airframe
@@ -66,12 +57,9 @@ def main(args) -> int:
         wind = parse_wind(getattr(args, "wind", None), getattr(args, "turbulence", 0.0) or 0.0,
                           getattr(args, "gust", None), args.seed)
         faults = [parse_fault(f) for f in getattr(args, "fault", None) or ()]
+        options.link_faults(args)
     except (AirframeError, ValueError, FaultError) as e:
         print(f"quad-sitl plant: {e}", file=sys.stderr)
-        return 2
-    why = link_fault_error(args)
-    if why:
-        print(f"quad-sitl plant: {why}", file=sys.stderr)
         return 2
     port = args.sim_port if args.sim_port is not None else sim_port(args.instance)
     pipeline = bool(getattr(args, "pipeline", False))

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import sys
 
-from plant.shell.main import link_fault_error, parse_wind
+from plant.shell.main import parse_wind
 from simlink import options
 from simlink.protocol import sim_port, system_id
 from simlink.runtime import apply_placement, run_process_loop
@@ -46,12 +46,9 @@ def main(args) -> int:
                             getattr(args, "gust", None), s) for s in seeds]
         faults = [[parse_fault(f) for f in specs]
                   for specs in options.per_vehicle(getattr(args, "fault", None), n, "--fault")]
+        options.link_faults(args)
     except (AirframeError, ValueError, FaultError) as e:
         print(f"quad-sitl plant: {e}", file=sys.stderr)
-        return 2
-    why = link_fault_error(args)
-    if why:
-        print(f"quad-sitl plant: {why}", file=sys.stderr)
         return 2
     apply_placement(ports[0], args.realtime)
     frame_hz = float(getattr(args, "loop_hz", None) or 500)
