@@ -71,7 +71,9 @@ class FleetPlan:
         if getattr(args, "rerun_web", None) is not None:
             raise ValueError("--rerun-web is for one vehicle (with --count, --rerun records the whole fleet)")
         self.recording = bool(args.rerun or args.rerun_spawn or args.rerun_connect)
-        _check_recording(args)
+        why = L.recording_error(args)
+        if why:
+            raise ValueError(why)
         options.speed(args.speed)
         home = options.home(args.home)
         for s in args.gcs or ():
@@ -136,20 +138,6 @@ def _check_files(airframes, params, faults) -> None:
                 raise ValueError(str(e)) from None
     except OSError as e:
         raise ValueError(str(e)) from None
-
-
-def _check_recording(args) -> None:
-    if args.rerun and not os.path.isdir(os.path.dirname(os.path.abspath(args.rerun))):
-        raise ValueError(f"--rerun: directory {os.path.dirname(os.path.abspath(args.rerun))} does not exist")
-    if args.rerun_spawn or args.rerun_connect:
-        from gcs_tools.record_cmd import RecordError, check_spawn, check_viewer_url
-        try:
-            if args.rerun_spawn:
-                check_spawn()
-            if args.rerun_connect:
-                check_viewer_url(args.rerun_connect)
-        except RecordError as e:
-            raise ValueError(str(e)) from None
 
 
 def _start_recorder(args, plan: FleetPlan, kw: dict, stopping: dict, timeout: float = 20.0):

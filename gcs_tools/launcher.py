@@ -211,6 +211,25 @@ def _pdeathsig() -> None:  # runs in the child before exec
         pass
 
 
+def recording_error(args: argparse.Namespace) -> str | None:
+    """What is wrong with ``up``'s recording options (a viewer to spawn or connect to, the
+    directories of --rerun and --tlog), before anything starts; None: fine."""
+    if getattr(args, "rerun_spawn", False) or getattr(args, "rerun_connect", None):
+        from gcs_tools.record_cmd import RecordError, check_spawn, check_viewer_url
+        try:
+            if args.rerun_spawn:
+                check_spawn()
+            if args.rerun_connect:
+                check_viewer_url(args.rerun_connect)
+        except RecordError as e:
+            return str(e)
+    for opt in ("rerun", "tlog"):
+        f = getattr(args, opt, None)
+        if f and not os.path.isdir(os.path.dirname(os.path.abspath(f))):
+            return f"--{opt}: directory {os.path.dirname(os.path.abspath(f))} does not exist"
+    return None
+
+
 def _validate(args: argparse.Namespace) -> str | None:
     """Check the options both children would reject, so that ``up`` fails fast and clearly."""
     try:
@@ -230,19 +249,9 @@ def _validate(args: argparse.Namespace) -> str | None:
             load_airframe(args.airframe)
         except AirframeError as e:
             return str(e)
-    if getattr(args, "rerun_spawn", False) or getattr(args, "rerun_connect", None):
-        from gcs_tools.record_cmd import RecordError, check_spawn, check_viewer_url
-        try:
-            if args.rerun_spawn:
-                check_spawn()
-            if args.rerun_connect:
-                check_viewer_url(args.rerun_connect)
-        except RecordError as e:
-            return str(e)
-    for opt in ("rerun", "tlog"):
-        f = getattr(args, opt, None)
-        if f and not os.path.isdir(os.path.dirname(os.path.abspath(f))):
-            return f"--{opt}: directory {os.path.dirname(os.path.abspath(f))} does not exist"
+    why = recording_error(args)
+    if why:
+        return why
     if args.params:
         from fc_firmware.shell.param_store import ParamFileError, load_param_file
         try:
