@@ -27,10 +27,18 @@ def parse_counts(s: str | None) -> tuple[int, ...]:
     return counts
 
 
+def _take_off(vs, sim_timeout_s: float) -> None:
+    """Every vehicle armed as soon as it is ready and taking off to 5 m."""
+    for v in vs:
+        v.arm_when_ready(sim_timeout_s=sim_timeout_s, step_s=0.25)
+        v.takeoff(5.0)
+
+
 def fleet_rtf(n: int, seconds: float = 20.0) -> dict:
     """``n`` vehicles: arm each, take off to 5 m, run the world to ``seconds`` simulated; the wall
     time of the run after the arming (t = 2 s on)."""
     from gcs_tools.client import launch
+    from gcs_tools.client.fleet import shutdown_fleet
 
     with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-fleet-") as d:
         env = dict(os.environ, QUAD_SITL_STATS_DIR=d)
@@ -42,9 +50,7 @@ def fleet_rtf(n: int, seconds: float = 20.0) -> dict:
         startup = time.perf_counter() - t0
         try:
             vs[0].run_until(1.0)
-            for v in vs:
-                v.arm_when_ready(sim_timeout_s=10.0, step_s=0.25)
-                v.takeoff(5.0)
+            _take_off(vs, 10.0)
             vs[0].run_until(2.0)
             t1 = time.perf_counter()
             vs[0].run_until(max(3.0, seconds))
@@ -53,8 +59,7 @@ def fleet_rtf(n: int, seconds: float = 20.0) -> dict:
                 v.pump(0.05)
             airborne = sum(1 for v in vs if v.armed and v.altitude > 1.0)
         finally:
-            for v in vs:
-                v.shutdown()
+            shutdown_fleet(vs)
         with open(log_path, errors="replace") as f:
             log = f.read()
         lost = log.count("its flight controller is gone")
@@ -77,6 +82,7 @@ def fleet_realtime(n: int, seconds: float = 30.0) -> dict:
     for ``seconds`` of wall time: the world's frame-period error (p50, p99, max, misses) and the
     worst FC's tick-period error."""
     from gcs_tools.client import launch
+    from gcs_tools.client.fleet import shutdown_fleet
 
     with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-fleet-rt-") as d:
         env = dict(os.environ, QUAD_SITL_STATS_DIR=d)
@@ -84,17 +90,14 @@ def fleet_realtime(n: int, seconds: float = 30.0) -> dict:
         vs = launch(count=n, seed=1, speed="1", hold=False, env=env, startup_timeout=120.0,
                     state_dir=os.path.join(d, "state"), extra_args=["--realtime"])
         try:
-            for v in vs:
-                v.arm_when_ready(sim_timeout_s=20.0, step_s=0.25)
-                v.takeoff(5.0)
+            _take_off(vs, 20.0)
             t_end = time.monotonic() + seconds
             while time.monotonic() < t_end:
                 for v in vs:
                     v.pump(0.01)
             airborne = sum(1 for v in vs if v.armed and v.altitude > 1.0)
         finally:
-            for v in vs:
-                v.shutdown()
+            shutdown_fleet(vs)
         stats = [json.load(open(os.path.join(d, f))) for f in os.listdir(d) if f.endswith(".json")]
     plant = [s["period"] for s in stats if s.get("role") == "plant" and "period" in s]
     fcs = [s["period"] for s in stats if s.get("role") == "fc" and "period" in s]
