@@ -86,7 +86,7 @@ class FleetPlan:
         if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
             raise ValueError("--duration must be a positive number of seconds")
         params = options.one_per_vehicle(args.params, n, "--params")
-        _check_files(options.one_per_vehicle(args.airframe, n, "--airframe"), params,
+        L.check_vehicle_files(options.one_per_vehicle(args.airframe, n, "--airframe"), params,
                      options.per_vehicle(args.fault, n, "--fault"))
         sims = options.fleet_ports(args.sim_port, n, lambda i: sim_port(inst + i), "--sim-port")
         gcs_ports = options.fleet_ports(args.gcs_port, n, lambda i: gcs_bind_port(inst + i), "--gcs-port")
@@ -110,34 +110,6 @@ class FleetPlan:
             if params[i]:
                 a += ["--params", params[i]]
             self.fcs.append(common + a)
-
-
-def _check_files(airframes, params, faults) -> None:
-    """Every vehicle's airframe and parameter file loads, and its faults parse (ValueError)."""
-    try:
-        if any(airframes):
-            from plant.airframe import AirframeError, load_airframe
-            try:
-                for f in set(airframes) - {None}:
-                    load_airframe(f)
-            except AirframeError as e:
-                raise ValueError(str(e)) from None
-        if any(params):
-            from fc_firmware.shell.param_store import ParamFileError, load_param_file
-            try:
-                for f in set(params) - {None}:
-                    load_param_file(f)
-            except ParamFileError as e:
-                raise ValueError(str(e)) from None
-        if any(faults):
-            from plant.faults import FaultError, parse_fault
-            try:
-                for spec in {s for specs in faults for s in specs}:
-                    parse_fault(spec)
-            except FaultError as e:
-                raise ValueError(str(e)) from None
-    except OSError as e:
-        raise ValueError(str(e)) from None
 
 
 def _start_recorder(args, plan: FleetPlan, kw: dict, stopping: dict, timeout: float = 20.0):

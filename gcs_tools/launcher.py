@@ -211,6 +211,38 @@ def _pdeathsig() -> None:  # runs in the child before exec
         pass
 
 
+def check_vehicle_files(airframes, params, faults) -> dict:
+    """Every vehicle's airframe and parameter file loads, and its faults parse (ValueError if
+    not): one list entry per vehicle (None, or [] for faults: none).  Returns each parameter
+    file's values, by path."""
+    loaded: dict = {}
+    try:
+        if any(airframes):
+            from plant.airframe import AirframeError, load_airframe
+            try:
+                for f in set(airframes) - {None}:
+                    load_airframe(f)
+            except AirframeError as e:
+                raise ValueError(str(e)) from None
+        if any(params):
+            from fc_firmware.shell.param_store import ParamFileError, load_param_file
+            try:
+                for f in set(params) - {None}:
+                    loaded[f] = load_param_file(f)
+            except ParamFileError as e:
+                raise ValueError(str(e)) from None
+        if any(faults):
+            from plant.faults import FaultError, parse_fault
+            try:
+                for spec in {s for specs in faults for s in specs}:
+                    parse_fault(spec)
+            except FaultError as e:
+                raise ValueError(str(e)) from None
+    except OSError as e:
+        raise ValueError(str(e)) from None
+    return loaded
+
+
 def recording_error(args: argparse.Namespace) -> str | None:
     """What is wrong with ``up``'s recording options (a viewer to spawn or connect to, the
     directories of --rerun and --tlog), before anything starts; None: fine."""
@@ -243,23 +275,16 @@ def _validate(args: argparse.Namespace) -> str | None:
         return str(e)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         return "--duration must be a positive number of seconds"
-    if args.airframe:
-        from plant.airframe import AirframeError, load_airframe
-        try:
-            load_airframe(args.airframe)
-        except AirframeError as e:
-            return str(e)
+    try:
+        loaded = check_vehicle_files([args.airframe], [args.params], [args.fault or []])
+    except ValueError as e:
+        return str(e)
     why = recording_error(args)
     if why:
         return why
-    if args.params:
-        from fc_firmware.shell.param_store import ParamFileError, load_param_file
-        try:
-            vals = load_param_file(args.params)
-        except ParamFileError as e:
-            return str(e)
-        if "SYS_LOOP_HZ" in vals and args.loop_hz is None:
-            args.loop_hz = vals["SYS_LOOP_HZ"]
+    vals = loaded.get(args.params, {})
+    if "SYS_LOOP_HZ" in vals and args.loop_hz is None:
+        args.loop_hz = vals["SYS_LOOP_HZ"]
     return None
 
 

@@ -411,6 +411,12 @@ def test_link_faults_out_of_range_are_a_clear_error(cmd, want):
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1] == want, r.stderr
 
 
+def test_a_bad_fault_is_refused_by_up_before_anything_starts():
+    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "up", "--fault", "motor9=0.5@3", "--duration", "1"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 2 and r.stderr.strip() == "quad-sitl up: motor fault: motor 9 is not 1..4", r.stderr
+
+
 def test_set_mode_changes_the_heartbeat_custom_mode(vehicle):
     v = vehicle()
     v.heartbeat()
