@@ -17,6 +17,11 @@ Message → entity (time from each message's own time_boot_ms / time_usec):
   DEBUG_VECT PIDR/PIDP/PIDY/PIDZ (x = P, y = I, z = D) → /pid/{roll,pitch,yaw,climb}/{p,i,d}
   BATTERY_STATUS       → /battery/{voltage,current,soc}
   HEARTBEAT changes, STATUSTEXT → /events
+The 50 Hz streams (``BATCHED``) are not handled message by message: each message's frame is kept
+(:class:`gcs_tools.recorder_rows.Rows`, one list append) and :meth:`MavlinkRecorder.sync` decodes
+the kept rows as numpy columns and logs them, every ``SYNC_ROWS`` rows and before every read of
+the log.  A position's estimated pose takes the estimated attitude of its time stamp (or the last
+one before it; at one time stamp ATTITUDE_QUATERNION's quaternion before ATTITUDE's angles).
 Lost messages are counted from gaps in each sender's MAVLink sequence numbers (``lost``).  The
 FC numbers all messages of a link in one sequence, also those it sends to one peer only
 (COMMAND_ACK, answers to another ground station), so with other peers active on the link
@@ -26,9 +31,8 @@ not disturb.
 """
 from __future__ import annotations
 
-import math
+import numpy as np
 
-from plant.rigid_body import euler_to_quat, quat_to_euler
 from simlink import mavlink
 from simlink.geo import latlon_to_ned
 from simlink.protocol import PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_NAME
@@ -36,6 +40,7 @@ from simlink.protocol import PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_NAME
 from gcs_tools.client import TextJoiner
 from gcs_tools.lean_rx import LeanParser
 from gcs_tools.nav_view import PlanView
+from gcs_tools.recorder_rows import Rows, euler_to_quat_columns, quat_to_euler_columns
 from gcs_tools.recording import FlightLog
 
 AXES = ("roll", "pitch", "yaw")
@@ -51,11 +56,21 @@ STREAMS_HZ = {
     "POSITION_TARGET_LOCAL_NED": 25, "SERVO_OUTPUT_RAW": 50, "DEBUG_FLOAT_ARRAY": 50,
     "NAMED_VALUE_FLOAT": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
 }
-# streams with one message per time stamp: (time field, scale to s, requested period in s)
-_TIMED = {t: (f, k, 1.0 / STREAMS_HZ[t]) for t, f, k in (
-    ("ATTITUDE", "time_boot_ms", 1e-3), ("ATTITUDE_TARGET", "time_boot_ms", 1e-3),
-    ("LOCAL_POSITION_NED", "time_boot_ms", 1e-3), ("SERVO_OUTPUT_RAW", "time_usec", 1e-6),
-    ("HIL_STATE_QUATERNION", "time_usec", 1e-6))}
+# Time-stamped messages: (time field, scale to s, whether it is the recorder's "now" (the time of
+# the events and of BATTERY_STATUS), the requested period in s of a stream with one message per
+# time stamp, whose gaps are counted as ``missing``, else 0)
+_TIME = {t: (f, k, now, 1.0 / STREAMS_HZ[t] if period else 0.0) for t, f, k, now, period in (
+    ("ATTITUDE", "time_boot_ms", 1e-3, True, True), ("ATTITUDE_TARGET", "time_boot_ms", 1e-3, True, True),
+    ("LOCAL_POSITION_NED", "time_boot_ms", 1e-3, True, True),
+    ("HIL_STATE_QUATERNION", "time_usec", 1e-6, True, True), ("SERVO_OUTPUT_RAW", "time_usec", 1e-6, False, True),
+    ("POSITION_TARGET_LOCAL_NED", "time_boot_ms", 1e-3, True, False),
+    ("NAMED_VALUE_FLOAT", "time_boot_ms", 1e-3, True, False))}
+# The streams kept as rows and logged by the column (:meth:`MavlinkRecorder.sync`), attitude first
+BATCHED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "ATTITUDE_TARGET",
+           "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "DEBUG_FLOAT_ARRAY")
+SYNC_ROWS = 4096  # rows kept at most before they are logged
+_Q_ID = np.array([1.0, 0.0, 0.0, 0.0])
+_Q_KEEP = 1024  # estimated attitudes kept for the positions still to come
 # entity paths, built once
 _P_TRUE = tuple(f"/attitude/{a}/true" for a in AXES)
 _P_EST = tuple(f"/attitude/{a}/estimate" for a in AXES)
@@ -94,11 +109,15 @@ class MavlinkRecorder:
         self._seq: dict[tuple[int, int], int] = {}
         self._t = 0.0
         self._origin = None  # (lat_deg, lon_deg, alt_m) of the first truth sample
-        self._q_est = (1.0, 0.0, 0.0, 0.0)
+        # the estimated attitude (times s, (N, 4) quaternions w, x, y, z) the positions' poses take
+        self._q_est = (np.zeros(0), np.zeros((0, 4)))
         self._hb = None
         self._texts = TextJoiner()
         self.plan = PlanView(self.log)  # the mission and fence drawn, and the cross-track error
         self._handlers = {name[4:]: getattr(self, name) for name in dir(self) if name.startswith("_on_")}
+        self._rows = {name: Rows(name) for name in BATCHED}  # kept for sync(), in BATCHED's order
+        self._kept = 0
+        self.log.add_source(self.sync)
 
     def set_plan(self, mission=(), fence=()) -> None:
         """Draw the mission's path and the fence (items as MISSION_ITEM_INT carries them) and log
@@ -154,92 +173,146 @@ class MavlinkRecorder:
             if gap and gap < 200:  # a large jump is a restarted sender, not loss
                 self.lost += gap
         seqs[key] = seq
-        st = self._stream_t
-        if st is not None:
-            timed = _TIMED.get(t)
-            if timed is not None:
-                ts = getattr(m, timed[0]) * timed[1]
+        stamp = _TIME.get(t)
+        if stamp is not None:
+            ts = getattr(m, stamp[0]) * stamp[1]
+            if stamp[2]:
+                self._t = ts
+            st = self._stream_t
+            if st is not None and stamp[3]:
                 last = st.get(t)
                 st[t] = ts
                 if last is not None:
-                    n = round((ts - last) / timed[2]) - 1
+                    n = round((ts - last) / stamp[3]) - 1
                     if 0 < n < 1000:  # a restart or a rate set by someone else is not a gap we can judge
                         self.missing += n
+        rows = self._rows.get(t)
+        if rows is not None:
+            rows.add(m)
+            self._kept += 1
+            if self._kept >= SYNC_ROWS:
+                self.sync()
+            return
         fn = self._handlers.get(t)
         if fn is not None:
             fn(m)
 
-    # ------------------------------------------------------------------ handlers
-    def _time_ms(self, m) -> float:
-        self._t = m.time_boot_ms / 1000.0
-        return self._t
+    # ------------------------------------------------------------------ the 50 Hz streams, by the column
+    def sync(self) -> None:
+        """Decode the kept rows of the batched streams and log them (the log calls this before
+        every read; :meth:`__call__` every ``SYNC_ROWS`` rows)."""
+        self._kept = 0
+        for name, rows in self._rows.items():  # the attitude estimate first: positions use it
+            if rows.frames:
+                getattr(self, "_cols_" + name)(rows.take())
 
-    def _on_HIL_STATE_QUATERNION(self, m) -> None:
-        t = m.time_usec * 1e-6
-        self._t = t
-        lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt / 1000.0
+    def _cols_HIL_STATE_QUATERNION(self, a) -> None:
+        t = a["time_usec"] * 1e-6
+        lat, lon, alt = a["lat"] * 1e-7, a["lon"] * 1e-7, a["alt"] / 1000.0
         if self._origin is None:
-            self._origin = (lat, lon, alt + 0.0)
+            self._origin = (float(lat[0]), float(lon[0]), float(alt[0]) + 0.0)
             self.plan.set_origin(*self._origin)
         lat0, lon0, alt0 = self._origin
-        x, y = latlon_to_ned(lat, lon, lat0, lon0)
+        x, y = np.array([latlon_to_ned(la, lo, lat0, lon0) for la, lo in zip(lat.tolist(), lon.tolist())]).T
         z = -(alt - alt0)
-        q = m.attitude_quaternion
+        q = a["attitude_quaternion"].astype(np.float64)
         log = self.log
-        log.pose("/world/vehicle", t, (x, y, z), q)
-        scalar = log.scalar
-        for path, a in zip(_P_TRUE, quat_to_euler(*q)):
-            scalar(path, t, math.degrees(a))
-        scalar("/altitude/true", t, -z)
+        log.pose_columns("/world/vehicle", t, np.column_stack((x, y, z)), q)
+        for path, ang in zip(_P_TRUE, quat_to_euler_columns(q)):
+            log.scalar_columns(path, t, np.degrees(ang))
+        log.scalar_columns("/altitude/true", t, -z)
         if self.plan.path:
-            self.plan.cross_track(t, x, y)
+            for ti, xi, yi in zip(t.tolist(), x.tolist(), y.tolist()):
+                self.plan.cross_track(ti, xi, yi)
 
-    def _on_ATTITUDE(self, m) -> None:
-        t = self._time_ms(m)
-        roll, pitch, yaw = m.roll, m.pitch, m.yaw
-        self._q_est = euler_to_quat(roll, pitch, yaw)  # (ATTITUDE_QUATERNION is not asked for)
-        scalar = self.log.scalar
-        deg = math.degrees
-        scalar(_P_EST[0], t, deg(roll))
-        scalar(_P_RATE[0], t, deg(m.rollspeed))
-        scalar(_P_EST[1], t, deg(pitch))
-        scalar(_P_RATE[1], t, deg(m.pitchspeed))
-        scalar(_P_EST[2], t, deg(yaw))
-        scalar(_P_RATE[2], t, deg(m.yawspeed))
+    def _attitude_estimate(self, t: np.ndarray, q: np.ndarray) -> None:
+        """Keep the estimated attitude (times s, (N, 4) w, x, y, z) for the positions' poses."""
+        ta, qa = self._q_est
+        ta, qa = np.concatenate((ta, t)), np.concatenate((qa, q))
+        order = np.argsort(ta, kind="stable")
+        keep = order[-_Q_KEEP:]  # without positions to pose, the last ones are enough
+        self._q_est = (ta[keep], qa[keep])
 
-    def _on_ATTITUDE_QUATERNION(self, m) -> None:
-        self._q_est = (m.q1, m.q2, m.q3, m.q4)
+    def _cols_ATTITUDE(self, a) -> None:
+        t = a["time_boot_ms"] / 1000.0
+        roll, pitch, yaw = (a[k].astype(np.float64) for k in ("roll", "pitch", "yaw"))
+        self._attitude_estimate(t, euler_to_quat_columns(roll, pitch, yaw))
+        col = self.log.scalar_columns
+        for i, (ang, k) in enumerate(((roll, "rollspeed"), (pitch, "pitchspeed"), (yaw, "yawspeed"))):
+            col(_P_EST[i], t, np.degrees(ang))
+            col(_P_RATE[i], t, np.degrees(a[k].astype(np.float64)))
 
-    def _on_LOCAL_POSITION_NED(self, m) -> None:
-        t = self._time_ms(m)
-        x, y, z = m.x, m.y, m.z
+    def _cols_ATTITUDE_QUATERNION(self, a) -> None:
+        q = np.column_stack([a[k].astype(np.float64) for k in ("q1", "q2", "q3", "q4")])
+        self._attitude_estimate(a["time_boot_ms"] / 1000.0, q)
+
+    def _cols_LOCAL_POSITION_NED(self, a) -> None:
+        t = a["time_boot_ms"] / 1000.0
+        x, y, z = (a[k].astype(np.float64) for k in ("x", "y", "z"))
+        ta, qa = self._q_est  # the estimate's attitude at each position's time (or the one before)
+        i = np.searchsorted(ta, t, side="right") - 1
+        q = np.tile(_Q_ID, (len(t), 1))
+        have = i >= 0
+        q[have] = qa[i[have]]
+        k = max(int(i.max()), 0)
+        self._q_est = (ta[k:], qa[k:])  # what later positions may still need
         log = self.log
-        log.pose("/world/estimate", t, (x, y, z), self._q_est)
-        scalar = log.scalar
-        scalar("/altitude/estimate", t, -z)
-        scalar("/navigation/estimate/north", t, x)
-        scalar("/navigation/estimate/east", t, y)
+        log.pose_columns("/world/estimate", t, np.column_stack((x, y, z)), q)
+        log.scalar_columns("/altitude/estimate", t, -z)
+        log.scalar_columns("/navigation/estimate/north", t, x)
+        log.scalar_columns("/navigation/estimate/east", t, y)
 
-    def _on_ATTITUDE_TARGET(self, m) -> None:
-        t = self._time_ms(m)
-        scalar = self.log.scalar
-        deg = math.degrees
-        scalar(_P_RATE_SP[0], t, deg(m.body_roll_rate))
-        scalar(_P_RATE_SP[1], t, deg(m.body_pitch_rate))
-        scalar(_P_RATE_SP[2], t, deg(m.body_yaw_rate))
-        for path, a in zip(_P_ATT_SP, quat_to_euler(*m.q)):
-            scalar(path, t, deg(a))
+    def _cols_ATTITUDE_TARGET(self, a) -> None:
+        t = a["time_boot_ms"] / 1000.0
+        col = self.log.scalar_columns
+        for path, k in zip(_P_RATE_SP, ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")):
+            col(path, t, np.degrees(a[k].astype(np.float64)))
+        for path, ang in zip(_P_ATT_SP, quat_to_euler_columns(a["q"].astype(np.float64))):
+            col(path, t, np.degrees(ang))
 
-    def _on_POSITION_TARGET_LOCAL_NED(self, m) -> None:
-        t = self._time_ms(m)
-        x, y, z = m.x, m.y, m.z
+    def _cols_POSITION_TARGET_LOCAL_NED(self, a) -> None:
+        t = a["time_boot_ms"] / 1000.0
+        x, y, z = (a[k].astype(np.float64) for k in ("x", "y", "z"))
         log = self.log
-        scalar = log.scalar
-        scalar("/altitude/setpoint", t, -z)
-        scalar("/navigation/setpoint/north", t, x)
-        scalar("/navigation/setpoint/east", t, y)
-        log.pose("/world/setpoint", t, (x, y, z), (1.0, 0.0, 0.0, 0.0))
+        log.scalar_columns("/altitude/setpoint", t, -z)
+        log.scalar_columns("/navigation/setpoint/north", t, x)
+        log.scalar_columns("/navigation/setpoint/east", t, y)
+        log.pose_columns("/world/setpoint", t, np.column_stack((x, y, z)), np.tile(_Q_ID, (len(t), 1)))
 
+    def _cols_SERVO_OUTPUT_RAW(self, a) -> None:
+        t = a["time_usec"] * 1e-6
+        for i, path in enumerate(_P_CMD):
+            pwm = a[f"servo{i + 1}_raw"].astype(np.float64)
+            self.log.scalar_columns(path, t, np.where(pwm != 0, (pwm - 1000) / 1000.0, 0.0))
+
+    def _cols_NAMED_VALUE_FLOAT(self, a) -> None:
+        a = a[a["name"] == b"MIXSAT"]
+        self.log.scalar_columns("/mixer/saturated", a["time_boot_ms"] / 1000.0, a["value"].astype(np.float64))
+
+    def _cols_DEBUG_VECT(self, a) -> None:
+        for name, paths in _P_PID.items():
+            b = a[a["name"] == name.encode()]
+            if len(b):
+                t = b["time_usec"] * 1e-6
+                for path, k in zip(paths, "xyz"):
+                    self.log.scalar_columns(path, t, b[k].astype(np.float64))
+
+    def _cols_DEBUG_FLOAT_ARRAY(self, a) -> None:
+        """The FC's PID array (P, I, D of each loop, in PID_VECT_NAMES order) or RPM array."""
+        col = self.log.scalar_columns
+        pid = a[a["name"] == PID_ARRAY_NAME]
+        if len(pid):
+            t, d = pid["time_usec"] * 1e-6, pid["data"].astype(np.float64)
+            for k, paths in enumerate(_P_PID_ARRAY):
+                for j in range(3):
+                    col(paths[j], t, d[:, 3 * k + j])
+        rpm = a[a["name"] == RPM_ARRAY_NAME]
+        if len(rpm):
+            t, d = rpm["time_usec"] * 1e-6, rpm["data"].astype(np.float64)
+            for i, path in enumerate(_P_RPM):
+                col(path, t, d[:, i])
+
+    # ------------------------------------------------------------------ handlers, one message at a time
     def _on_MISSION_ITEM_REACHED(self, m) -> None:
         self.log.event(self._t, f"Mission item {m.seq} reached")
 
@@ -247,47 +320,10 @@ class MavlinkRecorder:
         if m.total != 0xFFFF:
             self.log.scalar("/navigation/mission_seq", self._t, m.seq)
 
-    def _on_SERVO_OUTPUT_RAW(self, m) -> None:
-        t = m.time_usec * 1e-6
-        scalar = self.log.scalar
-        for path, pwm in zip(_P_CMD, (m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw)):
-            scalar(path, t, (pwm - 1000) / 1000.0 if pwm else 0.0)
-
     def _on_RAW_RPM(self, m) -> None:
         i = m.index
         if 0 <= i < 4:
             self.log.scalar(_P_RPM[i], self._t, m.frequency)
-
-    def _on_NAMED_VALUE_FLOAT(self, m) -> None:
-        name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
-        if name == "MIXSAT":
-            self.log.scalar("/mixer/saturated", self._time_ms(m), m.value)
-
-    def _on_DEBUG_VECT(self, m) -> None:
-        name = m.name
-        paths = _P_PID.get(name.rstrip("\x00") if isinstance(name, str) else name.decode().rstrip("\x00"))
-        if paths is None:
-            return
-        t = m.time_usec * 1e-6
-        scalar = self.log.scalar
-        scalar(paths[0], t, m.x)
-        scalar(paths[1], t, m.y)
-        scalar(paths[2], t, m.z)
-
-    def _on_DEBUG_FLOAT_ARRAY(self, m) -> None:
-        """The FC's PID array (P, I, D of each loop, in PID_VECT_NAMES order) or RPM array."""
-        name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
-        t = m.time_usec * 1e-6
-        scalar = self.log.scalar
-        d = m.data
-        if name == _PID_ARRAY:
-            for k, paths in enumerate(_P_PID_ARRAY):
-                scalar(paths[0], t, d[3 * k])
-                scalar(paths[1], t, d[3 * k + 1])
-                scalar(paths[2], t, d[3 * k + 2])
-        elif name == _RPM_ARRAY:
-            for path, v in zip(_P_RPM, d[:4]):
-                scalar(path, t, v)
 
     def _on_BATTERY_STATUS(self, m) -> None:
         t = self._t

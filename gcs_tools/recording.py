@@ -34,11 +34,15 @@ SCALAR_GROUPS = ("rates", "attitude", "altitude", "motors", "mixer", "battery", 
 
 
 class FlightLog:
-    """Column buffers; ``scalar(path, t, v)``, ``pose(path, t, xyz, q_wxyz)``, ``event(t, text)``."""
+    """Column buffers; ``scalar(path, t, v)``, ``pose(path, t, xyz, q_wxyz)``, ``event(t, text)``,
+    and whole columns at once (``scalar_columns``, ``pose_columns``).  A writer that keeps rows
+    back (the recorder's 50 Hz streams) adds its ``sync`` with :meth:`add_source`: every read of
+    the log (``scalars``, ``poses``, ``count``, ``pending``, the senders) calls it first."""
 
     def __init__(self) -> None:
-        self.scalars: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
-        self.poses: dict[str, tuple[list, list, list]] = defaultdict(lambda: ([], [], []))
+        self._scalars: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
+        self._poses: dict[str, tuple[list, list, list]] = defaultdict(lambda: ([], [], []))
+        self._sources: list = []
         self.events: list[tuple[float, str, str]] = []
         self.dropped = 0  # samples that arrived non-finite
         self.flushed: dict[str, int] = defaultdict(int)  # rows already sent and dropped by flush()
@@ -48,20 +52,58 @@ class FlightLog:
         self._statics_sent: set[tuple[int, str, int]] = set()  # (id(rec), path, version)
         self._live_sent: dict[str, int] = {}  # path -> rows already sent by send_new()
 
+    def add_source(self, sync) -> None:
+        """``sync()`` puts a writer's kept-back rows into the log; called before every read."""
+        self._sources.append(sync)
+
+    def _pull(self) -> None:
+        for sync in self._sources:
+            sync()
+
+    @property
+    def scalars(self) -> dict[str, tuple[list, list]]:
+        """path → (times s, values), everything logged so far and not flushed."""
+        self._pull()
+        return self._scalars
+
+    @property
+    def poses(self) -> dict[str, tuple[list, list, list]]:
+        """path → (times s, positions xyz m, quaternions xyzw), as ``scalars``."""
+        self._pull()
+        return self._poses
+
     def scalar(self, path: str, t: float, v: float) -> None:
         if not math.isfinite(v):
             self.dropped += 1
             return
-        ts, vs = self.scalars[path]
+        ts, vs = self._scalars[path]
         ts.append(t)
         vs.append(v)
 
+    def scalar_columns(self, path: str, t: np.ndarray, v: np.ndarray) -> None:
+        """Rows of ``path`` at once: times (s) and values, float64 arrays; non-finite values are
+        dropped and counted, as by :meth:`scalar`."""
+        ok = np.isfinite(v)
+        if not ok.all():
+            self.dropped += int(len(v) - np.count_nonzero(ok))
+            t, v = t[ok], v[ok]
+        ts, vs = self._scalars[path]
+        ts.extend(t.tolist())
+        vs.extend(v.tolist())
+
     def pose(self, path: str, t: float, xyz, q_wxyz) -> None:
-        ts, ps, qs = self.poses[path]
+        ts, ps, qs = self._poses[path]
         ts.append(t)
         ps.append(tuple(xyz))
         w, x, y, z = q_wxyz
         qs.append((x, y, z, w))  # rerun wants xyzw
+
+    def pose_columns(self, path: str, t: np.ndarray, xyz: np.ndarray, q_wxyz: np.ndarray) -> None:
+        """Rows of ``path`` at once: times (s), (N, 3) positions (m) and (N, 4) quaternions (w, x, y, z)."""
+        ts, ps, qs = self._poses[path]
+        ts.extend(t.tolist())
+        ps.extend(map(tuple, xyz.tolist()))
+        qs.extend(map(tuple, q_wxyz[:, [1, 2, 3, 0]].tolist()))  # rerun wants xyzw
 
     def static(self, path: str, kind: str, **args) -> None:
         """Static geometry (kind "strips": strips, colors; "points": positions, labels, colors), sent
@@ -74,11 +116,12 @@ class FlightLog:
 
     def count(self, path: str) -> int:
         """Rows of ``path`` logged so far (including those :meth:`flush` already sent)."""
+        self._pull()
         n = self.flushed.get(path, 0)
-        if path in self.scalars:
-            n += len(self.scalars[path][0])
-        elif path in self.poses:
-            n += len(self.poses[path][0])
+        if path in self._scalars:
+            n += len(self._scalars[path][0])
+        elif path in self._poses:
+            n += len(self._poses[path][0])
         elif path == "/events":
             n += len(self.events)
         return n
@@ -86,7 +129,8 @@ class FlightLog:
     @property
     def pending(self) -> int:
         """Rows buffered and not yet sent by :meth:`flush`."""
-        return (sum(len(ts) for ts, _ in self.scalars.values()) + sum(len(ts) for ts, _, _ in self.poses.values())
+        self._pull()
+        return (sum(len(ts) for ts, _ in self._scalars.values()) + sum(len(ts) for ts, _, _ in self._poses.values())
                 + len(self.events))
 
     # ------------------------------------------------------------------ writing

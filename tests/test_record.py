@@ -14,6 +14,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rerun.chunk as rc
 
@@ -236,7 +237,9 @@ def test_recorder_orients_the_estimated_pose_from_attitude():
     ts, ps, qs = rec.log.poses["/world/estimate"]
     x, y, z, w = qs[-1]
     assert ts == [1.0] and ps == [(1.0, 2.0, -5.0)]
-    assert quat_to_euler(w, x, y, z) == pytest.approx((0.3, -0.2, 1.1), abs=1e-9)
+    # the angles as MAVLink carries them (float32): the recorder reads every message as sent
+    wire = tuple(float(np.float32(a)) for a in (0.3, -0.2, 1.1))
+    assert quat_to_euler(w, x, y, z) == pytest.approx(wire, abs=1e-9)
 
 
 def test_recorder_joins_a_long_statustext_into_one_event():

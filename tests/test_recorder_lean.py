@@ -4,6 +4,7 @@ payloads with their trailing zeros cut, and a frame with a bad CRC), and the rec
 is the same whichever parser fed it."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from simlink import mavlink
@@ -167,3 +168,83 @@ def test_flightlog_is_the_same_either_way(captured):
     for k in ("time_boot_ms", "time_usec", "roll", "pitch", "yaw", "local_position", "battery_voltage",
               "battery_remaining", "altitude", "armed", "custom_mode"):
         assert getattr(va, k) == getattr(vb, k), k
+
+
+def test_streams_logged_by_the_column_are_the_messages_one_by_one(captured, monkeypatch):
+    """The 50 Hz streams are kept as rows and decoded by the column (gcs_tools.recorder_rows):
+    each logged value is what the message alone gives with the scalar formulas, to 1e-12, and
+    logging in small batches, with the log read between datagrams, gives the same log."""
+    import math
+
+    import gcs_tools.recorder as recorder_mod
+    from plant.rigid_body import euler_to_quat, quat_to_euler
+    from simlink.geo import latlon_to_ned
+
+    grams, _ = captured
+    mav = _mav()
+    want: dict[str, list] = {}
+    origin, q_est, q_t, q_exact = None, (1.0, 0.0, 0.0, 0.0), -1, False
+
+    def put(path, t, v):
+        want.setdefault(path, ([], []))
+        want[path][0].append(t)
+        want[path][1].append(v)
+
+    poses: dict[str, list] = {}
+    for data in grams:
+        for m in mav.parse_buffer(data) or []:
+            k = m.get_type()
+            if k == "HIL_STATE_QUATERNION":
+                t = m.time_usec * 1e-6
+                if origin is None:
+                    origin = (m.lat * 1e-7, m.lon * 1e-7, m.alt / 1000.0)
+                x, y = latlon_to_ned(m.lat * 1e-7, m.lon * 1e-7, origin[0], origin[1])
+                put("/attitude/roll/true", t, math.degrees(quat_to_euler(*m.attitude_quaternion)[0]))
+                put("/altitude/true", t, m.alt / 1000.0 - origin[2])
+                poses.setdefault("/world/vehicle", []).append((t, (x, y)))
+            elif k == "ATTITUDE_QUATERNION":  # exact: at the same time stamp it is taken before ATTITUDE
+                q_est, q_t, q_exact = (m.q1, m.q2, m.q3, m.q4), m.time_boot_ms, True
+            elif k == "ATTITUDE":
+                if not (q_exact and q_t == m.time_boot_ms):
+                    q_est, q_t, q_exact = euler_to_quat(m.roll, m.pitch, m.yaw), m.time_boot_ms, False
+                put("/rates/pitch/measured", m.time_boot_ms / 1000.0, math.degrees(m.pitchspeed))
+            elif k == "LOCAL_POSITION_NED":
+                poses.setdefault("/world/estimate", []).append((m.time_boot_ms / 1000.0, q_est))
+            elif k == "ATTITUDE_TARGET":
+                put("/attitude/pitch/setpoint", m.time_boot_ms / 1000.0, math.degrees(quat_to_euler(*m.q)[1]))
+            elif k == "POSITION_TARGET_LOCAL_NED":
+                put("/altitude/setpoint", m.time_boot_ms / 1000.0, -m.z)
+            elif k == "SERVO_OUTPUT_RAW":
+                put("/motors/2/command", m.time_usec * 1e-6, (m.servo2_raw - 1000) / 1000.0 if m.servo2_raw else 0.0)
+            elif k == "NAMED_VALUE_FLOAT" and m.name == "MIXSAT":
+                put("/mixer/saturated", m.time_boot_ms / 1000.0, m.value)
+            elif k == "DEBUG_FLOAT_ARRAY" and m.name == "PID":
+                put("/pid/climb/i", m.time_usec * 1e-6, m.data[10])
+            elif k == "DEBUG_FLOAT_ARRAY" and m.name == "RPM":
+                put("/motors/3/rpm", m.time_usec * 1e-6, m.data[2])
+    rec, _ = _replay(grams, True)
+    log = rec.log
+    for path, (ts, vs) in want.items():
+        got_t, got_v = log.scalars[path]
+        assert len(got_t) == len(ts) > 50, path
+        assert got_t == pytest.approx(ts, abs=1e-12) and got_v == pytest.approx(vs, abs=1e-12), path
+    gt, gp, _ = log.poses["/world/vehicle"]
+    assert gt == [t for t, _ in poses["/world/vehicle"]]
+    np.testing.assert_allclose(np.array(gp)[:, :2], [xy for _, xy in poses["/world/vehicle"]], rtol=0, atol=1e-12)
+    et, _, eq = log.poses["/world/estimate"]
+    assert et == [t for t, _ in poses["/world/estimate"]]
+    np.testing.assert_allclose(np.array(eq)[:, [3, 0, 1, 2]], [q for _, q in poses["/world/estimate"]],
+                               rtol=0, atol=1e-12)
+    # small batches, the log read after every datagram: the same log
+    monkeypatch.setattr(recorder_mod, "SYNC_ROWS", 5)
+    v = Vehicle(_Conn(), keepalive=False)
+    small = MavlinkRecorder()
+    small._stream_t = {}
+    v.add_listener(small)
+    v.set_datagram_parser(LeanParser(v.conn.mav))
+    for data in grams:
+        for m in v._parse_datagram(data):
+            v._accept(m)
+        small.log.pending
+    assert dict(small.log.scalars) == dict(log.scalars) and dict(small.log.poses) == dict(log.poses)
+    assert small.log.events == log.events and (small.lost, small.missing) == (rec.lost, rec.missing)
