@@ -1,7 +1,8 @@
 """Start-up: the FC answers heartbeats before the plant is there, and never reports "Sensor data
 stale" at boot however late the plant comes (the FC waits for the first frame; staleness is only
-judged once frames have flowed).  Both sides as separate processes on free ports; the 3-s wait
-for the plant is a wall-clock order of events, not a speed measurement."""
+judged once frames have flowed).  Both sides as separate processes on free ports; the plant is
+started 2.5 s (wall) after the FC's first heartbeat: a wall-clock order of events, not a speed
+measurement (a slow start waits as long as it takes)."""
 import os
 import signal
 import socket
@@ -45,9 +46,9 @@ def test_the_fc_before_the_plant_says_no_stale_sensor_data(tmp_path):
     plant = None
     texts, beats_before, beats_after = [], 0, 0
     try:
-        def read(until):
+        def read(until, done=lambda: False):
             nonlocal beats_before, beats_after
-            while time.monotonic() < until:
+            while time.monotonic() < until and not done():
                 try:
                     data = rx.recv(65535)
                 except socket.timeout:
@@ -60,9 +61,13 @@ def test_the_fc_before_the_plant_says_no_stale_sensor_data(tmp_path):
                             beats_after += 1
                     elif m.get_type() == "STATUSTEXT":
                         texts.append(m.text)
-        read(time.monotonic() + 3.0)  # the FC alone: it answers, and waits
+        # the FC alone: it answers (its first heartbeat, however slowly it starts), and waits
+        read(time.monotonic() + 60.0, lambda: beats_before > 0)
+        read(time.monotonic() + 2.5)
         plant = _start(["plant", *common, "--speed", "max"], tmp_path)
-        read(time.monotonic() + 4.0)
+        # the plant started and the clock runs (a heartbeat per simulated second, at max speed many a
+        # wall second), or 10 s of wall went by with the FC still waiting (the log then tells)
+        read(time.monotonic() + 60.0, lambda: beats_after >= 10)
     finally:
         log = _stop(fc) + (_stop(plant) if plant is not None else "")
         rx.close()
