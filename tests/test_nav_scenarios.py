@@ -1,7 +1,9 @@
-"""The navigation scenarios end to end (``quad-sitl scenario NAME``: two processes, the client,
-the recorder): each passes its own self-checks (the issue's targets), gives the README's
-figures within ±10 % (seed 1, deterministic), and writes the track PNG and a recording with the
-plan, the fence and the cross-track error in it."""
+"""The navigation scenarios end to end (``quad-sitl scenario NAME``: the client, the recorder):
+each passes its own self-checks (the issue's targets), gives the README's figures within ±10 %
+(seed 1, deterministic), and writes the track PNG and a recording with the plan, the fence and
+the cross-track error in it.  ``mission-square`` and ``link-loss`` (wall-clock link loss) fly
+the two-process vehicle; the others fly in process (``--transport inproc``: the same code, the
+same flight, about half the wall time)."""
 import json
 import subprocess
 import sys
@@ -20,12 +22,16 @@ README = {
 }
 
 
+TWO_PROCESS = {"mission-square", "link-loss"}
+
+
 def _fly(tmp_path, name):
-    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "scenario", name, "--out", str(tmp_path), "--seed", "1"],
-                       capture_output=True, text=True, timeout=600)
+    transport = "mavlink" if name in TWO_PROCESS else "inproc"
+    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "scenario", name, "--out", str(tmp_path), "--seed", "1",
+                        "--transport", transport], capture_output=True, text=True, timeout=600)
     m = json.loads((tmp_path / f"{name}.json").read_text())
     assert r.returncode == 0 and m["pass"], (m["fail_reasons"], m.get("metrics_error"), r.stdout[-2000:] + r.stderr)
-    assert m["error"] is None and not m["crashed"]
+    assert m["error"] is None and not m["crashed"] and m["transport"] == transport
     assert (tmp_path / f"{name}-track.png").stat().st_size > 10000
     return m
 

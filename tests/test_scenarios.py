@@ -1,11 +1,14 @@
-"""Scenarios end to end: two processes, the MAVLink client, recorder, .rrd/.png/.json.
+"""Scenarios end to end: the command line, the MAVLink client, recorder, .rrd/.png/.json.
 
 Every scenario is flown once (seed 1, as the README's table) and each figure the README's
 "Scenarios" table states is checked against the run within the margin the table's intro states:
 ±10 % of the figure; times read off the 50 Hz telemetry no tighter than one sample (0.02 s);
 the battery's event times and charge ±1 % (10 % of 250 s would not tell LOW from CRITICAL);
 a figure written as a bound ("< 1 mm") is checked as that bound.  The runs are deterministic by
-seed (lockstep), so the figures reproduce; all eight take about 90 s of wall time.
+seed (lockstep), so the figures reproduce.  They are flown in process (``--transport inproc``,
+the same firmware, plant and client code, no sockets: about half the wall time); one of them,
+``step-response``, is flown on the two-process vehicle too, and every metric of its JSON but the
+count of messages heard while the clock is held must be the same.
 """
 import json
 import math
@@ -214,12 +217,30 @@ README_FIGURES = {
 }
 
 
+def _fly(out, name: str, transport: str) -> dict:
+    """``quad-sitl scenario NAME --seed 1 --transport T``: its JSON."""
+    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "scenario", name, "--out", str(out),
+                        "--seed", "1", "--transport", transport], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads((out / f"{name}.json").read_text())
+
+
+def test_a_readme_scenario_flies_the_same_on_the_two_process_vehicle(tmp_path):
+    """step-response on two processes in lockstep: its figures, and the same JSON as in process."""
+    (tmp_path / "mav").mkdir()
+    (tmp_path / "in").mkdir()
+    a, b = _fly(tmp_path / "mav", "step-response", "mavlink"), _fly(tmp_path / "in", "step-response", "inproc")
+    assert a["transport"] == "mavlink" and a["pass"] and a["error"] is None
+    rows, series = _load_rrd(tmp_path / "mav" / "step-response.rrd")
+    README_FIGURES["step-response"](a, series)
+    # the heartbeats heard while the clock is held are timed on the wall clock: the count differs
+    diff = {k: (a[k], b[k]) for k in a if a[k] != b[k] and k not in ("wall_s", "transport", "telemetry_received")}
+    assert set(a) == set(b) and not diff
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_scenario_runs_end_to_end_and_gives_the_readme_figures(tmp_path, name):
-    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "scenario", name, "--out", str(tmp_path),
-                        "--seed", "1"], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stdout + r.stderr
-    m = json.loads((tmp_path / f"{name}.json").read_text())
+    m = _fly(tmp_path, name, "inproc")
     assert m["pass"] and not m["fail_reasons"] and m["error"] is None
     assert m["crashed"] == (name in CRASH_IMPACT_MPS), m.get("crash_event")
     assert 0.0 <= m["motor_command_min"] <= m["motor_command_max"] <= 1.0
