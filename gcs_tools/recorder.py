@@ -122,6 +122,7 @@ class MavlinkRecorder:
     def set_plan(self, mission=(), fence=()) -> None:
         """Draw the mission's path and the fence (items as MISSION_ITEM_INT carries them) and log
         the true cross-track error to that path from now on (``gcs_tools.nav_view``)."""
+        self.sync()  # the truth kept so far is from before the plan
         self.plan.set_plan(mission, fence)
 
     def request_streams(self, vehicle, wall_timeout: float = 2.0) -> None:
