@@ -248,3 +248,26 @@ def test_streams_logged_by_the_column_are_the_messages_one_by_one(captured, monk
         small.log.pending
     assert dict(small.log.scalars) == dict(log.scalars) and dict(small.log.poses) == dict(log.poses)
     assert small.log.events == log.events and (small.lost, small.missing) == (rec.lost, rec.missing)
+
+
+def test_the_cross_track_starts_with_the_plan(captured):
+    """Truth kept back before ``set_plan`` is logged without a cross-track error; every truth
+    sample after it has one."""
+    from gcs_tools.plan_files import PlanItem
+
+    grams, _ = captured
+    v = Vehicle(_Conn(), keepalive=False)
+    rec = MavlinkRecorder()
+    v.add_listener(rec)
+    v.set_datagram_parser(LeanParser(v.conn.mav))
+    half = len(grams) // 2
+    mav = _mav()  # the truth samples before the plan, counted without reading the log (which syncs)
+    before = sum(m.get_type() == "HIL_STATE_QUATERNION" for d in grams[:half] for m in mav.parse_buffer(d) or [])
+    for k, data in enumerate(grams):
+        if k == half:
+            lat, lon = round(47.3977 * 1e7), round(8.5456 * 1e7)
+            rec.set_plan([PlanItem(i, 3, 16, 0, 1, 0, 0, 0, 0, lat + 1000 * i, lon, 10.0) for i in range(3)])
+        for m in v._parse_datagram(data):
+            v._accept(m)
+    after = rec.log.count("/world/vehicle") - before
+    assert after > 100 and rec.log.count("/navigation/cross_track") == after
