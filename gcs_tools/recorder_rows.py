@@ -57,9 +57,6 @@ class Rows:
             buf = m.pack(self._mav)
         self.frames.append(buf)
 
-    def __len__(self) -> int:
-        return len(self.frames)
-
     def take(self) -> np.ndarray:
         """The kept rows as a structured array (in arrival order); the buffer is emptied."""
         frames, self.frames = self.frames, []

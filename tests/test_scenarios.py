@@ -231,7 +231,7 @@ def test_a_readme_scenario_flies_the_same_on_the_two_process_vehicle(tmp_path):
     (tmp_path / "in").mkdir()
     a, b = _fly(tmp_path / "mav", "step-response", "mavlink"), _fly(tmp_path / "in", "step-response", "inproc")
     assert a["transport"] == "mavlink" and a["pass"] and a["error"] is None
-    rows, series = _load_rrd(tmp_path / "mav" / "step-response.rrd")
+    _, series = _load_rrd(tmp_path / "mav" / "step-response.rrd")
     README_FIGURES["step-response"](a, series)
     # the heartbeats heard while the clock is held are timed on the wall clock: the count differs
     diff = {k: (a[k], b[k]) for k in a if a[k] != b[k] and k not in ("wall_s", "transport", "telemetry_received")}
