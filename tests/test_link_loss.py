@@ -197,3 +197,24 @@ def test_rtl_refused_without_a_position_estimate_falls_back_to_land():
     ev = _events(s)
     assert s.fw.mode == Mode.AUTO_LAND and "Failsafe: GCS link lost: AUTO.LAND" in ev, ev
     assert any(t.startswith("Failsafe AUTO.RTL refused") for t in ev), ev
+
+
+def test_a_new_ground_peer_gets_a_heartbeat_at_once():
+    """The FC answers a new peer's first datagram with a HEARTBEAT to that peer (it need not wait up
+    to a second for the 1 Hz one, which a held clock times on the wall); a peer it knows gets none."""
+    from fc_firmware.mavlink.link import Link
+    from fc_firmware.shell.loop import ground_datagram
+
+    s = InProcessSim(seed=1)
+    sent = []
+    ln = Link("gcs", type("Sock", (), {"sendto": lambda self, b, a: sent.append((bytes(b), a))})(), 1, [])
+    svc = Services(s.fw, [ln], 1, (47.0, 8.0, 488.0))
+    peer = ("127.0.0.1", 14551)
+    gcs = mavlink.MAVLink(None, 255, 190)
+    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(gcs)
+    ground_datagram(svc, ln, hb, peer, 0.0, lambda text: None)
+    assert [a for _, a in sent] == [peer]
+    m = mavlink.MAVLink(None, 0, 0).decode(bytearray(sent[0][0]))
+    assert m.get_type() == "HEARTBEAT" and m.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    ground_datagram(svc, ln, hb, peer, 0.5, lambda text: None)
+    assert len(sent) == 1  # known now: the 1 Hz heartbeat is enough

@@ -84,8 +84,8 @@ def frame_messages(fw: Firmware, svc: Services, msgs: list) -> None:
 
 def ground_datagram(svc: Services, link: Link, data: bytes, addr, now: float, log) -> None:
     """One datagram from a peer of a ground link (GCS or API): parsed (a bad or wrongly signed
-    one counted and, if signed wrong, said to the peer), the peer noted, each message to
-    ``Services.handle`` (``now``: the wall clock, s).  Called by this shell and by the
+    one counted and, if signed wrong, said to the peer), the peer noted (a new one is sent a
+    HEARTBEAT at once), each message to ``Services.handle`` (``now``: the wall clock, s).  Called by this shell and by the
     in-process link."""
     st = link.stats
     st.rx += 1
@@ -99,6 +99,7 @@ def ground_datagram(svc: Services, link: Link, data: bytes, addr, now: float, lo
         return
     if link.heard(addr, now):
         log(f"fc: {link.name} peer {addr[0]}:{addr[1]}")
+        link.send(svc.heartbeat(), addr)  # a new peer need not wait up to a second for the 1 Hz one
     for m in msgs:
         st.rx_msgs += 1
         try:
