@@ -44,3 +44,22 @@ def test_debug_float_arrays_carry_the_debug_vects_and_the_raw_rpms():
 def test_it_is_a_stream_a_client_may_ask_for():
     from fc_firmware.mavlink.link import DEFAULT_RATES
     assert DEFAULT_RATES[M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY] == 0.0
+
+
+def test_the_recorder_logs_both_forms_the_same():
+    """Four DEBUG_VECTs and four RAW_RPMs, or one DEBUG_FLOAT_ARRAY each: the same /pid and
+    /motors/N/rpm values in the recording (as float32 on the wire)."""
+    from gcs_tools.recorder import MavlinkRecorder
+
+    s, svc = hovering()
+    mav, rx = M.MAVLink(None, 1, 1), M.MAVLink(None, 0, 0)
+    a, b = MavlinkRecorder(), MavlinkRecorder()
+    for m in svc.build(M.MAVLINK_MSG_ID_DEBUG_VECT) + svc.build(M.MAVLINK_MSG_ID_RAW_RPM):
+        a(rx.decode(bytearray(m.pack(mav))))
+    for m in svc.build(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY):
+        b(rx.decode(bytearray(m.pack(mav))))
+    paths = [f"/pid/{axis}/{k}" for axis in ("roll", "pitch", "yaw", "climb") for k in "pid"]
+    paths += [f"/motors/{i}/rpm" for i in range(1, 5)]
+    got_a, got_b = [a.log.scalars[p][1] for p in paths], [b.log.scalars[p][1] for p in paths]
+    assert got_a == got_b and all(len(v) == 1 for v in got_a)
+    assert got_a[-1][0] == f32(svc.rpm[3].frequency) and any(abs(v[0]) > 1e-4 for v in got_a[:12])
