@@ -184,7 +184,7 @@ def lockstep_rtf(seconds: float = 60.0, recorder: bool = False, pipeline: bool =
         v = _launch(d, speed="max", hold=True, extra_args=["--pipeline"] if pipeline else [])
         try:
             rec = None
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             if recorder:
                 from gcs_tools.recorder import MavlinkRecorder
                 rec = MavlinkRecorder()
@@ -192,7 +192,11 @@ def lockstep_rtf(seconds: float = 60.0, recorder: bool = False, pipeline: bool =
                 rec.request_streams(v)
             scripted_flight(v, seconds)
             wall = time.perf_counter() - t0
-            out = {"rtf": seconds / wall, "wall_s": wall}
+            if rec is not None:
+                rec.sync()  # the rows it kept back, logged: part of its cost
+            # this process's CPU (the GCS peer: client, recorder, keep-alive) per simulated second
+            cpu = time.process_time() - c0
+            out = {"rtf": seconds / wall, "wall_s": wall, "gcs_cpu_ms_per_sim_s": 1e3 * cpu / seconds}
             if rec is not None:
                 t1 = time.perf_counter()
                 rec.log.write(os.path.join(d, "flight.rrd"))
@@ -268,6 +272,12 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
     out["recorder_write_s"] = lr.get("write_s")
     out["recorder_msgs"] = lr.get("recorded_msgs")
     out["recorder_lost_msgs"] = lr.get("lost_msgs")
+    # the GCS peer's CPU per simulated second, strict, least of the repeats (CPU time is less
+    # disturbed by a noisy machine than the wall): without and with the recorder, and the difference
+    cpu, cpu_rec = (min(r["gcs_cpu_ms_per_sim_s"] for r in runs[k]) for k in ("strict", "strict_rec"))
+    out["gcs_cpu_ms_per_sim_s"] = cpu
+    out["gcs_cpu_ms_per_sim_s_recorder"] = cpu_rec
+    out["recorder_cpu_ms_per_sim_s"] = cpu_rec - cpu
     out["pipelined_rtf"] = lp["rtf"]
     out["pipelined_rtf_recorder"] = lpr["rtf"]
     out["pipelined_recorder_cost_pct"] = 100.0 * (1.0 - lpr["rtf"] / lp["rtf"])
@@ -339,6 +349,8 @@ def main(args) -> int:
           f"(plant while running {f('lockstep_plant_rtf_running', '.1f')}×)")
     print(f"    with the Rerun recorder                {f('lockstep_rtf_recorder')} × real time "
           f"(cost {f('recorder_cost_pct', '.1f')} %, write {f('recorder_write_s', '.2f')} s)")
+    print(f"    the GCS peer's CPU per simulated second {f('gcs_cpu_ms_per_sim_s', '.2f')} ms, with the recorder "
+          f"{f('gcs_cpu_ms_per_sim_s_recorder', '.2f')} ms (the recorder's own {f('recorder_cpu_ms_per_sim_s', '.2f')} ms)")
     print(f"  two processes, pipelined lockstep        {f('pipelined_rtf')} × real time "
           f"(with the recorder {f('pipelined_rtf_recorder', '.1f')}×, cost {f('pipelined_recorder_cost_pct', '.1f')} %)")
     print(f"  lockstep figures: the best of {d.get('lockstep_repeats', 1)} interleaved flights each "

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("plant_step_us", "firmware_tick_us", "codec_per_frame_us", "encode_frame_us", "decode_frame_us",
         "encode_actuators_us", "decode_actuators_us", "inproc_rtf_500hz", "inproc_rtf_1000hz", "lockstep_rtf",
         "lockstep_rtf_recorder", "recorder_cost_pct", "pipelined_rtf", "pipelined_rtf_recorder",
-        "recorder_write_s", "realtime_plant_err_p50_ms", "realtime_plant_err_p99_ms",
+        "recorder_write_s", "gcs_cpu_ms_per_sim_s", "gcs_cpu_ms_per_sim_s_recorder", "realtime_plant_err_p50_ms", "realtime_plant_err_p99_ms",
         "realtime_plant_err_max_ms", "realtime_plant_deadline_misses", "realtime_fc_err_p99_ms",
         "realtime_fc_deadline_misses", "same_core_round_trip_us", "ceiling_rtf", "lockstep_ceiling_frac",
         "pipelined_ceiling_frac", "inproc_ceiling_ratio")
@@ -53,6 +53,8 @@ def test_bench_json_has_every_measurement(tmp_path):
     assert d["recorder_cost_pct"] == pytest.approx(100 * (1 - d["lockstep_rtf_recorder"] / d["lockstep_rtf"]))
     assert d["pipelined_recorder_cost_pct"] == pytest.approx(
         100 * (1 - d["pipelined_rtf_recorder"] / d["pipelined_rtf"]))
+    assert d["recorder_cpu_ms_per_sim_s"] == pytest.approx(d["gcs_cpu_ms_per_sim_s_recorder"]
+                                                           - d["gcs_cpu_ms_per_sim_s"])
     # one machine, one run: the pipelined pair is not below half the strict one, the 1 kHz loop
     # (twice the ticks per simulated second) not faster than the 500 Hz one by more than noise,
     # and two processes over UDP not faster than both cores stepped in one process
