@@ -166,12 +166,13 @@ class FlightLog:
                                           radii=args.get("radii", 0.3)), static=True)
 
     def _send_rows(self, rec, trail_stride: int | None = None, scalars=None, poses=None, events=None) -> None:
-        """Send the buffered rows (or the given ``scalars``/``poses``/``events`` slices of them)."""
+        """Send the buffered rows (or the given ``scalars``/``poses``/``events`` slices of them);
+        the callers have pulled the kept-back rows in."""
         import rerun as rr
 
         self._send_statics(rec)
-        scalars = self.scalars if scalars is None else scalars
-        poses = self.poses if poses is None else poses
+        scalars = self._scalars if scalars is None else scalars
+        poses = self._poses if poses is None else poses
         events = self.events if events is None else events
 
         for path, (ts, vs) in scalars.items():
@@ -202,6 +203,7 @@ class FlightLog:
     def send(self, rec) -> None:
         """Send everything buffered to a RecordingStream (a file sink, a viewer, ...)."""
         self._send_static(rec)
+        self._pull()
         self._send_rows(rec)
 
     def flush(self, rec, trail_stride: int = 10) -> int:
@@ -209,15 +211,15 @@ class FlightLog:
         (for live streams and long recordings: memory stays bounded, the viewer sees the flight
         as it happens).  :meth:`count` still counts them.  Returns the number of rows sent."""
         self._send_static(rec)
-        n = self.pending
+        n = self.pending  # (the kept-back rows pulled in once: what is sent is what is dropped)
         if not n:
             return 0
         self._send_rows(rec, trail_stride)
-        for path, (ts, vs) in self.scalars.items():
+        for path, (ts, vs) in self._scalars.items():
             self.flushed[path] += len(ts)
             ts.clear()
             vs.clear()
-        for path, (ts, ps, qs) in self.poses.items():
+        for path, (ts, ps, qs) in self._poses.items():
             self.flushed[path] += len(ts)
             ts.clear()
             ps.clear()
@@ -232,12 +234,13 @@ class FlightLog:
         self._send_static(rec)
         sent = self._live_sent
         scalars, poses = {}, {}
-        for path, (ts, vs) in self.scalars.items():
+        self._pull()
+        for path, (ts, vs) in self._scalars.items():
             a, b = sent.get(path, 0), min(len(ts), len(vs))
             if b > a:
                 scalars[path] = (ts[a:b], vs[a:b])
                 sent[path] = b
-        for path, (ts, ps, qs) in self.poses.items():
+        for path, (ts, ps, qs) in self._poses.items():
             a, b = sent.get(path, 0), min(len(ts), len(ps), len(qs))
             if b > a:
                 poses[path] = (ts[a:b], ps[a:b], qs[a:b])
