@@ -14,15 +14,7 @@ from __future__ import annotations
 
 from operator import itemgetter
 
-from simlink import mavlink
-
-try:  # pymavlink's own CRC backend (its x25crc uses it when present)
-    from fastcrc.crc16 import mcrf4xx as crc16
-except ImportError:  # pragma: no cover
-    from pymavlink.generator.mavcrc import x25crc as _x25
-
-    def crc16(b: bytes) -> int:
-        return _x25(b).crc
+from simlink.codec import crc16, message_class, wire_layout
 
 LEAN_TYPES = ("HIL_STATE_QUATERNION", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
               "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW", "NAMED_VALUE_FLOAT",
@@ -83,11 +75,10 @@ class LeanMessage(tuple):
 def lean_class(cls) -> type:
     """The lean message class of a pymavlink message class: one property per field, reading the
     wire-order tuple (arrays as lists, char[] as str like pymavlink, ``_NAME_raw`` the bytes)."""
-    types = dict(zip(cls.fieldnames, cls.fieldtypes))
     ns: dict = {"__slots__": (), "_type": cls.msgname, "_id": cls.id, "_fieldnames": tuple(cls.fieldnames)}
     k = 0
-    for name, alen in zip(cls.ordered_fieldnames, cls.array_lengths):
-        if types[name] == "char":  # one "Ns" item
+    for name, t, alen, _ in wire_layout(cls):
+        if t == "char":  # one "Ns" item
             ns[name] = property(lambda s, k=k: _text(s[k]))
             ns[f"_{name}_raw"] = property(itemgetter(k))
             k += 1
@@ -104,7 +95,7 @@ def lean_class(cls) -> type:
 
 
 def _entry(name: str):
-    cls = getattr(mavlink, "MAVLink_" + name.lower() + "_message")
+    cls = message_class(name)
     return cls.id, (cls.unpacker, bytes((cls.crc_extra,)), lean_class(cls))
 
 

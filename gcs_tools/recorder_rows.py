@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from simlink import mavlink
+from simlink.codec import message_class, wire_layout
 
 _NP = {"float": "<f4", "double": "<f8", "int8_t": "i1", "uint8_t": "u1", "int16_t": "<i2", "uint16_t": "<u2",
        "int32_t": "<i4", "uint32_t": "<u4", "int64_t": "<i8", "uint64_t": "<u8"}
@@ -19,10 +20,8 @@ _NP = {"float": "<f4", "double": "<f8", "int8_t": "i1", "uint8_t": "u1", "int16_
 
 def wire_dtype(cls) -> np.dtype:
     """The numpy dtype of a pymavlink message class's payload, in wire order, extensions included."""
-    types = dict(zip(cls.fieldnames, cls.fieldtypes))
     out = []
-    for name, alen in zip(cls.ordered_fieldnames, cls.array_lengths):
-        t = types[name]
+    for name, t, alen, _ in wire_layout(cls):
         if t == "char":
             out.append((name, f"S{alen or 1}"))
         elif alen:
@@ -41,7 +40,7 @@ class Rows:
     __slots__ = ("name", "dtype", "size", "frames", "_mav")
 
     def __init__(self, name: str) -> None:
-        cls = getattr(mavlink, "MAVLink_" + name.lower() + "_message")
+        cls = message_class(name)
         self.name = name
         self.dtype = wire_dtype(cls)
         self.size = self.dtype.itemsize

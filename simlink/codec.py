@@ -69,20 +69,32 @@ _ENCODERS: dict = {}
 _ARG_ENCODERS: dict = {}
 
 
+def message_class(name: str):
+    """The pymavlink class of a message by its name (``"ATTITUDE"``)."""
+    return getattr(mavlink, "MAVLink_" + name.lower() + "_message")
+
+
+def wire_layout(cls) -> list[tuple[str, str, int, int]]:
+    """A pymavlink message class's payload fields in wire order, extensions included:
+    (name, MAVLink type such as ``"float"`` or ``"char"``, array length (0: a scalar),
+    position in the constructor's arguments)."""
+    types = dict(zip(cls.fieldnames, cls.fieldtypes))
+    pos = {name: i for i, name in enumerate(cls.fieldnames)}
+    return [(name, types[name], alen, pos[name]) for name, alen in zip(cls.ordered_fieldnames, cls.array_lengths)]
+
+
 def _packer(cls, ref):
     """A function → payload bytes for a pymavlink message class: the class's Struct fed its fields
     in wire order, each read by the expression ``ref(name, index, is_char)`` (index: constructor
     position; what the class's generated ``pack`` does)."""
-    types = dict(zip(cls.fieldnames, cls.fieldtypes))
-    pos = {name: i for i, name in enumerate(cls.fieldnames)}
     parts = []
-    for name, alen in zip(cls.ordered_fieldnames, cls.array_lengths):
-        if types.get(name) == "char":
-            parts.append(ref(name, pos[name], True))
+    for name, t, alen, pos in wire_layout(cls):
+        if t == "char":
+            parts.append(ref(name, pos, True))
         elif alen:
-            parts += [f"{ref(name, pos[name], False)}[{i}]" for i in range(alen)]
+            parts += [f"{ref(name, pos, False)}[{i}]" for i in range(alen)]
         else:
-            parts.append(ref(name, pos[name], False))
+            parts.append(ref(name, pos, False))
     pack = cls.unpacker.pack
     return eval(f"lambda m: pack({', '.join(parts)})", {"pack": pack})  # noqa: S307 (generated from pymavlink)
 

@@ -5,7 +5,6 @@ FRD, positions and velocities NED (m, m/s), altitude above home up positive."""
 from __future__ import annotations
 
 import math
-import time
 from typing import Callable
 
 from fc_firmware.modes import MODE_NAMES, PX4_AUTO_SUB, PX4_MAIN, Mode, mode_from_name, px4_custom_mode
