@@ -4,13 +4,11 @@ each passes its own self-checks (the issue's targets), gives the README's figure
 the cross-track error in it.  ``mission-square`` and ``link-loss`` (wall-clock link loss) fly
 the two-process vehicle; the others fly in process (``--transport inproc``: the same code, the
 same flight, about half the wall time)."""
-import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from test_scenarios import _fly as _fly_scenario
 from test_scenarios import _load_rrd
 
 # README "Navigation" table, seed 1: the figures each scenario gives
@@ -27,11 +25,8 @@ TWO_PROCESS = {"mission-square", "link-loss"}
 
 def _fly(tmp_path, name):
     transport = "mavlink" if name in TWO_PROCESS else "inproc"
-    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "scenario", name, "--out", str(tmp_path), "--seed", "1",
-                        "--transport", transport], capture_output=True, text=True, timeout=600)
-    m = json.loads((tmp_path / f"{name}.json").read_text())
-    assert r.returncode == 0 and m["pass"], (m["fail_reasons"], m.get("metrics_error"), r.stdout[-2000:] + r.stderr)
-    assert m["error"] is None and not m["crashed"] and m["transport"] == transport
+    m = _fly_scenario(tmp_path, name, transport)
+    assert m["pass"] and m["error"] is None and not m["crashed"] and m["transport"] == transport
     assert (tmp_path / f"{name}-track.png").stat().st_size > 10000
     return m
 

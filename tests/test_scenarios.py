@@ -221,8 +221,10 @@ def _fly(out, name: str, transport: str) -> dict:
     """``quad-sitl scenario NAME --seed 1 --transport T``: its JSON."""
     r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "scenario", name, "--out", str(out),
                         "--seed", "1", "--transport", transport], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stdout + r.stderr
-    return json.loads((out / f"{name}.json").read_text())
+    path = out / f"{name}.json"
+    m = json.loads(path.read_text()) if path.exists() else {}
+    assert r.returncode == 0, (m.get("fail_reasons"), m.get("metrics_error"), r.stdout[-2000:] + r.stderr)
+    return m
 
 
 def test_a_readme_scenario_flies_the_same_on_the_two_process_vehicle(tmp_path):

@@ -85,8 +85,8 @@ def frame_messages(fw: Firmware, svc: Services, msgs: list) -> None:
 def ground_datagram(svc: Services, link: Link, data: bytes, addr, now: float, log) -> None:
     """One datagram from a peer of a ground link (GCS or API): parsed (a bad or wrongly signed
     one counted and, if signed wrong, said to the peer), the peer noted (a new one is sent a
-    HEARTBEAT at once), each message to ``Services.handle`` (``now``: the wall clock, s).  Called by this shell and by the
-    in-process link."""
+    HEARTBEAT at once), each message to ``Services.handle`` (``now``: the wall clock, s).
+    Called by this shell and by the in-process link."""
     st = link.stats
     st.rx += 1
     msgs = split_datagram(link.rx_mav, data)
