@@ -181,7 +181,9 @@ def lockstep_rtf(seconds: float = 60.0, recorder: bool = False, pipeline: bool =
     """The scripted flight on two processes, lockstep at --speed max, this process the GCS;
     ``pipeline``: pipelined lockstep (``up --pipeline``)."""
     with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-") as d:
+        t_up = time.perf_counter()
         v = _launch(d, speed="max", hold=True, extra_args=["--pipeline"] if pipeline else [])
+        out = {"startup_s": time.perf_counter() - t_up}  # `up` started → the FC's first heartbeat heard
         try:
             rec = None
             t0, c0 = time.perf_counter(), time.process_time()
@@ -196,7 +198,7 @@ def lockstep_rtf(seconds: float = 60.0, recorder: bool = False, pipeline: bool =
                 rec.sync()  # the rows it kept back, logged: part of its cost
             # this process's CPU (the GCS peer: client, recorder, keep-alive) per simulated second
             cpu = time.process_time() - c0
-            out = {"rtf": seconds / wall, "wall_s": wall, "gcs_cpu_ms_per_sim_s": 1e3 * cpu / seconds}
+            out.update(rtf=seconds / wall, wall_s=wall, gcs_cpu_ms_per_sim_s=1e3 * cpu / seconds)
             if rec is not None:
                 t1 = time.perf_counter()
                 rec.log.write(os.path.join(d, "flight.rrd"))
@@ -204,7 +206,9 @@ def lockstep_rtf(seconds: float = 60.0, recorder: bool = False, pipeline: bool =
                 out["recorded_msgs"] = rec.received
                 out["lost_msgs"] = rec.lost
         finally:
+            t_down = time.perf_counter()
             v.shutdown()
+            out["shutdown_s"] = time.perf_counter() - t_down  # SIGTERM → every process gone
         st = _read_stats(d).get("plant", {})
         if st.get("run_wall_s"):
             out["plant_rtf_running"] = st["sim_s"] / st["run_wall_s"]
@@ -278,6 +282,10 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
     out["gcs_cpu_ms_per_sim_s"] = cpu
     out["gcs_cpu_ms_per_sim_s_recorder"] = cpu_rec
     out["recorder_cpu_ms_per_sim_s"] = cpu_rec - cpu
+    # a vehicle's start-up (warm cache: `up` started → heartbeats heard) and stop, least of the launches
+    every = [r for k in kinds for r in runs[k]]
+    out["startup_s"] = min(r["startup_s"] for r in every)
+    out["shutdown_s"] = min(r["shutdown_s"] for r in every)
     out["pipelined_rtf"] = lp["rtf"]
     out["pipelined_rtf_recorder"] = lpr["rtf"]
     out["pipelined_recorder_cost_pct"] = 100.0 * (1.0 - lpr["rtf"] / lp["rtf"])
@@ -356,6 +364,8 @@ def main(args) -> int:
     print(f"  lockstep figures: the best of {d.get('lockstep_repeats', 1)} interleaved flights each "
           f"(strict {d.get('lockstep_rtf_all')}, with the recorder {d.get('lockstep_rtf_recorder_all')}; "
           f"pipelined {d.get('pipelined_rtf_all')}, with the recorder {d.get('pipelined_rtf_recorder_all')})")
+    print(f"  a vehicle's start-up (heartbeats heard)  {f('startup_s', '8.2f')} s, stop {f('shutdown_s', '.2f')} s "
+          "(warm cache, least of the launches)")
     print(f"  the machine's ceiling: same-CPU round trip {f('same_core_round_trip_us', '.1f')} µs → "
           f"{f('ceiling_rtf', '.0f')}× real time at zero compute; strict lockstep "
           f"{100 * d.get('lockstep_ceiling_frac', 0):.1f} %, pipelined {100 * d.get('pipelined_ceiling_frac', 0):.1f} %, "

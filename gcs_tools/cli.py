@@ -52,16 +52,26 @@ def _cmd_trim(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+# the launcher's commands: run for every vehicle (``up`` and its two children), so their parser is
+# built without the other commands' modules (the client, pymavlink's utilities: ~0.3 s a process)
+LAUNCHER_COMMANDS = ("plant", "fc", "up")
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``quad-sitl`` parser; with ``command`` one of :data:`LAUNCHER_COMMANDS`, only the
+    launcher's subcommands are registered (the same options; other commands are not known)."""
     p = argparse.ArgumentParser(prog="quad-sitl", description="MAVLink flight-controller emulator for a quadcopter")
     sub = p.add_subparsers(dest="command", required=True)
+    from gcs_tools.launcher import add_subcommands  # plant, fc, up
+    if command in LAUNCHER_COMMANDS:
+        add_subcommands(sub)
+        return p
     t = sub.add_parser("trim", help="hover trim, linearisation and eigenvalues")
     t.add_argument("--json", action="store_true", help="print one JSON object")
     t.add_argument("--voltage", type=float, default=None,
                    help="battery terminal voltage (V); default plant.trim's nominal 3S voltage")
     t.add_argument("--airframe", help="airframe TOML file")
     t.set_defaults(func=_cmd_trim)
-    from gcs_tools.launcher import add_subcommands  # plant, fc, up
     add_subcommands(sub)
     from gcs_tools import bench, demo, gcs_cli, record_cmd, scenarios, sweep, view_cmd
     bench.add_subcommand(sub)
@@ -75,7 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
     return args.func(args)
 
 

@@ -37,7 +37,7 @@ import time
 from simlink import options
 from simlink.protocol import GCS_BIND_BASE, LOOPBACK
 
-from gcs_tools.client.vehicle import DEFAULT_LISTEN
+from simlink.protocol import DEFAULT_GCS as DEFAULT_LISTEN  # no client import: `up` starts faster
 
 
 class GcsError(RuntimeError):

@@ -23,6 +23,10 @@ SPIN_S = float(os.environ.get(SPIN_ENV, "0")) * 1e-6
 # pipelined lockstep: each side busy-polls this long before blocking (they run in parallel on two
 # CPUs, and a blocking cross-CPU wake-up costs ~50 µs)
 PIPE_SPIN_S = float(os.environ.get(SPIN_ENV, "300")) * 1e-6
+# a shell waiting with nothing to do (clock held, no peer yet) wakes this often to see whether it
+# was told to stop (SIGTERM sets a flag; a select() in progress is resumed, not broken): it stops
+# within this time
+IDLE_POLL_S = 0.05
 
 
 class PeriodStats:

@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("plant_step_us", "firmware_tick_us", "codec_per_frame_us", "encode_frame_us", "decode_frame_us",
         "encode_actuators_us", "decode_actuators_us", "inproc_rtf_500hz", "inproc_rtf_1000hz", "lockstep_rtf",
         "lockstep_rtf_recorder", "recorder_cost_pct", "pipelined_rtf", "pipelined_rtf_recorder",
-        "recorder_write_s", "gcs_cpu_ms_per_sim_s", "gcs_cpu_ms_per_sim_s_recorder", "realtime_plant_err_p50_ms", "realtime_plant_err_p99_ms",
+        "recorder_write_s", "gcs_cpu_ms_per_sim_s", "gcs_cpu_ms_per_sim_s_recorder", "startup_s", "shutdown_s",
+        "realtime_plant_err_p50_ms", "realtime_plant_err_p99_ms",
         "realtime_plant_err_max_ms", "realtime_plant_deadline_misses", "realtime_fc_err_p99_ms",
         "realtime_fc_deadline_misses", "same_core_round_trip_us", "ceiling_rtf", "lockstep_ceiling_frac",
         "pipelined_ceiling_frac", "inproc_ceiling_ratio")

@@ -76,3 +76,28 @@ def test_the_fc_before_the_plant_says_no_stale_sensor_data(tmp_path):
     assert not [t for t in texts if "stale" in t.lower()], texts
     assert "stale" not in log.lower(), log
     assert "sensor frames from the plant" in log, log
+
+
+LAUNCHER_ARGV = (["up", "--seed", "3", "--pipeline", "--rerun", "x.rrd", "--count", "2", "--hold"],
+                 ["plant", "--sim-port", "4570", "--speed", "4", "--wind", "3,0,0"],
+                 ["fc", "--instance", "2", "--gcs", "127.0.0.1:14551", "--wipe"])
+
+
+def test_the_launcher_commands_parse_without_the_client_and_as_the_full_parser_does():
+    """``up``, ``plant`` and ``fc`` (run for every vehicle: ``up`` and its two children) build
+    their parser without the ground client, pymavlink's utilities, Rerun or matplotlib (a third
+    of a second of each process's start-up), and parse their options exactly as the full
+    parser does."""
+    code = ("import sys, json; from gcs_tools.cli import build_parser\n"
+            f"for argv in {LAUNCHER_ARGV!r}:\n"
+            "    build_parser(argv[0]).parse_args(argv)\n"
+            "print(json.dumps([m for m in ('gcs_tools.client', 'pymavlink.mavutil', 'rerun', 'matplotlib', 'numba')\n"
+            "                  if m in sys.modules]))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+    from gcs_tools.cli import build_parser
+    for argv in LAUNCHER_ARGV:
+        lean, full = vars(build_parser(argv[0]).parse_args(argv)), vars(build_parser().parse_args(argv))
+        assert lean == full and lean["command"] == argv[0], argv

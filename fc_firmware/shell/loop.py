@@ -33,7 +33,7 @@ from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink
 from simlink.codec import SensorFrame, encode, lean_hil_sensor, lean_raw_rpm, split_datagram
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
-from simlink.runtime import PIPE_SPIN_S, SPIN_S, PeriodStats, apply_placement, write_stats
+from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, apply_placement, write_stats
 from simlink.udp import LinkStats, udp_socket
 
 STALL_S = 2.0
@@ -370,9 +370,7 @@ class FcShell:
         loop_dt = 1.0 / fw.params["SYS_LOOP_HZ"]
         try:
             while not self.stop:
-                timeout = 0.002 if self.svc.param_queue_active() else 0.05
-                if self.realtime and self.got_frames:
-                    timeout = min(timeout, loop_dt)
+                timeout = None  # None: as the ground links need (worked out below, not on the fast path)
                 r = ()
                 if not self.realtime and self.got_frames and not self.held:
                     # lockstep fast path: the next frame straight off the socket (busy-polled for
@@ -395,6 +393,10 @@ class FcShell:
                         socks_now = socks
                 else:
                     socks_now = socks
+                if timeout is None:
+                    timeout = 0.002 if self.svc.param_queue_active() else IDLE_POLL_S
+                    if self.realtime and self.got_frames:
+                        timeout = min(timeout, loop_dt)
                 try:
                     r, _, _ = select.select(socks_now, (), (), timeout)
                 except InterruptedError:

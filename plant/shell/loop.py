@@ -54,7 +54,7 @@ from simlink import mavlink
 from simlink.codec import parse_actuators, split_datagram
 from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
 from simlink.protocol import PIPELINED, PLANT_COMPID, PLANT_SYSID, SIM_CLOCK, SIM_FAULT
-from simlink.runtime import PIPE_SPIN_S, SPIN_S, PeriodStats, write_stats
+from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, write_stats
 from simlink.udp import LinkStats, udp_socket
 
 if TYPE_CHECKING:
@@ -239,7 +239,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         t0 = time.perf_counter()
         told = False
         while self.fc_addr is None and not self.stop:
-            self._recv(0.2)
+            self._recv(IDLE_POLL_S)
             if not told and time.perf_counter() - t0 > STALL_S:
                 told = True
                 self.log(f"plant: no flight controller has said hello on UDP port {self.port} after {STALL_S:.0f} s "
@@ -258,7 +258,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         while not self.stop:
             if self.held:
                 t_prev = 0.0
-                a = self._recv(0.2)
+                a = self._recv(IDLE_POLL_S)
                 if a is not None and self.pipeline:
                     self._stash = a
                 continue

@@ -38,7 +38,7 @@ from plant.shell.loop import FC_LOST_S, RESEND_MAX_S, RESEND_MIN_S, STALL_S, Pla
 from plant.world import World
 from simlink import mavlink
 from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
-from simlink.runtime import PeriodStats, write_stats
+from simlink.runtime import IDLE_POLL_S, PeriodStats, write_stats
 
 STARTUP_WAIT_S = 60.0  # wall: wait this long for every FC's first hello before starting without it
 WAIT_STANDBY_S = 0.1  # wall: waiting this long for a slow FC, tell the others the clock stands
@@ -315,7 +315,7 @@ class WorldShell(ClockRules):
                 told = True
                 self.log(f"plant: waiting for the flight controllers of vehicles "
                          f"{', '.join(f'{ln.index} (port {ln.port})' for ln in missing)}")
-            self._poll(0.2)
+            self._poll(IDLE_POLL_S)
         return False
 
     def _await(self) -> bool:
@@ -327,7 +327,7 @@ class WorldShell(ClockRules):
         telling = True
         while pending and not self.stop:
             if self.held:  # held with the frames in flight: they complete once the world runs again
-                self._poll(0.2)
+                self._poll(IDLE_POLL_S)
                 t_sent = t0 = time.perf_counter()
                 clean = False
                 continue
@@ -374,7 +374,7 @@ class WorldShell(ClockRules):
         while not self.stop:
             if self.held:
                 t_prev = 0.0
-                self._poll(0.2)
+                self._poll(IDLE_POLL_S)
                 continue
             t = self._time_us()
             due = self._due = [ln for ln in links if ln.plant.time_us == t]
