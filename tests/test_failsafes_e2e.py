@@ -34,8 +34,8 @@ def test_offboard_setpoints_stop_hold_then_land():
 
 def test_battery_levels_over_mavlink(tmp_path):
     af = tmp_path / "small.toml"
-    af.write_text("[battery]\ncapacity_ah = 0.8\n")
-    v = launch(seed=3, airframe=str(af), params={"BAT_CAPACITY": 800.0, "COM_LOW_BAT_ACT": 2})  # CRITICAL → land
+    af.write_text("[battery]\ncapacity_ah = 0.25\n")
+    v = launch(seed=3, airframe=str(af), params={"BAT_CAPACITY": 250.0, "COM_LOW_BAT_ACT": 2})  # CRITICAL → land
     states = []
     try:
         v.set_message_interval("BATTERY_STATUS", 2)
