@@ -238,6 +238,8 @@ def realtime_stats(seconds: float = 60.0) -> dict:
         for k2, val in p.items():
             out[f"{role}_{k2}"] = val
         if role == "fc" and s:
+            for k2, val in s.get("out_period", {}).items():  # the outputs' period: the tick's own time varies too
+                out[f"fc_out_{k2}"] = val
             out["fc_tick_max_ms"] = s.get("tick_max_ms")
             out["fc_tick_late"] = s.get("tick_late")
     return out
@@ -376,6 +378,9 @@ def main(args) -> int:
     print(f"  real time 500 Hz, FC tick period error   p50 {f('realtime_fc_err_p50_ms', '.3f')} "
           f"p99 {f('realtime_fc_err_p99_ms', '.3f')} max {f('realtime_fc_err_max_ms', '.2f')} ms, "
           f"misses {d.get('realtime_fc_deadline_misses', '-')}, late ticks {d.get('realtime_fc_tick_late', '-')}")
+    print(f"  real time 500 Hz, FC output period error p50 {f('realtime_fc_out_err_p50_ms', '.3f')} "
+          f"p99 {f('realtime_fc_out_err_p99_ms', '.3f')} max {f('realtime_fc_out_err_max_ms', '.2f')} ms "
+          f"(tick start to start above; output to output here)")
     return 0
 
 

@@ -19,7 +19,7 @@ KEYS = ("plant_step_us", "firmware_tick_us", "codec_per_frame_us", "encode_frame
         "recorder_write_s", "gcs_cpu_ms_per_sim_s", "gcs_cpu_ms_per_sim_s_recorder", "startup_s", "shutdown_s",
         "realtime_plant_err_p50_ms", "realtime_plant_err_p99_ms",
         "realtime_plant_err_max_ms", "realtime_plant_deadline_misses", "realtime_fc_err_p99_ms",
-        "realtime_fc_deadline_misses", "same_core_round_trip_us", "ceiling_rtf", "lockstep_ceiling_frac",
+        "realtime_fc_deadline_misses", "realtime_fc_out_err_p99_ms", "same_core_round_trip_us", "ceiling_rtf", "lockstep_ceiling_frac",
         "pipelined_ceiling_frac", "inproc_ceiling_ratio")
 
 
@@ -50,6 +50,7 @@ def test_bench_json_has_every_measurement(tmp_path):
         assert d[f"realtime_{side}_n"] > 0
     assert d["realtime_plant_err_p50_ms"] <= d["realtime_plant_err_p99_ms"] <= d["realtime_plant_err_max_ms"]
     assert d["realtime_fc_err_p99_ms"] <= d["realtime_fc_err_max_ms"]
+    assert d["realtime_fc_out_err_p99_ms"] <= d["realtime_fc_out_err_max_ms"]
     # the costs are what the rates say
     assert d["recorder_cost_pct"] == pytest.approx(100 * (1 - d["lockstep_rtf_recorder"] / d["lockstep_rtf"]))
     assert d["pipelined_recorder_cost_pct"] == pytest.approx(

@@ -153,7 +153,8 @@ class FcShell:
         self.rt_last_plant_us = -1  # real time only: the newest plant time_usec used
         self._stall_reported = False
         self._sim_lost = False  # lockstep: the simulator went silent and the firmware was told
-        self.period = PeriodStats()  # real time: wall period between ticks on sensor frames
+        self.period = PeriodStats()  # real time: wall period between tick starts (frame received)
+        self.out_period = PeriodStats()  # real time: wall period between outputs sent (after each tick)
         self.tick_max_s = 0.0  # real time: longest frame-in to output-out
         self.tick_late = 0  # real time: ticks that took longer than a frame period
         self._t_rx = 0.0
@@ -279,7 +280,8 @@ class FcShell:
             if self.realtime:
                 now = time.perf_counter()
                 dt = 1.0 / fw.params["SYS_LOOP_HZ"]
-                self.period.mark(now, dt)
+                self.period.mark(self._t_rx, dt)  # the loop's period: start to start, as a flight controller's
+                self.out_period.mark(now, dt)
                 busy = now - self._t_rx
                 if busy > self.tick_max_s:
                     self.tick_max_s = busy
@@ -448,6 +450,7 @@ class FcShell:
                  "resent": self.resent, "sim_s": fw.time_us * 1e-6}
             if self.realtime:
                 d["period"] = self.period.summary()
+                d["out_period"] = self.out_period.summary()
                 d["tick_max_ms"] = self.tick_max_s * 1e3
                 d["tick_late"] = self.tick_late
             write_stats("fc", d)
