@@ -101,3 +101,39 @@ def test_the_launcher_commands_parse_without_the_client_and_as_the_full_parser_d
     for argv in LAUNCHER_ARGV:
         lean, full = vars(build_parser(argv[0]).parse_args(argv)), vars(build_parser().parse_args(argv))
         assert lean == full and lean["command"] == argv[0], argv
+
+
+def test_idle_shells_wake_often_enough_to_stop_at_once(monkeypatch):
+    """A plant waiting for its FC or held, and an FC without a plant, never sleep in select()
+    longer than IDLE_POLL_S (a SIGTERM only sets ``stop``; a select() in progress is resumed):
+    told to stop, each loop ends at its next turn."""
+    import select as select_mod
+    import threading
+
+    from fc_firmware.firmware import Firmware
+    from fc_firmware.shell.loop import FcShell
+    from plant.shell.loop import PlantShell
+    from plant.sim import Plant
+    from simlink.runtime import IDLE_POLL_S
+
+    waits = []
+    real = select_mod.select
+
+    def timed_select(r, w, x, timeout=None):
+        waits.append(timeout)
+        return real(r, w, x, timeout)
+
+    monkeypatch.setattr(select_mod, "select", timed_select)
+    sim, gcs, api = free_udp_ports(3)
+    plant = PlantShell(Plant(seed=1), sim, hold=True, log=lambda s: None)
+    fc = FcShell(Firmware(), 1, ("127.0.0.1", free_udp_ports(1)[0]), ("127.0.0.1", gcs), ("127.0.0.1", api), [], [],
+                 log=lambda s: None)
+    for shell in (plant, fc):
+        waits.clear()
+        t = threading.Thread(target=shell.run, daemon=True)
+        t.start()
+        time.sleep(0.4)
+        shell.stop = True
+        t.join(10.0)
+        assert not t.is_alive()
+        assert len(waits) >= 4 and max(waits) <= IDLE_POLL_S, (type(shell).__name__, waits[:10])
