@@ -35,9 +35,8 @@ import sys
 import time
 
 from simlink import options
+from simlink.protocol import DEFAULT_GCS as DEFAULT_LISTEN  # the client's default, without importing it
 from simlink.protocol import GCS_BIND_BASE, LOOPBACK
-
-from simlink.protocol import DEFAULT_GCS as DEFAULT_LISTEN  # no client import: `up` starts faster
 
 
 class GcsError(RuntimeError):

@@ -32,9 +32,9 @@ import sys
 import time
 from urllib.parse import urlparse
 
+from simlink.protocol import DEFAULT_GCS as DEFAULT_LISTEN  # the client's default, without importing it
 from simlink.protocol import GCS_BIND_BASE
 
-from simlink.protocol import DEFAULT_GCS as DEFAULT_LISTEN  # no client import: `up` starts faster
 from gcs_tools.gcs_cli import link_url
 
 DEFAULT_VIEWER_URL = "rerun+http://127.0.0.1:9876/proxy"
