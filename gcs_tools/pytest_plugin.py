@@ -23,6 +23,8 @@ Options and marker
                        guard in wall seconds (60).
   ``@pytest.mark.sitl(seed=3, params={"BAT_ARM_V": 3.5}, args=["--home", "47,8,500"])``
                        per-test options for ``vehicle`` and defaults for ``vehicle_factory``.
+``QUAD_SITL_LOCKSTEP=pipelined`` in the environment: every one-vehicle launch is pipelined
+(``gcs_tools.client.processes.lockstep_args``).
 On a failure the tail of each vehicle's ``up`` log is added to the report.
 """
 from __future__ import annotations

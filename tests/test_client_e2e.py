@@ -307,3 +307,25 @@ def test_launch_starts_again_when_a_port_is_taken_before_the_process_binds_it(mo
     finally:
         v.shutdown()
         taken.close()
+
+
+def test_quad_sitl_lockstep_pipelined_makes_every_one_vehicle_launch_pipelined(monkeypatch):
+    """$QUAD_SITL_LOCKSTEP=pipelined: launch() adds ``--pipeline`` (not to a real-time or an
+    already pipelined launch); the vehicle flies pipelined (the FC says so) and its clock works."""
+    from gcs_tools.client import launch
+    from gcs_tools.client.processes import lockstep_args
+    pipe = {"QUAD_SITL_LOCKSTEP": "pipelined"}
+    assert lockstep_args([], pipe) == ["--pipeline"]
+    assert lockstep_args(["--realtime"], pipe) == [] and lockstep_args(["--pipeline"], pipe) == []
+    assert lockstep_args([], {}) == [] and lockstep_args([], {"QUAD_SITL_LOCKSTEP": "strict"}) == []
+    with pytest.raises(ValueError, match="strict or pipelined"):
+        lockstep_args([], {"QUAD_SITL_LOCKSTEP": "fast"})
+    monkeypatch.setenv("QUAD_SITL_LOCKSTEP", "pipelined")
+    v = launch(seed=1)
+    try:
+        assert "--pipeline" in v.process.args
+        v.run_until(1.0)
+        assert v.clock_time_s == pytest.approx(1.0, abs=0.005)
+        assert "fc: pipelined lockstep" in v.process.log_tail(200)
+    finally:
+        v.shutdown()

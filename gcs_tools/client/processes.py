@@ -83,6 +83,21 @@ class SitlProcess:
         return p.returncode
 
 
+# $QUAD_SITL_LOCKSTEP=pipelined: every one-vehicle launch() in lockstep is pipelined (``up --pipeline``),
+# so that a whole test suite can be flown in pipelined lockstep; strict (the default) changes nothing
+LOCKSTEP_ENV = "QUAD_SITL_LOCKSTEP"
+
+
+def lockstep_args(extra_args, env: dict | None = None) -> list[str]:
+    """``["--pipeline"]`` when $QUAD_SITL_LOCKSTEP is ``pipelined`` and ``extra_args`` ask for
+    neither real time nor the pipeline already; else ``[]``.  Another value is a ValueError."""
+    v = (os.environ if env is None else env).get(LOCKSTEP_ENV, "").strip().lower() or "strict"
+    if v not in ("strict", "pipelined"):
+        raise ValueError(f"${LOCKSTEP_ENV}={v!r}: strict or pipelined")
+    given = {str(a) for a in extra_args}
+    return ["--pipeline"] if v == "pipelined" and not given & {"--pipeline", "--realtime"} else []
+
+
 def up_options(state_dir: str, *, wipe: bool, hold: bool, params: dict | None, params_file: str | None,
                airframe: str | None, home, link_loss: float | None, extra_args) -> list[str]:
     """The ``quad-sitl up`` options that :func:`launch` and ``launch(count=N)`` share: ``params``
@@ -223,6 +238,7 @@ def _launch_once(*, seed, speed, hold, params, params_file, airframe, home, link
                 "--gcs-port", str(fc_gcs_port), "--api-port", str(fc_api_port), "--state-dir", str(state_dir)]
         args += up_options(state_dir, wipe=wipe, hold=hold, params=params, params_file=params_file,
                            airframe=airframe, home=home, link_loss=link_loss, extra_args=extra_args)
+        args += lockstep_args(extra_args)
         e = up_env(env)
         logf = open(log_path, "ab")
         try:
