@@ -11,6 +11,7 @@ also serves the flight live to a browser while it flies (:mod:`gcs_tools.live_vi
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -400,7 +401,10 @@ def run(sc: Scenario, out_dir: str | Path, speed: str = "max", seed: int = 1,
         track_figure(log, ctx.info["plan_ned"], ctx.info.get("fence_ned", []), str(out / f"{name}-track.png"),
                      f"{name}: track (true) and plan")
     (out / f"{name}.json").write_text(json.dumps(m, indent=2, default=float))
-    say(f"{name}: wrote {out / name}.{'rrd/.' if record else ''}png/.json ({wall:.1f} s wall)")
+    if m["pass"]:  # a failed run keeps them: the vehicle's up.log (two processes), the airframe file
+        shutil.rmtree(tmp, ignore_errors=True)
+    say(f"{name}: wrote {out / name}.{'rrd/.' if record else ''}png/.json ({wall:.1f} s wall)"
+        + ("" if m["pass"] else f"; the run's files are in {tmp}"))
     return m
 
 

@@ -329,3 +329,41 @@ def test_quad_sitl_lockstep_pipelined_makes_every_one_vehicle_launch_pipelined(m
         assert "fc: pipelined lockstep" in v.process.log_tail(200)
     finally:
         v.shutdown()
+
+
+def test_temporary_directories_are_removed_at_shutdown(tmp_path, monkeypatch):
+    """launch() without a state directory (one vehicle, and a world of two) and a scenario
+    that passed leave nothing behind in the temporary directory; a state directory given is kept."""
+    import json
+    import tempfile
+
+    from gcs_tools.client import launch
+    from gcs_tools.client.fleet import shutdown_fleet
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    made = []
+    real = tempfile.mkdtemp
+
+    def mkdtemp(*a, **kw):  # in tmp, so that only this test's directories are counted
+        made.append(real(*a, **{**kw, "dir": str(tmp)}))
+        return made[-1]
+
+    monkeypatch.setattr(tempfile, "mkdtemp", mkdtemp)
+    v = launch(seed=1)
+    vs = launch(seed=1, count=2)
+    monkeypatch.undo()
+    assert len(made) == 2 and all(os.path.exists(os.path.join(d, "up.log")) for d in made)
+    v.run_for(0.1)
+    v.shutdown()
+    shutdown_fleet(vs)
+    assert not os.listdir(tmp), os.listdir(tmp)
+    kept = tmp_path / "state"
+    v = launch(seed=1, state_dir=str(kept))
+    v.shutdown()
+    assert (kept / "up.log").exists()
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "scenario", "hover-short", "--out", str(out),
+                        "--transport", "mavlink"], capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, TMPDIR=str(tmp), PYTHONPATH=str(ROOT)))
+    assert r.returncode == 0 and json.loads((out / "hover-short.json").read_text())["pass"], r.stderr[-2000:]
+    assert not os.listdir(tmp), os.listdir(tmp)

@@ -67,8 +67,9 @@ def _launch_fleet_once(n: int, *, seed=0, speed="max", hold=True, params=None, p
         sim, fc_gcs, fc_api = ports[:n], ports[n:2 * n], ports[2 * n:]
         for v, p in zip(vs, fc_api):
             v.conn.port.connect((LOOPBACK, p))  # hear only this vehicle's FC
+        temp_dir = None
         if state_dir is None:
-            state_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
+            state_dir = temp_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
         os.makedirs(state_dir, exist_ok=True)
         if log_path is None:
             log_path = os.path.join(state_dir, "up.log")
@@ -106,6 +107,7 @@ def _launch_fleet_once(n: int, *, seed=0, speed="max", hold=True, params=None, p
     except BaseException:
         shutdown_fleet(vs)
         raise
+    sp.temp_dir = temp_dir  # started: the state directory made here goes at shutdown
     return vs
 
 

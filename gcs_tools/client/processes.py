@@ -3,6 +3,7 @@ gcs_tools.cli up`` on free ports, connected and held at t = 0) and :class:`SitlP
 from __future__ import annotations
 
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -39,7 +40,10 @@ def free_udp_ports(n: int, host: str = LOOPBACK) -> list[int]:
 
 class SitlProcess:
     """A running ``python -m gcs_tools.cli up`` (its own process group), its log file and the
-    ports it was given (``gcs``, ``api``: the client's; ``sim``, ``fc_gcs``, ``fc_api``: bound by it)."""
+    ports it was given (``gcs``, ``api``: the client's; ``sim``, ``fc_gcs``, ``fc_api``: bound by it).
+    ``temp_dir``: a directory made for it (state, and the log unless given elsewhere), removed by
+    :meth:`stop`; :func:`launch` sets it once the vehicle has started (a failed start keeps it:
+    the error names the log in it)."""
 
     def __init__(self, proc, args: list[str], log_path: str, ports: dict[str, int], sinks=()) -> None:
         self.proc = proc
@@ -47,6 +51,7 @@ class SitlProcess:
         self.log_path = log_path
         self.ports = ports
         self._sinks = list(sinks)
+        self.temp_dir: str | None = None
 
     @property
     def pid(self) -> int:
@@ -80,6 +85,9 @@ class SitlProcess:
             except OSError:
                 pass
         self._sinks.clear()
+        if self.temp_dir is not None:
+            shutil.rmtree(self.temp_dir, ignore_errors=True)
+            self.temp_dir = None
         return p.returncode
 
 
@@ -148,6 +156,8 @@ def launch(*, seed: int = 0, speed: str | float = "max", hold: bool = True, para
     closes the connection and stops the processes.  With ``hold`` the simulation starts held
     at t = 0 (the client owns the clock).  ``params`` ({name: value}) are written to a
     'NAME VALUE' file passed as ``--params`` (applied before the first tick), as is ``params_file``.
+    Without ``state_dir`` the state (and the log, unless ``log_path`` is given) go in a temporary
+    directory that ``shutdown()`` removes.
     A port found free can be taken by another program before the plant or the FC binds it: then
     ``up`` says "cannot bind" and exits, and this starts it again on new ports, up to
     ``bind_tries`` times in all.
@@ -229,8 +239,10 @@ def _launch_once(*, seed, speed, hold, params, params_file, airframe, home, link
         sim_port, fc_gcs_port, fc_api_port = free_udp_ports(3)
         # hear only this FC: a just-stopped vehicle may still be sending to a port number reused here
         v.conn.port.connect((LOOPBACK, fc_gcs_port))
+        temp_dir = None
         if state_dir is None:
-            state_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
+            state_dir = temp_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
+        os.makedirs(state_dir, exist_ok=True)  # a directory given may not be there yet (as with count=N)
         if log_path is None:
             log_path = os.path.join(state_dir, "up.log")
         args = [python or sys.executable, "-m", "gcs_tools.cli", "up", "--speed", str(speed), "--seed", str(seed),
@@ -265,5 +277,6 @@ def _launch_once(*, seed, speed, hold, params, params_file, airframe, home, link
     except BaseException:
         v.shutdown()
         raise
+    sp.temp_dir = temp_dir  # started: the state directory made here goes at shutdown
     return v
 
