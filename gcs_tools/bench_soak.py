@@ -43,6 +43,7 @@ def soak(minutes: float = 30.0, sample_s: float = 60.0, setpoint_hz: float = 50.
     the FC over the flight, heartbeats (gaps over 1.5 s simulated count as lost), whether both
     processes lived and the vehicle flew to the end."""
     import random
+    import shutil
     import socket
     import tempfile
     import threading
@@ -111,6 +112,7 @@ def soak(minutes: float = 30.0, sample_s: float = 60.0, setpoint_hz: float = 50.
     finally:
         stop.set()
         v.shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
     gaps = [b - a for a, b in zip(hb_t, hb_t[1:])]
     out = {"sim_s": samples[-1][0] if samples else 0.0, "wall_s": wall, "samples": samples,
            "heartbeats": len(hb_t), "heartbeat_max_gap_s": max(gaps) if gaps else None,
