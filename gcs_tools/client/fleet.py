@@ -16,13 +16,12 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 
 from simlink.protocol import LOOPBACK
 
 from gcs_tools.client.errors import VehicleError
-from gcs_tools.client.processes import (SitlProcess, _PortTaken, free_udp_ports, launch, up_env, up_options,
-                                        wait_started)
+from gcs_tools.client.processes import (SitlProcess, _PortTaken, free_udp_ports, launch, state_paths, up_env,
+                                        up_options, wait_started)
 from gcs_tools.client.vehicle import Vehicle
 
 PIDS_RE = re.compile(r"plant pid (\d+), fc pids ([\d, ]+)")
@@ -67,12 +66,7 @@ def _launch_fleet_once(n: int, *, seed=0, speed="max", hold=True, params=None, p
         sim, fc_gcs, fc_api = ports[:n], ports[n:2 * n], ports[2 * n:]
         for v, p in zip(vs, fc_api):
             v.conn.port.connect((LOOPBACK, p))  # hear only this vehicle's FC
-        temp_dir = None
-        if state_dir is None:
-            state_dir = temp_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
-        os.makedirs(state_dir, exist_ok=True)
-        if log_path is None:
-            log_path = os.path.join(state_dir, "up.log")
+        state_dir, log_path, temp_dir = state_paths(state_dir, log_path)
         args = [python or sys.executable, "-m", "gcs_tools.cli", "up", "--count", str(n), "--speed", str(speed),
                 "--seed", str(seed), "--gcs", f"{LOOPBACK}:{gcs_sink.getsockname()[1]}",
                 "--sim-port", ",".join(map(str, sim)), "--gcs-port", ",".join(map(str, fc_gcs)),

@@ -106,6 +106,16 @@ def lockstep_args(extra_args, env: dict | None = None) -> list[str]:
     return ["--pipeline"] if v == "pipelined" and not given & {"--pipeline", "--realtime"} else []
 
 
+def state_paths(state_dir: str | None, log_path: str | None) -> tuple[str, str, str | None]:
+    """(state directory, log file, the directory made here or None) of a launch: ``state_dir``
+    (made if not there yet) or a new temporary one; the log ``log_path`` or ``up.log`` in it."""
+    temp_dir = None
+    if state_dir is None:
+        state_dir = temp_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
+    os.makedirs(state_dir, exist_ok=True)
+    return state_dir, log_path if log_path is not None else os.path.join(state_dir, "up.log"), temp_dir
+
+
 def up_options(state_dir: str, *, wipe: bool, hold: bool, params: dict | None, params_file: str | None,
                airframe: str | None, home, link_loss: float | None, extra_args) -> list[str]:
     """The ``quad-sitl up`` options that :func:`launch` and ``launch(count=N)`` share: ``params``
@@ -119,7 +129,6 @@ def up_options(state_dir: str, *, wipe: bool, hold: bool, params: dict | None, p
         if params_file:
             raise ValueError("give params or params_file, not both")
         params_file = os.path.join(state_dir, "params-override.txt")
-        os.makedirs(state_dir, exist_ok=True)
         with open(params_file, "w") as f:
             f.write("".join(f"{k} {float(val)!r}\n" for k, val in params.items()))
     if params_file:
@@ -239,12 +248,7 @@ def _launch_once(*, seed, speed, hold, params, params_file, airframe, home, link
         sim_port, fc_gcs_port, fc_api_port = free_udp_ports(3)
         # hear only this FC: a just-stopped vehicle may still be sending to a port number reused here
         v.conn.port.connect((LOOPBACK, fc_gcs_port))
-        temp_dir = None
-        if state_dir is None:
-            state_dir = temp_dir = tempfile.mkdtemp(prefix="quad-sitl-state-")
-        os.makedirs(state_dir, exist_ok=True)  # a directory given may not be there yet (as with count=N)
-        if log_path is None:
-            log_path = os.path.join(state_dir, "up.log")
+        state_dir, log_path, temp_dir = state_paths(state_dir, log_path)
         args = [python or sys.executable, "-m", "gcs_tools.cli", "up", "--speed", str(speed), "--seed", str(seed),
                 "--gcs", f"{LOOPBACK}:{gcs_port}", "--api", f"{LOOPBACK}:{api_port}", "--sim-port", str(sim_port),
                 "--gcs-port", str(fc_gcs_port), "--api-port", str(fc_api_port), "--state-dir", str(state_dir)]
