@@ -132,7 +132,9 @@ def test_idle_shells_wake_often_enough_to_stop_at_once(monkeypatch):
         waits.clear()
         t = threading.Thread(target=shell.run, daemon=True)
         t.start()
-        time.sleep(0.4)
+        deadline = time.monotonic() + 60.0  # a hang guard only: the loop's own waits pace it
+        while len(waits) < 4 and t.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.01)
         shell.stop = True
         t.join(10.0)
         assert not t.is_alive()
