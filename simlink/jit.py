@@ -9,7 +9,11 @@ function itself.
 """
 from __future__ import annotations
 
+import sys
+from contextlib import contextmanager
 from typing import Any, Callable
+
+_BLAS_MODULE = "scipy.linalg"
 
 
 def entry(fn, *example: Any) -> Callable:
@@ -21,5 +25,25 @@ def entry(fn, *example: Any) -> Callable:
     if not hasattr(fn, "overloads"):  # NUMBA_DISABLE_JIT=1: a plain function
         return fn
     sig = tuple(fn.typeof_pyval(a) for a in example)
-    fn.compile(sig)
+    with _without_blas():
+        fn.compile(sig)
     return fn.overloads[sig].entry_point
+
+
+@contextmanager
+def _without_blas():
+    """Numba's first compile or cache load in a process imports ``numba.np.arraymath``, which
+    imports scipy.linalg only to learn whether ``np.dot`` and ``np.linalg`` may be typed (BLAS):
+    0.25–0.4 s of each vehicle process's start.  No kernel of this project calls BLAS, so while
+    the kernels load scipy.linalg is made unimportable (numba then records "no BLAS" for this
+    process: a kernel that used ``np.dot`` on arrays would fail to compile, loudly); afterwards
+    ``import scipy.linalg`` works again.  Nothing is done where scipy.linalg is already loaded."""
+    if _BLAS_MODULE in sys.modules:
+        yield
+        return
+    sys.modules[_BLAS_MODULE] = None  # type: ignore[assignment]  (import → ModuleNotFoundError)
+    try:
+        yield
+    finally:
+        if sys.modules.get(_BLAS_MODULE, 0) is None:
+            del sys.modules[_BLAS_MODULE]

@@ -103,6 +103,23 @@ def test_the_launcher_commands_parse_without_the_client_and_as_the_full_parser_d
         assert lean == full and lean["command"] == argv[0], argv
 
 
+def test_loading_the_kernels_does_not_import_scipy_linalg():
+    """The FC's and the plant's kernels load without numba importing scipy.linalg (its BLAS
+    check: a quarter of a second of each process's start); the shells run, and a later
+    ``import scipy.linalg`` still works (the in-process tools that linearise the plant)."""
+    code = ("import sys\n"
+            "import fc_firmware.shell.main, plant.shell.main\n"
+            "from gcs_tools.inproc import InProcessSim\n"
+            "sim = InProcessSim(seed=1); sim.run_for(2.0)\n"
+            "before = 'scipy.linalg' in sys.modules\n"
+            "import scipy.linalg\n"
+            "print(before, sim.fw.est.status.attitude_converged, scipy.linalg.norm([3.0, 4.0]))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False", "True", "5.0"], r.stdout
+
+
 def test_idle_shells_wake_often_enough_to_stop_at_once(monkeypatch):
     """A plant waiting for its FC or held, and an FC without a plant, never sleep in select()
     longer than IDLE_POLL_S (a SIGTERM only sets ``stop``; a select() in progress is resumed):
