@@ -288,8 +288,29 @@ def _validate(args: argparse.Namespace) -> str | None:
     return None
 
 
+OWNER_ENV = "QUAD_SITL_OWNER_PID"  # set by gcs_tools.client.launch(): the launching process's pid
+
+
+def exit_with_owner() -> None:
+    """``up`` started by a script's :func:`gcs_tools.client.launch` (``$QUAD_SITL_OWNER_PID``, the
+    script's pid, from its main thread): SIGTERM when that script ends, however it ends (an
+    exception, SIGKILL), so that the vehicle stops as on Ctrl-C instead of running on without an
+    owner (Linux PDEATHSIG; if the owner is already gone, at once).  The variable is not passed on."""
+    owner = os.environ.pop(OWNER_ENV, None)
+    if not owner or not sys.platform.startswith("linux"):
+        return
+    _pdeathsig()
+    try:
+        gone = os.getppid() != int(owner)
+    except ValueError:
+        return
+    if gone:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _cmd_up(args: argparse.Namespace) -> int:
     from gcs_tools import fleet_up
+    exit_with_owner()
     if args.count != 1:
         return fleet_up.cmd_up_fleet(args)
     problem = fleet_up.one_vehicle(args) or _validate(args)

@@ -367,3 +367,48 @@ def test_temporary_directories_are_removed_at_shutdown(tmp_path, monkeypatch):
                        env=dict(os.environ, TMPDIR=str(tmp), PYTHONPATH=str(ROOT)))
     assert r.returncode == 0 and json.loads((out / "hover-short.json").read_text())["pass"], r.stderr[-2000:]
     assert not os.listdir(tmp), os.listdir(tmp)
+
+
+_OWNER_SCRIPT = """
+import os, signal, sys, threading
+import psutil
+from gcs_tools.client import launch
+how = sys.argv[1]
+if how == "thread":  # launched from a thread: stopped at exit (atexit), PDEATHSIG cannot tie it
+    box = []
+    t = threading.Thread(target=lambda: box.append(launch(seed=0)))
+    t.start(); t.join()
+    v = box[0]
+else:
+    v = launch(seed=0)
+v.run_for(0.5)
+up = psutil.Process(v.process.pid)
+print(" ".join(str(p.pid) for p in [up] + up.children()), flush=True)
+if how == "kill":
+    os.kill(os.getpid(), signal.SIGKILL)
+raise RuntimeError("the script fails without shutdown()")
+"""
+
+
+@pytest.mark.parametrize("how", ["raise", "kill", "thread"])
+def test_a_script_that_dies_without_shutdown_takes_its_vehicle_with_it(tmp_path, how):
+    """A script's launch()ed vehicle (``up``, plant, FC) does not outlive the script: an
+    exception or SIGKILL (PDEATHSIG on ``up``: gcs_tools.launcher.exit_with_owner), or an exit
+    without shutdown() of a vehicle launched from a thread (atexit)."""
+    import psutil
+    script = tmp_path / "owner.py"
+    script.write_text(_OWNER_SCRIPT)
+    r = subprocess.run([sys.executable, str(script), how], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    pids = [int(p) for p in r.stdout.split()]
+    assert len(pids) == 3 and r.returncode != 0, (r.returncode, r.stdout, r.stderr[-2000:])
+    procs = []
+    for p in pids:
+        try:
+            procs.append(psutil.Process(p))
+        except psutil.NoSuchProcess:
+            pass
+    gone, alive = psutil.wait_procs(procs, timeout=15)
+    for p in alive:  # left running: clean up, then fail
+        p.kill()
+    assert not alive, f"{how}: still running after the script ended: {[p.pid for p in alive]}"

@@ -252,10 +252,11 @@ def test_browser_watches_a_scenario_fly_live(tmp_path, artifacts):
         with sync_playwright() as pw:
             browser, page = _open_viewer(pw, url)
             first = wait_viewer(page, tmp_path / "viewer.rrd", _has_panels, timeout=40, every_s=3.0)
-            # for the screenshot, the climb to 3 m if the viewer gets there in time (rendering in
-            # software at low priority, it can lag a loaded machine's flight by tens of seconds)
+            # for the screenshot, the climb to 3 m if the viewer gets there within 15 s (rendering
+            # in software at low priority, it can lag a loaded machine's flight by tens of seconds;
+            # nothing below needs it)
             try:
-                s = wait_viewer(page, tmp_path / "viewer.rrd", lambda s: s["/altitude/true"][3] > 2.5, timeout=40,
+                s = wait_viewer(page, tmp_path / "viewer.rrd", lambda s: s["/altitude/true"][3] > 2.5, timeout=15,
                                 every_s=3.0)
             except AssertionError:
                 s = viewer_recording(page, tmp_path / "viewer.rrd")

@@ -2,19 +2,24 @@
 gcs_tools.cli up`` on free ports, connected and held at t = 0) and :class:`SitlProcess`."""
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+import weakref
 
 from simlink.protocol import LOOPBACK
 
 from gcs_tools.client.errors import LinkTimeout, VehicleError
 from gcs_tools.client.vehicle import Vehicle
-from gcs_tools.launcher import child_env, end_process_group, stop_processes
+from gcs_tools.launcher import OWNER_ENV, child_env, end_process_group, stop_processes
+
+_RUNNING: "weakref.WeakSet[SitlProcess]" = weakref.WeakSet()  # started, not yet stopped
 
 
 def free_udp_port(host: str = LOOPBACK) -> int:
@@ -52,6 +57,7 @@ class SitlProcess:
         self.ports = ports
         self._sinks = list(sinks)
         self.temp_dir: str | None = None
+        _RUNNING.add(self)
 
     @property
     def pid(self) -> int:
@@ -72,6 +78,7 @@ class SitlProcess:
         """SIGTERM the launcher, SIGKILL it after ``timeout`` wall s; then make sure nothing of
         its process group (plant, FC) is left.  Returns its exit code."""
         p = self.proc
+        _RUNNING.discard(self)
         try:
             pgid = os.getpgid(p.pid)
         except (ProcessLookupError, PermissionError):
@@ -89,6 +96,18 @@ class SitlProcess:
             shutil.rmtree(self.temp_dir, ignore_errors=True)
             self.temp_dir = None
         return p.returncode
+
+
+@atexit.register
+def _stop_left_over() -> None:
+    """At this process's exit, every vehicle it started and did not stop is stopped (a script
+    that ends without ``shutdown()``, or one launched from a thread, which PDEATHSIG cannot tie
+    to the process)."""
+    for sp in list(_RUNNING):
+        try:
+            sp.stop(2.0)
+        except Exception:  # stopping the others matters more
+            pass
 
 
 # $QUAD_SITL_LOCKSTEP=pipelined: every one-vehicle launch() in lockstep is pipelined (``up --pipeline``),
@@ -143,10 +162,16 @@ def up_options(state_dir: str, *, wipe: bool, hold: bool, params: dict | None, p
 
 
 def up_env(env: dict | None) -> dict:
-    """The environment of a ``quad-sitl up`` child: ``env`` (or ours), unbuffered, MAVLink 2."""
+    """The environment of a ``quad-sitl up`` child: ``env`` (or ours), unbuffered, MAVLink 2;
+    launched from the main thread, ``up`` ends with this process (``gcs_tools.launcher.exit_with_owner``;
+    from another thread the vehicle is stopped at this process's exit, :func:`_stop_left_over`)."""
     e = child_env(env)
     e.setdefault("PYTHONUNBUFFERED", "1")
     e["MAVLINK20"] = "1"
+    if threading.current_thread() is threading.main_thread():
+        e[OWNER_ENV] = str(os.getpid())
+    else:
+        e.pop(OWNER_ENV, None)
     return e
 
 
