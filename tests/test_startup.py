@@ -83,6 +83,15 @@ LAUNCHER_ARGV = (["up", "--seed", "3", "--pipeline", "--rerun", "x.rrd", "--coun
                  ["fc", "--instance", "2", "--gcs", "127.0.0.1:14551", "--wipe"])
 
 
+def _fresh_python(code: str, timeout: float) -> str:
+    """The standard output of ``code`` run by a new interpreter on this checkout (which must
+    exit 0)."""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
 def test_the_launcher_commands_parse_without_the_client_and_as_the_full_parser_does():
     """``up``, ``plant`` and ``fc`` (run for every vehicle: ``up`` and its two children) build
     their parser without the ground client, pymavlink's utilities, Rerun or matplotlib (a third
@@ -93,10 +102,7 @@ def test_the_launcher_commands_parse_without_the_client_and_as_the_full_parser_d
             "    build_parser(argv[0]).parse_args(argv)\n"
             "print(json.dumps([m for m in ('gcs_tools.client', 'pymavlink.mavutil', 'rerun', 'matplotlib', 'numba')\n"
             "                  if m in sys.modules]))")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "[]"
+    assert _fresh_python(code, 60).strip() == "[]"
     from gcs_tools.cli import build_parser
     for argv in LAUNCHER_ARGV:
         lean, full = vars(build_parser(argv[0]).parse_args(argv)), vars(build_parser().parse_args(argv))
@@ -114,10 +120,8 @@ def test_loading_the_kernels_does_not_import_scipy_linalg():
             "before = 'scipy.linalg' in sys.modules\n"
             "import scipy.linalg\n"
             "print(before, sim.fw.est.status.attitude_converged, scipy.linalg.norm([3.0, 4.0]))")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["False", "True", "5.0"], r.stdout
+    out = _fresh_python(code, 120)
+    assert out.split() == ["False", "True", "5.0"], out
 
 
 def test_idle_shells_wake_often_enough_to_stop_at_once(monkeypatch):
