@@ -119,9 +119,12 @@ def test_same_seed_same_commands_same_trajectory_with_and_without_link_loss(vehi
 
 def test_pipelined_lockstep_flies_the_same_with_and_without_link_loss(vehicle_factory):
     """--pipeline: the plant integrates the next frame while the FC ticks (commands apply one
-    frame later); still deterministic, and a lost frame or answer is re-sent, never skipped."""
+    frame later); still deterministic, and a lost frame or answer is re-sent, never skipped.
+    Half the frames lost: the frame in flight at a hold is often among them (before the plant
+    answered it first, the FC ticked it after the commands given during the hold: the flights
+    parted at t = 5.02 s, where OFFBOARD begins)."""
     runs, logs = [], []
-    for extra in ({}, {"link_loss": 0.05}):
+    for extra in ({}, {"link_loss": 0.5}):
         v = vehicle_factory(seed=7, extra_args=["--pipeline"], **extra)
         rows: list = []
         _scripted_flight(v, rows)

@@ -225,6 +225,29 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
             write_stats("plant", self.run_stats())
         return self.exit_code
 
+    def _enter_hold(self) -> None:
+        """Hold the clock and say so (COMMAND_ACK progress 100).  Pipelined, the frame in flight
+        (sent, its answer not applied yet) is answered first, re-sent as need be, and its answer
+        kept for the next frame: the FC has then ticked every frame sent before the hold is
+        acknowledged, so commands given while held act from the same tick whether or not that
+        frame was lost on the way (it used to be ticked after them when it was)."""
+        if self.pipeline and self._prev_frame is not None and self._prev_t is not None:
+            t, frame = self._prev_t, self._prev_frame
+            t0 = t_sent = time.perf_counter()
+            while not self.stop and not (self._stash is not None and int(self._stash.time_usec) == t):
+                now = time.perf_counter()
+                if now - t0 > FC_LOST_S:  # the FC is gone: hold anyway (the next frame finds out)
+                    break
+                if now - t_sent >= self.resend_s:
+                    self._send(frame, lossy=True)
+                    self.stats.resends += 1
+                    t_sent = now
+                a = self._recv(max(0.0, self.resend_s - (time.perf_counter() - t_sent)))
+                if a is not None:
+                    self._stash = a
+        self.held = True
+        self._ack_clock(100)
+
     def run_stats(self) -> dict:
         d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
              "frame_us": self.frame_us, "sim_s": self.plant.time_us * 1e-6, "resends": self.stats.resends}
@@ -326,13 +349,11 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
                 return
             if self.run_until_us is not None and self.last_done_us >= self.run_until_us:
                 self.run_until_us = None
-                self.held = True
-                self._ack_clock(100)
+                self._enter_hold()
                 continue
             if self.hold_requested:
                 self.hold_requested = False
-                self.held = True
-                self._ack_clock(100)
+                self._enter_hold()
                 continue
             if not math.isinf(self.speed):
                 target = self._pace_wall + (pl.time_us - self._pace_sim) * 1e-6 / self.speed
