@@ -231,7 +231,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         kept for the next frame: the FC has then ticked every frame sent before the hold is
         acknowledged, so commands given while held act from the same tick whether or not that
         frame was lost on the way (it used to be ticked after them when it was)."""
-        if self.pipeline and self._prev_frame is not None and self._prev_t is not None:
+        if self.pipeline and self._prev_frame is not None:  # (_prev_t is set with it)
             t, frame = self._prev_t, self._prev_frame
             t0 = t_sent = time.perf_counter()
             while not self.stop and not (self._stash is not None and int(self._stash.time_usec) == t):
