@@ -203,7 +203,9 @@ def _cmd_fc(args: argparse.Namespace) -> int:
     return main(args)
 
 
-def _pdeathsig() -> None:  # runs in the child before exec
+def _pdeathsig() -> None:
+    """SIGTERM this process when its parent dies (Linux PDEATHSIG): run in a child before exec,
+    or by ``up`` itself (:func:`exit_with_owner`)."""
     try:
         import ctypes
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
