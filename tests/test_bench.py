@@ -57,13 +57,9 @@ def test_bench_json_has_every_measurement(tmp_path):
         100 * (1 - d["pipelined_rtf_recorder"] / d["pipelined_rtf"]))
     assert d["recorder_cpu_ms_per_sim_s"] == pytest.approx(d["gcs_cpu_ms_per_sim_s_recorder"]
                                                            - d["gcs_cpu_ms_per_sim_s"])
-    # one machine, one run: the 1 kHz loop (twice the ticks per simulated second) not faster than
-    # the 500 Hz one by more than noise, and two processes over UDP not faster than both cores
-    # stepped in one process (each a one-CPU figure against a one-CPU figure; the pipelined pair
-    # needs both CPUs, which the suite's second worker shares: its speed against strict is the
-    # bench's to report, not a test's)
-    assert d["inproc_rtf_1000hz"] <= 1.2 * d["inproc_rtf_500hz"], d
-    assert d["lockstep_rtf"] <= 1.2 * d["inproc_rtf_500hz"], d
+    # no speed is compared here: the suite's second worker shares the CPUs while the bench runs,
+    # so one figure against another of the same run says how busy the machine was; the ratios
+    # are the bench's to report (README, Performance)
 
 
 def test_period_stats_percentiles():
