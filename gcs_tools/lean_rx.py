@@ -18,7 +18,7 @@ from simlink.codec import crc16, message_class, wire_layout
 
 LEAN_TYPES = ("HIL_STATE_QUATERNION", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
               "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW", "NAMED_VALUE_FLOAT",
-              "DEBUG_FLOAT_ARRAY", "BATTERY_STATUS")
+              "DEBUG_VECT", "RAW_RPM", "DEBUG_FLOAT_ARRAY", "BATTERY_STATUS")
 
 
 def _text(raw: bytes) -> str:

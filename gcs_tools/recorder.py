@@ -15,6 +15,7 @@ Message → entity (time from each message's own time_boot_ms / time_usec):
   SERVO_OUTPUT_RAW     → /motors/N/command;  RAW_RPM (index 0..3) → /motors/N/rpm
   NAMED_VALUE_FLOAT MIXSAT → /mixer/saturated
   DEBUG_VECT PIDR/PIDP/PIDY/PIDZ (x = P, y = I, z = D) → /pid/{roll,pitch,yaw,climb}/{p,i,d}
+  DEBUG_FLOAT_ARRAY FLIGHT (``simlink.protocol``) → all of the eight above, but the truth
   BATTERY_STATUS       → /battery/{voltage,current,soc}
   HEARTBEAT changes, STATUSTEXT → /events
 The 50 Hz streams (``BATCHED``) are not handled message by message: each message's frame is kept
@@ -22,6 +23,11 @@ The 50 Hz streams (``BATCHED``) are not handled message by message: each message
 the kept rows as numpy columns and logs them, every ``SYNC_ROWS`` rows and before every read of
 the log.  A position's estimated pose takes the estimated attitude of its time stamp (or the last
 one before it; at one time stamp ATTITUDE_QUATERNION's quaternion before ATTITUDE's angles).
+From a quad-sitl FC (its AUTOPILOT_VERSION says so) :meth:`MavlinkRecorder.request_streams` asks
+for the flight array, the truth and the battery only (``FLIGHT_STREAMS_HZ``): two messages per
+20 ms where the standard streams (``STREAMS_HZ``, what it asks any other FC for) are up to
+fifteen, for both the FC and this side.  Once the recorder takes the flight array (asked for, or the first one
+seen) the standard messages it replaces are not recorded (they still come at their default rates).
 Lost messages are counted from gaps in each sender's MAVLink sequence numbers (``lost``).  The
 FC numbers all messages of a link in one sequence, also those it sends to one peer only
 (COMMAND_ACK, answers to another ground station), so with other peers active on the link
@@ -34,8 +40,9 @@ from __future__ import annotations
 import numpy as np
 
 from simlink import mavlink
+from simlink import protocol as P
 from simlink.geo import latlon_to_ned
-from simlink.protocol import PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_NAME
+from simlink.protocol import FLIGHT_ARRAY_NAME, PID_VECT_NAMES
 
 from gcs_tools.client import TextJoiner
 from gcs_tools.lean_rx import LeanParser
@@ -48,22 +55,27 @@ PID_AXES = {"PIDR": "roll", "PIDP": "pitch", "PIDY": "yaw", "PIDZ": "climb"}
 # What the recorder asks the FC for (simulated-time rates).  The FC sends the streams due in one
 # tick as one datagram: every period is a multiple of the 20 ms of the 50 Hz streams (and all
 # are asked for at once), so they travel together, about one datagram per 20 ms.
-# The PID terms and motor speeds come as one DEBUG_FLOAT_ARRAY each (not four DEBUG_VECTs and
-# four RAW_RPMs: 8 messages per 20 ms instead of 14); from an FC that sends those instead, they
-# are recorded the same.
+# The standard streams (any FC):
 STREAMS_HZ = {
     "ATTITUDE": 50, "ATTITUDE_TARGET": 50, "LOCAL_POSITION_NED": 50,
-    "POSITION_TARGET_LOCAL_NED": 25, "SERVO_OUTPUT_RAW": 50, "DEBUG_FLOAT_ARRAY": 50,
+    "POSITION_TARGET_LOCAL_NED": 25, "SERVO_OUTPUT_RAW": 50, "DEBUG_VECT": 50, "RAW_RPM": 50,
     "NAMED_VALUE_FLOAT": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
 }
+# A quad-sitl FC's flight array instead of the first eight (simlink.protocol.FLIGHT_ARRAY_FIELDS)
+FLIGHT_STREAMS_HZ = {"DEBUG_FLOAT_ARRAY": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50}
+# what the flight array replaces: not recorded once the recorder takes it
+FLIGHT_COVERS = frozenset(("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ATTITUDE_TARGET",
+                           "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW", "NAMED_VALUE_FLOAT", "DEBUG_VECT",
+                           "RAW_RPM"))
 # Time-stamped messages: (time field, scale to s, whether it is the recorder's "now" (the time of
 # the events and of BATTERY_STATUS), the requested period in s of a stream with one message per
 # time stamp, whose gaps are counted as ``missing``, else 0)
-_TIME = {t: (f, k, now, 1.0 / STREAMS_HZ[t] if period else 0.0) for t, f, k, now, period in (
+_TIME = {t: (f, k, now, 1.0 / {**STREAMS_HZ, **FLIGHT_STREAMS_HZ}[t] if period else 0.0) for t, f, k, now, period in (
     ("ATTITUDE", "time_boot_ms", 1e-3, True, True), ("ATTITUDE_TARGET", "time_boot_ms", 1e-3, True, True),
     ("LOCAL_POSITION_NED", "time_boot_ms", 1e-3, True, True),
     ("HIL_STATE_QUATERNION", "time_usec", 1e-6, True, True), ("SERVO_OUTPUT_RAW", "time_usec", 1e-6, False, True),
     ("POSITION_TARGET_LOCAL_NED", "time_boot_ms", 1e-3, True, False),
+    ("DEBUG_FLOAT_ARRAY", "time_usec", 1e-6, True, True),
     ("NAMED_VALUE_FLOAT", "time_boot_ms", 1e-3, True, False))}
 # The streams kept as rows and logged by the column (:meth:`MavlinkRecorder.sync`), attitude first
 BATCHED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "ATTITUDE_TARGET",
@@ -81,7 +93,7 @@ _P_CMD = tuple(f"/motors/{i + 1}/command" for i in range(4))
 _P_RPM = tuple(f"/motors/{i + 1}/rpm" for i in range(4))
 _P_PID = {name: tuple(f"/pid/{axis}/{k}" for k in "pid") for name, axis in PID_AXES.items()}
 _P_PID_ARRAY = tuple(_P_PID[n.decode()] for n in PID_VECT_NAMES)
-_PID_ARRAY, _RPM_ARRAY = PID_ARRAY_NAME.decode(), RPM_ARRAY_NAME.decode()
+_FLIGHT = FLIGHT_ARRAY_NAME.decode()
 _SEV = {  # MAV_SEVERITY → Rerun text-log level
     mavlink.MAV_SEVERITY_EMERGENCY: "CRITICAL", mavlink.MAV_SEVERITY_ALERT: "CRITICAL",
     mavlink.MAV_SEVERITY_CRITICAL: "CRITICAL", mavlink.MAV_SEVERITY_ERROR: "ERROR",
@@ -117,6 +129,7 @@ class MavlinkRecorder:
         self._handlers = {name[4:]: getattr(self, name) for name in dir(self) if name.startswith("_on_")}
         self._rows = {name: Rows(name) for name in BATCHED}  # kept for sync(), in BATCHED's order
         self._kept = 0
+        self._covered: frozenset = frozenset()  # FLIGHT_COVERS once the flight array is taken
         self.log.add_source(self.sync)
 
     def set_plan(self, mission=(), fence=()) -> None:
@@ -125,14 +138,21 @@ class MavlinkRecorder:
         self.sync()  # the truth kept so far is from before the plan
         self.plan.set_plan(mission, fence)
 
-    def request_streams(self, vehicle, wall_timeout: float = 2.0) -> None:
-        """Ask the FC for the telemetry this recorder needs (SET_MESSAGE_INTERVAL).
+    def request_streams(self, vehicle, wall_timeout: float = 2.0, flight_array: bool | None = None) -> None:
+        """Ask the FC for the telemetry this recorder needs (SET_MESSAGE_INTERVAL): the flight
+        array (``FLIGHT_STREAMS_HZ``) from a quad-sitl FC, which :meth:`is_quad_sitl` asks
+        (``flight_array`` None), else the standard streams (``STREAMS_HZ``).
 
         All requests go out at once (one round trip, so that little telemetry passes at the
         default rates); if not every one is ACCEPTED within ``wall_timeout`` they are asked
         again one by one, which tells which stream was refused (logged as an event).  It also
         gives the vehicle the lean receive path for the recorded messages (:func:`use_lean_rx`)."""
         use_lean_rx(vehicle)
+        if flight_array is None:
+            flight_array = self.is_quad_sitl(vehicle, wall_timeout)
+        streams = FLIGHT_STREAMS_HZ if flight_array else STREAMS_HZ
+        if flight_array:
+            self._covered = FLIGHT_COVERS
         ts, tc = vehicle._tgt()
         cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
         acks = []
@@ -140,13 +160,13 @@ class MavlinkRecorder:
         def ack(m) -> bool:
             if m.get_type() == "COMMAND_ACK" and m.command == cmd:
                 acks.append(m.result)
-            return len(acks) >= len(STREAMS_HZ)
+            return len(acks) >= len(streams)
 
-        for name, hz in STREAMS_HZ.items():
+        for name, hz in streams.items():
             mid = getattr(mavlink, "MAVLINK_MSG_ID_" + name)
             vehicle._send(mavlink.MAVLink_command_long_message(ts, tc, cmd, 0, mid, 1e6 / hz, 0, 0, 0, 0, 0))
         vehicle.pump(wall_timeout, until=ack)
-        if len(acks) == len(STREAMS_HZ) and all(r == mavlink.MAV_RESULT_ACCEPTED for r in acks):
+        if len(acks) == len(streams) and all(r == mavlink.MAV_RESULT_ACCEPTED for r in acks):
             self._stream_t = {}
             return
         self._stream_t = {}
@@ -154,11 +174,26 @@ class MavlinkRecorder:
             self.log.event(self._t, "recorder: no answer to any stream request: recording the default streams",
                            "WARN")
             return
-        for name, hz in STREAMS_HZ.items():
+        for name, hz in streams.items():
             try:
                 vehicle.set_message_interval(name, hz)
             except Exception as e:  # an FC without that stream: record what there is
                 self.log.event(self._t, f"recorder: stream {name} refused ({e})", "WARN")
+
+    @staticmethod
+    def is_quad_sitl(vehicle, wall_timeout: float = 2.0) -> bool:
+        """Whether the vehicle's FC is quad-sitl's (its AUTOPILOT_VERSION's vendor and product,
+        asked for once with REQUEST_MESSAGE; False without an answer in ``wall_timeout`` wall s)."""
+        av = vehicle.messages.get("AUTOPILOT_VERSION")
+        if av is None:
+            ts, tc = vehicle._tgt()
+            req = mavlink.MAV_CMD_REQUEST_MESSAGE
+            vehicle._send(mavlink.MAVLink_command_long_message(
+                ts, tc, req, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+            av = vehicle.pump(wall_timeout, until=lambda m: m.get_type() == "AUTOPILOT_VERSION" or (
+                m.get_type() == "COMMAND_ACK" and m.command == req and m.result != mavlink.MAV_RESULT_ACCEPTED))
+        return (av is not None and av.get_type() == "AUTOPILOT_VERSION"
+                and (av.vendor_id, av.product_id) == (P.VENDOR_ID, P.PRODUCT_ID))
 
     def __call__(self, m) -> None:
         t = m.get_type()
@@ -174,6 +209,8 @@ class MavlinkRecorder:
             if gap and gap < 200:  # a large jump is a restarted sender, not loss
                 self.lost += gap
         seqs[key] = seq
+        if t in self._covered:
+            return
         stamp = _TIME.get(t)
         if stamp is not None:
             ts = getattr(m, stamp[0]) * stamp[1]
@@ -189,6 +226,8 @@ class MavlinkRecorder:
                         self.missing += n
         rows = self._rows.get(t)
         if rows is not None:
+            if t == "DEBUG_FLOAT_ARRAY" and not self._covered and m.name == _FLIGHT:
+                self._covered = FLIGHT_COVERS  # an FC that sends it: the flight array from now on
             rows.add(m)
             self._kept += 1
             if self._kept >= SYNC_ROWS:
@@ -299,19 +338,44 @@ class MavlinkRecorder:
                     self.log.scalar_columns(path, t, b[k].astype(np.float64))
 
     def _cols_DEBUG_FLOAT_ARRAY(self, a) -> None:
-        """The FC's PID array (P, I, D of each loop, in PID_VECT_NAMES order) or RPM array."""
-        col = self.log.scalar_columns
-        pid = a[a["name"] == PID_ARRAY_NAME]
-        if len(pid):
-            t, d = pid["time_usec"] * 1e-6, pid["data"].astype(np.float64)
-            for k, paths in enumerate(_P_PID_ARRAY):
-                for j in range(3):
-                    col(paths[j], t, d[:, 3 * k + j])
-        rpm = a[a["name"] == RPM_ARRAY_NAME]
-        if len(rpm):
-            t, d = rpm["time_usec"] * 1e-6, rpm["data"].astype(np.float64)
-            for i, path in enumerate(_P_RPM):
-                col(path, t, d[:, i])
+        """The FC's flight array (``simlink.protocol.FLIGHT_ARRAY_FIELDS``): what ATTITUDE,
+        LOCAL_POSITION_NED, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, MIXSAT,
+        the DEBUG_VECTs and the RAW_RPMs give, logged the same (the estimate's pose takes the
+        attitude of its own row)."""
+        a = a[a["name"] == FLIGHT_ARRAY_NAME]
+        if not len(a):
+            return
+        t, d = a["time_usec"] * 1e-6, a["data"].astype(np.float64)
+        log = self.log
+        col = log.scalar_columns
+        for k, paths in enumerate(_P_PID_ARRAY):
+            for j in range(3):
+                col(paths[j], t, d[:, P.FA_PID + 3 * k + j])
+        for i in range(4):
+            rpm = d[:, P.FA_RPM + i]
+            known = ~np.isnan(rpm)
+            if known.any():
+                col(_P_RPM[i], t[known], rpm[known])
+            col(_P_CMD[i], t, d[:, P.FA_CMD + i])
+        col("/mixer/saturated", t, d[:, P.FA_MIXSAT])
+        att, rates = d[:, P.FA_ATT:P.FA_ATT + 3], d[:, P.FA_RATE:P.FA_RATE + 3]
+        for i in range(3):
+            col(_P_EST[i], t, np.degrees(att[:, i]))
+            col(_P_RATE[i], t, np.degrees(rates[:, i]))
+        pos = d[:, P.FA_POS:P.FA_POS + 3]
+        log.pose_columns("/world/estimate", t, pos, euler_to_quat_columns(att[:, 0], att[:, 1], att[:, 2]))
+        col("/altitude/estimate", t, -pos[:, 2])
+        col("/navigation/estimate/north", t, pos[:, 0])
+        col("/navigation/estimate/east", t, pos[:, 1])
+        for i in range(3):
+            col(_P_RATE_SP[i], t, np.degrees(d[:, P.FA_RATE_SP + i]))
+        for path, ang in zip(_P_ATT_SP, quat_to_euler_columns(d[:, P.FA_Q_SP:P.FA_Q_SP + 4])):
+            col(path, t, np.degrees(ang))
+        sp = d[:, P.FA_POS_SP:P.FA_POS_SP + 3]
+        col("/altitude/setpoint", t, -sp[:, 2])
+        col("/navigation/setpoint/north", t, sp[:, 0])
+        col("/navigation/setpoint/east", t, sp[:, 1])
+        log.pose_columns("/world/setpoint", t, sp, np.tile(_Q_ID, (len(t), 1)))
 
     # ------------------------------------------------------------------ handlers, one message at a time
     def _on_MISSION_ITEM_REACHED(self, m) -> None:

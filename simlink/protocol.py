@@ -84,9 +84,35 @@ def phase_us(k: int) -> int:
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m AMSL (PX4's Zurich default)
 
 # FC telemetry that has no message of its own in common.xml (no PID_TUNING, no ESC_STATUS): the
-# PID terms as one DEBUG_VECT per loop (name, x = P, y = I, z = D), and both the PID terms and the
-# motor speeds in one DEBUG_FLOAT_ARRAY each: PID_ARRAY (data = P, I, D of each loop in
-# PID_VECT_NAMES order) and RPM_ARRAY (data = motors 1..4, RPM, as the plant's RAW_RPMs).
+# PID terms as one DEBUG_VECT per loop (name, x = P, y = I, z = D).
 PID_VECT_NAMES = (b"PIDR", b"PIDP", b"PIDY", b"PIDZ")  # roll, pitch, yaw rate loops; climb rate loop
-PID_ARRAY_NAME, PID_ARRAY_ID = b"PID", 1
-RPM_ARRAY_NAME, RPM_ARRAY_ID = b"RPM", 2
+# The FC's flight array, what its DEBUG_FLOAT_ARRAY stream sends: one message with everything a
+# flight recording takes at 50 Hz from the estimator, the controllers and the mixer, where the
+# standard messages need eight (ATTITUDE, LOCAL_POSITION_NED, ATTITUDE_TARGET,
+# POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT MIXSAT, and the PID terms and
+# RPMs above); time_usec = the tick's; data (float32) in FLIGHT_ARRAY_FIELDS order, indices FA_*
+# (the first of a group); a value not known yet (a motor's RPM before its first RAW_RPM) is NaN.
+FLIGHT_ARRAY_NAME, FLIGHT_ARRAY_ID = b"FLIGHT", 3
+FLIGHT_ARRAY_FIELDS = (
+    *(f"pid_{loop}_{k}" for loop in ("roll", "pitch", "yaw", "climb") for k in "pid"),  # PID terms
+    "rpm1", "rpm2", "rpm3", "rpm4",             # motor speeds, RPM (the plant's RAW_RPMs)
+    "cmd1", "cmd2", "cmd3", "cmd4",             # motor commands 0..1
+    "mixsat",                                   # 1: the mixer saturated this tick, else 0
+    "roll", "pitch", "yaw",                     # attitude estimate, rad
+    "p", "q", "r",                              # body rates, rad/s FRD
+    "x", "y", "z",                              # position estimate, m NED from home
+    "vx", "vy", "vz",                           # velocity estimate, m/s NED
+    "qw_sp", "qx_sp", "qy_sp", "qz_sp",         # attitude setpoint, body → NED
+    "p_sp", "q_sp", "r_sp",                     # body-rate setpoint, rad/s FRD
+    "thrust",                                   # collective thrust 0..1
+    "x_sp", "y_sp", "z_sp",                     # position setpoint, m NED (z = −altitude setpoint)
+    "vz_sp",                                    # climb-rate setpoint, m/s NED (down positive)
+    "yaw_sp",                                   # heading setpoint, rad
+)
+FA = {name: i for i, name in enumerate(FLIGHT_ARRAY_FIELDS)}
+FA_PID, FA_RPM, FA_CMD, FA_MIXSAT = FA["pid_roll_p"], FA["rpm1"], FA["cmd1"], FA["mixsat"]
+FA_ATT, FA_RATE, FA_POS, FA_VEL = FA["roll"], FA["p"], FA["x"], FA["vx"]
+FA_Q_SP, FA_RATE_SP, FA_THRUST, FA_POS_SP, FA_VZ_SP, FA_YAW_SP = (
+    FA["qw_sp"], FA["p_sp"], FA["thrust"], FA["x_sp"], FA["vz_sp"], FA["yaw_sp"])
+# AUTOPILOT_VERSION of a quad-sitl FC: how a recorder knows it may ask for the flight array
+VENDOR_ID, PRODUCT_ID = 0x3185, 0x5153

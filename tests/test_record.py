@@ -19,7 +19,7 @@ import pytest
 import rerun.chunk as rc
 
 from gcs_tools.client import free_udp_port, free_udp_ports, launch
-from gcs_tools.recorder import STREAMS_HZ
+from gcs_tools.recorder import FLIGHT_STREAMS_HZ
 
 ROOT = Path(__file__).resolve().parents[1]
 ENTITIES_50HZ = ["/world/vehicle", "/rates/roll/measured", "/altitude/true", "/motors/1/command", "/motors/1/rpm",
@@ -97,9 +97,12 @@ def test_up_rerun_and_tlog_record_the_whole_flight(tmp_path):
     assert "disarmed" in texts and "mode MANUAL" in texts, texts
     assert any(t.startswith("recorder: received") and "lost 0" in t for t in texts), texts
     c = read_tlog(tlog)
-    assert c[("HEARTBEAT", 1)] >= 20 and c[("ATTITUDE", 1)] >= 900, c.most_common(8)
-    # the recorder's own messages: a heartbeat, a SET_MESSAGE_INTERVAL per stream, the clock's release
-    assert c[("HEARTBEAT", 255)] >= 1 and c[("COMMAND_LONG", 255)] >= len(STREAMS_HZ) + 1
+    # quad-sitl's FC: the flight array at 50 Hz, ATTITUDE at its default 20 Hz
+    assert c[("HEARTBEAT", 1)] >= 20 and c[("DEBUG_FLOAT_ARRAY", 1)] >= 990, c.most_common(8)
+    assert 390 <= c[("ATTITUDE", 1)] <= 410, c.most_common(8)
+    # the recorder's own messages: a heartbeat, REQUEST_MESSAGE AUTOPILOT_VERSION, a
+    # SET_MESSAGE_INTERVAL per stream, the clock's release
+    assert c[("HEARTBEAT", 255)] >= 1 and c[("COMMAND_LONG", 255)] >= len(FLIGHT_STREAMS_HZ) + 2
 
 
 def test_up_rerun_with_a_client_flying_the_held_clock(tmp_path):

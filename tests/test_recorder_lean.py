@@ -1,7 +1,8 @@
 """The recorder's lean receive path (gcs_tools.lean_rx): on datagrams captured from a real
 vehicle it decodes every recorded message type exactly as pymavlink does (also MAVLink 2
 payloads with their trailing zeros cut, and a frame with a bad CRC), and the recorder's FlightLog
-is the same whichever parser fed it."""
+is the same whichever parser fed it; with the standard streams (any FC) and with quad-sitl's
+flight array."""
 from __future__ import annotations
 
 import numpy as np
@@ -11,7 +12,7 @@ from simlink import mavlink
 
 from gcs_tools.client.vehicle import Vehicle
 from gcs_tools.lean_rx import LEAN_TYPES, LeanMessage, LeanParser
-from gcs_tools.recorder import MavlinkRecorder
+from gcs_tools.recorder import FLIGHT_COVERS, MavlinkRecorder
 
 
 class _Conn:
@@ -23,18 +24,20 @@ class _Conn:
         self.port = None
 
 
-@pytest.fixture(scope="module")
-def captured():
+@pytest.fixture(scope="module", params=["standard", "flight"])
+def captured(request):
     """(datagrams the GCS peer received in a short flight with the recorder's streams, that
-    flight's lean parser)."""
+    flight's lean parser, whether they were the flight array's)."""
     from gcs_tools.client import launch
 
+    flight = request.param == "flight"
     v = launch(seed=1, speed="max", hold=True)
     grams = []
     try:
         rec = MavlinkRecorder()
         v.add_listener(rec)
-        rec.request_streams(v)
+        rec.request_streams(v, flight_array=None if flight else False)
+        assert bool(rec._covered) == flight  # asked for by itself: quad-sitl's FC has the flight array
         lean = v._parse_datagram
         assert isinstance(lean, LeanParser)
         v.set_datagram_parser(lambda d: (grams.append(bytes(d)), lean(d))[1])
@@ -44,8 +47,8 @@ def captured():
         v.run_until(5.0)
     finally:
         v.shutdown()
-    assert lean.lean > 1000 and rec.log.count("/motors/1/rpm") > 100
-    return grams, lean
+    assert lean.lean > 500 and rec.log.count("/motors/1/rpm") > 100
+    return grams, lean, flight
 
 
 def _fields(m) -> dict:
@@ -77,7 +80,7 @@ def _both(data: bytes):
 
 
 def test_lean_equals_pymavlink_on_captured_datagrams(captured):
-    grams, _ = captured
+    grams, _, flight = captured
     seen, truncated = set(), set()
     for data in grams:
         py, lean = _both(data)
@@ -89,7 +92,11 @@ def test_lean_equals_pymavlink_on_captured_datagrams(captured):
                 buf = b.get_msgbuf()
                 if buf[1] < type(a).unpacker.size:
                     truncated.add(b.get_type())
-    assert seen == set(LEAN_TYPES)  # every recorded type went the lean way
+    # every recorded type went the lean way (with the flight array, those it replaces come at
+    # their default rates, and these four have none; the standard streams have no flight array)
+    absent = {"POSITION_TARGET_LOCAL_NED", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "RAW_RPM"} if flight else {
+        "DEBUG_FLOAT_ARRAY"}
+    assert seen == set(LEAN_TYPES) - absent
     assert truncated  # some real payloads had their trailing zeros cut
 
 
@@ -112,7 +119,7 @@ def test_lean_pads_truncated_payloads():
 
 
 def test_bad_crc_is_what_pymavlink_makes_of_it(captured):
-    grams, _ = captured
+    grams = captured[0]
     data = max(grams, key=len)
     py, _ = _both(data)
     # corrupt the CRC of the first lean-type frame of the datagram
@@ -133,7 +140,7 @@ def test_bad_crc_is_what_pymavlink_makes_of_it(captured):
 
 
 def test_signing_key_leaves_everything_to_pymavlink(captured):
-    grams, _ = captured
+    grams = captured[0]
     mav = mavlink.MAVLink(None, 255, 190)
     mav.signing.secret_key = bytes(32)
     mav.signing.allow_unsigned_callback = lambda mav, msg_id: True
@@ -142,10 +149,12 @@ def test_signing_key_leaves_everything_to_pymavlink(captured):
     assert out and not any(isinstance(m, LeanMessage) for m in out) and p.lean == 0
 
 
-def _replay(grams, lean: bool) -> MavlinkRecorder:
+def _replay(grams, lean: bool, flight: bool) -> MavlinkRecorder:
     v = Vehicle(_Conn(), keepalive=False)
     rec = MavlinkRecorder()
     rec._stream_t = {}  # as after request_streams
+    if flight:
+        rec._covered = FLIGHT_COVERS
     v.add_listener(rec)
     if lean:
         v.set_datagram_parser(LeanParser(v.conn.mav))
@@ -157,13 +166,13 @@ def _replay(grams, lean: bool) -> MavlinkRecorder:
 
 
 def test_flightlog_is_the_same_either_way(captured):
-    grams, _ = captured
-    (ra, va), (rb, vb) = _replay(grams, False), _replay(grams, True)
+    grams, _, flight = captured
+    (ra, va), (rb, vb) = _replay(grams, False, flight), _replay(grams, True, flight)
     la, lb = ra.log, rb.log
     assert dict(la.scalars) == dict(lb.scalars) and dict(la.poses) == dict(lb.poses)
     assert la.events == lb.events and la.dropped == lb.dropped
     assert (ra.received, ra.lost, ra.missing) == (rb.received, rb.lost, rb.missing)
-    assert ra.received > 1000 and len(la.scalars) >= 40
+    assert ra.received > 500 and len(la.scalars) >= 40
     # the client's own state is the same too
     for k in ("time_boot_ms", "time_usec", "roll", "pitch", "yaw", "local_position", "battery_voltage",
               "battery_remaining", "altitude", "armed", "custom_mode"):
@@ -179,8 +188,9 @@ def test_streams_logged_by_the_column_are_the_messages_one_by_one(captured, monk
     import gcs_tools.recorder as recorder_mod
     from plant.rigid_body import euler_to_quat, quat_to_euler
     from simlink.geo import latlon_to_ned
+    from simlink.protocol import FA
 
-    grams, _ = captured
+    grams, _, flight = captured
     mav = _mav()
     want: dict[str, list] = {}
     origin, q_est, q_t, q_exact = None, (1.0, 0.0, 0.0, 0.0), -1, False
@@ -191,9 +201,15 @@ def test_streams_logged_by_the_column_are_the_messages_one_by_one(captured, monk
         want[path][1].append(v)
 
     poses: dict[str, list] = {}
+    now = 0.0  # the recorder's time of the untimed messages (RAW_RPM): the last "now" stamp's
     for data in grams:
         for m in mav.parse_buffer(data) or []:
             k = m.get_type()
+            if flight and k in FLIGHT_COVERS:
+                continue
+            stamp = recorder_mod._TIME.get(k)
+            if stamp is not None and stamp[2]:
+                now = getattr(m, stamp[0]) * stamp[1]
             if k == "HIL_STATE_QUATERNION":
                 t = m.time_usec * 1e-6
                 if origin is None:
@@ -218,11 +234,23 @@ def test_streams_logged_by_the_column_are_the_messages_one_by_one(captured, monk
                 put("/motors/2/command", m.time_usec * 1e-6, (m.servo2_raw - 1000) / 1000.0 if m.servo2_raw else 0.0)
             elif k == "NAMED_VALUE_FLOAT" and m.name == "MIXSAT":
                 put("/mixer/saturated", m.time_boot_ms / 1000.0, m.value)
-            elif k == "DEBUG_FLOAT_ARRAY" and m.name == "PID":
-                put("/pid/climb/i", m.time_usec * 1e-6, m.data[10])
-            elif k == "DEBUG_FLOAT_ARRAY" and m.name == "RPM":
-                put("/motors/3/rpm", m.time_usec * 1e-6, m.data[2])
-    rec, _ = _replay(grams, True)
+            elif k == "DEBUG_VECT" and m.name == "PIDZ":
+                put("/pid/climb/i", m.time_usec * 1e-6, m.y)
+            elif k == "RAW_RPM" and m.index == 2:
+                put("/motors/3/rpm", now, m.frequency)
+            elif k == "DEBUG_FLOAT_ARRAY" and m.name == "FLIGHT":
+                t, d = m.time_usec * 1e-6, m.data
+                put("/rates/pitch/measured", t, math.degrees(d[FA["q"]]))
+                put("/attitude/pitch/setpoint", t, math.degrees(quat_to_euler(*d[FA["qw_sp"]:FA["qw_sp"] + 4])[1]))
+                put("/altitude/setpoint", t, -d[FA["z_sp"]])
+                put("/motors/2/command", t, d[FA["cmd2"]])
+                put("/mixer/saturated", t, d[FA["mixsat"]])
+                put("/pid/climb/i", t, d[FA["pid_climb_i"]])
+                if not math.isnan(d[FA["rpm3"]]):
+                    put("/motors/3/rpm", t, d[FA["rpm3"]])
+                poses.setdefault("/world/estimate", []).append(
+                    (t, euler_to_quat(d[FA["roll"]], d[FA["pitch"]], d[FA["yaw"]])))
+    rec, _ = _replay(grams, True, flight)
     log = rec.log
     for path, (ts, vs) in want.items():
         got_t, got_v = log.scalars[path]
@@ -240,6 +268,7 @@ def test_streams_logged_by_the_column_are_the_messages_one_by_one(captured, monk
     v = Vehicle(_Conn(), keepalive=False)
     small = MavlinkRecorder()
     small._stream_t = {}
+    small._covered = rec._covered
     v.add_listener(small)
     v.set_datagram_parser(LeanParser(v.conn.mav))
     for data in grams:
@@ -255,7 +284,7 @@ def test_the_cross_track_starts_with_the_plan(captured):
     sample after it has one."""
     from gcs_tools.plan_files import PlanItem
 
-    grams, _ = captured
+    grams = captured[0]
     v = Vehicle(_Conn(), keepalive=False)
     rec = MavlinkRecorder()
     v.add_listener(rec)

@@ -246,10 +246,11 @@ def test_scenario_runs_end_to_end_and_gives_the_readme_figures(tmp_path, name):
     assert m["pass"] and not m["fail_reasons"] and m["error"] is None
     assert m["crashed"] == (name in CRASH_IMPACT_MPS), m.get("crash_event")
     assert 0.0 <= m["motor_command_min"] <= m["motor_command_max"] <= 1.0
-    assert m["telemetry_lost"] == 0 and m["telemetry_received"] > 10000
     assert (tmp_path / f"{name}.png").stat().st_size > 10000
     rows, series = _load_rrd(tmp_path / f"{name}.rrd")
     sim_s = m["marks_s"]["end"]
+    # the flight array and the truth at 50 Hz each, and the default streams
+    assert m["telemetry_lost"] == 0 and m["telemetry_received"] > 100 * sim_s
     for ent in ("/rates/roll/measured", "/altitude/true", "/world/vehicle", "/motors/2/rpm", "/pid/roll/i",
                 "/attitude/roll/true"):
         assert rows[ent] == pytest.approx(50 * sim_s, rel=0.1), ent

@@ -326,9 +326,10 @@ def test_record_without_the_key_or_with_a_wrong_one(signed, tmp_path):
         recorder = MavlinkRecorder()
         bad.add_listener(recorder)
         recorder.request_streams(bad, wall_timeout=1.0)
-        # all at once, every one refused for its signature; with no answer at all the recorder
-        # does not ask again one by one (that took ~45 s), it records the default streams
-        assert errors_count2(v) - n0 == len(STREAMS_HZ)
+        # its REQUEST_MESSAGE AUTOPILOT_VERSION unanswered (so the standard streams), these all at
+        # once, every one refused for its signature; with no answer at all the recorder does not
+        # ask again one by one (that took ~45 s), it records the default streams
+        assert errors_count2(v) - n0 == len(STREAMS_HZ) + 1
         events = [text for _, text, _ in recorder.log.events]
         assert any("no answer to any stream request" in t for t in events), events
         assert not [t for t in events if t.startswith("recorder: stream ")], events
@@ -344,7 +345,7 @@ def test_record_without_the_key_or_with_a_wrong_one(signed, tmp_path):
                                "--out", tmp_path / "x.rrd", "--timeout", 3), capture_output=True, text=True,
                        timeout=120, env=_env())
     assert r.returncode == 1 and "no heartbeat" in r.stderr, r.stderr
-    assert errors_count2(v) - n0 == len(STREAMS_HZ)  # it sent only heartbeats (read, not counted)
+    assert errors_count2(v) - n0 == len(STREAMS_HZ) + 1  # it sent only heartbeats (read, not counted)
 
 
 def test_a_forged_signature_cannot_lock_the_real_client_out():

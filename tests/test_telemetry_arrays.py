@@ -1,19 +1,26 @@
-"""The FC's one-message forms of per-loop and per-motor telemetry: the DEBUG_FLOAT_ARRAY stream
-carries the four loops' PID terms that four DEBUG_VECTs carry, and the four motors' RAW_RPMs, in
-one message each, from the firmware's state after real ticks of a hovering vehicle."""
+"""The FC's flight array (``simlink.protocol.FLIGHT_ARRAY_FIELDS``): one DEBUG_FLOAT_ARRAY with
+what eight standard messages carry (ATTITUDE, LOCAL_POSITION_NED, ATTITUDE_TARGET,
+POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT MIXSAT, the DEBUG_VECT PID terms and
+the RAW_RPMs), from the firmware's state after real ticks of a hovering vehicle, and the recorder
+logs it as it logs those."""
+import math
+
+import numpy as np
+import pytest
+
 from fc_firmware.mavlink.services import Services
-from simlink.protocol import PID_ARRAY_ID, PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_ID, RPM_ARRAY_NAME
 from gcs_tools.inproc import InProcessSim
 from simlink import mavlink as M
+from simlink import protocol as P
 from simlink.codec import f32
 
 
-def hovering(seed: int = 4):
-    """A vehicle hovering at 5 m for 2500 ticks in process, with its Services ticked along (no links)."""
+def hovering(seed: int = 4, ticks: int = 2500):
+    """A vehicle hovering at 5 m for ``ticks`` ticks in process, with its Services ticked along (no links)."""
     s = InProcessSim(seed=seed)
     s.takeoff(5.0)
     svc = Services(s.fw, [], 1, (47.0, 8.0, 488.0))
-    for _ in range(2500):
+    for _ in range(ticks):
         s.step()
         for m in s.plant.rpm_messages() if s.plant.esc_due else ():
             svc.rpm[m.index] = m
@@ -21,24 +28,51 @@ def hovering(seed: int = 4):
     return s, svc
 
 
-def test_debug_float_arrays_carry_the_debug_vects_and_the_raw_rpms():
+def _standard(svc) -> dict:
+    """The standard messages of the same state, by type (DEBUG_VECT and RAW_RPM: lists)."""
+    out = {}
+    for name in ("ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED",
+                 "SERVO_OUTPUT_RAW", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "RAW_RPM"):
+        out[name] = svc.build(getattr(M, "MAVLINK_MSG_ID_" + name))
+    return out
+
+
+def test_the_flight_array_carries_what_the_standard_messages_carry():
     s, svc = hovering()
-    vects = svc.build(M.MAVLINK_MSG_ID_DEBUG_VECT)
-    pid, rpm = svc.build(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)
-    assert [v.name for v in vects] == [n.decode() for n in PID_VECT_NAMES]
-    assert pid.name == PID_ARRAY_NAME.decode() and pid.array_id == PID_ARRAY_ID and len(pid.data) == 58
-    flat = [c for v in vects for c in (v.x, v.y, v.z)]
-    assert pid.data[:12] == flat and not any(pid.data[12:])
-    assert any(abs(x) > 1e-4 for x in flat)  # a hovering vehicle's integrators are not zero
-    raw = [m.frequency for m in svc.build(M.MAVLINK_MSG_ID_RAW_RPM)]
-    assert rpm.name == RPM_ARRAY_NAME.decode() and rpm.array_id == RPM_ARRAY_ID
-    assert rpm.data[:4] == raw and all(4000 < r < 8000 for r in raw) and not any(rpm.data[4:])
-    assert pid.time_usec == rpm.time_usec == s.fw.time_us
-    # they travel: packed and parsed back, the same values (float32)
-    mav, rx = M.MAVLink(None, 1, 1), M.MAVLink(None, 0, 0)
-    back = rx.decode(bytearray(pid.pack(mav)))
-    assert [round(x, 5) for x in back.data[:12]] == [round(x, 5) for x in flat]
-    assert rx.decode(bytearray(rpm.pack(mav))).data[:4] == [f32(r) for r in raw]
+    fa = svc.build(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)
+    assert fa.name == P.FLIGHT_ARRAY_NAME.decode() and fa.array_id == P.FLIGHT_ARRAY_ID
+    assert fa.time_usec == s.fw.time_us and len(fa.data) == 58 and not any(fa.data[len(P.FLIGHT_ARRAY_FIELDS):])
+    d = {name: fa.data[i] for name, i in P.FA.items()}
+    std = _standard(svc)
+    att, pos, tgt, ptg = std["ATTITUDE"], std["LOCAL_POSITION_NED"], std["ATTITUDE_TARGET"], std["POSITION_TARGET_LOCAL_NED"]
+    assert [d[k] for k in ("roll", "pitch", "yaw", "p", "q", "r")] == [
+        att.roll, att.pitch, att.yaw, att.rollspeed, att.pitchspeed, att.yawspeed]
+    assert [d[k] for k in ("x", "y", "z", "vx", "vy", "vz")] == [pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz]
+    assert [d[k] for k in ("qw_sp", "qx_sp", "qy_sp", "qz_sp")] == list(tgt.q)
+    assert [d[k] for k in ("p_sp", "q_sp", "r_sp", "thrust")] == [
+        tgt.body_roll_rate, tgt.body_pitch_rate, tgt.body_yaw_rate, tgt.thrust]
+    assert [d[k] for k in ("x_sp", "y_sp", "z_sp", "vz_sp", "yaw_sp")] == [ptg.x, ptg.y, ptg.z, ptg.vz, ptg.yaw]
+    servo = std["SERVO_OUTPUT_RAW"]
+    for i in range(4):  # PWM is the command rounded to 1 µs
+        assert getattr(servo, f"servo{i + 1}_raw") == round(1000 + 1000 * d[f"cmd{i + 1}"])
+    assert d["mixsat"] == std["NAMED_VALUE_FLOAT"].value
+    assert [d[f"pid_{loop}_{k}"] for loop in ("roll", "pitch", "yaw", "climb") for k in "pid"] == [
+        c for v in std["DEBUG_VECT"] for c in (v.x, v.y, v.z)]
+    assert [d[f"rpm{i + 1}"] for i in range(4)] == [m.frequency for m in std["RAW_RPM"]]
+    # a hovering vehicle: integrators wound, motors turning at about the hover speed, the setpoint 5 m up
+    assert any(abs(d[f"pid_{loop}_i"]) > 1e-4 for loop in ("roll", "pitch", "yaw", "climb"))
+    assert all(4000 < d[f"rpm{i + 1}"] < 8000 for i in range(4)) and d["z_sp"] == pytest.approx(-5.0, abs=0.01)
+    # it travels: packed and parsed back, the same values as float32
+    back = M.MAVLink(None, 0, 0).decode(bytearray(fa.pack(M.MAVLink(None, 1, 1))))
+    assert back.data == [f32(x) for x in fa.data]
+
+
+def test_a_motor_speed_not_known_yet_is_nan():
+    s, svc = hovering(ticks=200)
+    assert all(m is not None for m in svc.rpm)
+    svc.rpm[2] = None
+    d = svc.build(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY).data
+    assert math.isnan(d[P.FA["rpm3"]]) and not any(math.isnan(x) for i, x in enumerate(d) if i != P.FA["rpm3"])
 
 
 def test_it_is_a_stream_a_client_may_ask_for():
@@ -46,20 +80,36 @@ def test_it_is_a_stream_a_client_may_ask_for():
     assert DEFAULT_RATES[M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY] == 0.0
 
 
-def test_the_recorder_logs_both_forms_the_same():
-    """Four DEBUG_VECTs and four RAW_RPMs, or one DEBUG_FLOAT_ARRAY each: the same /pid and
-    /motors/N/rpm values in the recording (as float32 on the wire)."""
+def test_the_recorder_logs_the_flight_array_as_the_standard_messages():
+    """The eight standard messages or the flight array, at 50 ticks: the same entities with the
+    same values in the recording (as float32 on the wire; motor commands to PWM's 1 µs; the pose
+    of the estimate from the same attitude)."""
     from gcs_tools.recorder import MavlinkRecorder
 
-    s, svc = hovering()
+    s, svc = hovering(ticks=1500)
     mav, rx = M.MAVLink(None, 1, 1), M.MAVLink(None, 0, 0)
     a, b = MavlinkRecorder(), MavlinkRecorder()
-    for m in svc.build(M.MAVLINK_MSG_ID_DEBUG_VECT) + svc.build(M.MAVLINK_MSG_ID_RAW_RPM):
-        a(rx.decode(bytearray(m.pack(mav))))
-    for m in svc.build(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY):
-        b(rx.decode(bytearray(m.pack(mav))))
-    paths = [f"/pid/{axis}/{k}" for axis in ("roll", "pitch", "yaw", "climb") for k in "pid"]
-    paths += [f"/motors/{i}/rpm" for i in range(1, 5)]
-    got_a, got_b = [a.log.scalars[p][1] for p in paths], [b.log.scalars[p][1] for p in paths]
-    assert got_a == got_b and all(len(v) == 1 for v in got_a)
-    assert got_a[-1][0] == f32(svc.rpm[3].frequency) and any(abs(v[0]) > 1e-4 for v in got_a[:12])
+    for _ in range(50):
+        for _ in range(10):
+            s.step()
+        svc.on_tick(s.fw.time_us)
+        for m in _standard(svc).values():
+            for one in (m if isinstance(m, list) else (m,)):
+                a(rx.decode(bytearray(one.pack(mav))))
+        b(rx.decode(bytearray(svc.build(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY).pack(mav))))
+    la, lb = a.log, b.log
+    a.sync(), b.sync()
+    assert b._covered and not a._covered  # the flight array, seen, replaces the standard messages
+    assert set(la.scalars) == set(lb.scalars) and len(la.scalars) == 39
+    for path, (ta, va) in la.scalars.items():
+        tb, vb = lb.scalars[path]
+        assert len(ta) == len(tb) == 50, path
+        np.testing.assert_allclose(tb, ta, rtol=0, atol=1e-9, err_msg=path)
+        tol = 5e-4 if "/command" in path else 1e-9
+        np.testing.assert_allclose(vb, va, rtol=0, atol=tol, err_msg=path)
+    for path in ("/world/estimate", "/world/setpoint"):
+        (ta, pa, qa), (tb, pb, qb) = la.poses[path], lb.poses[path]
+        np.testing.assert_allclose(tb, ta, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(pb, pa, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(qb, qa, rtol=0, atol=1e-6)  # ATTITUDE's Euler angles → quaternion either way
+    assert lb.scalars["/motors/1/rpm"][1][-1] == f32(svc.rpm[0].frequency)

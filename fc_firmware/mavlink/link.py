@@ -29,7 +29,7 @@ DEFAULT_RATES: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: 0.0,
     mavlink.MAVLINK_MSG_ID_DEBUG_VECT: 0.0,  # PID terms: names PIDR/PIDP/PIDY/PIDZ, x=P y=I z=D
-    mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: 0.0,  # PID terms and motor RPMs, one message each (telemetry.*_ARRAY_*)
+    mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: 0.0,  # the flight array (simlink.protocol.FLIGHT_ARRAY_FIELDS)
     mavlink.MAVLINK_MSG_ID_RAW_RPM: 0.0,
     mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 0.0,
     mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.0,

@@ -18,11 +18,11 @@ from fc_firmware.battery_monitor import BatteryLevel
 from fc_firmware.modes import Mode, px4_custom_mode
 from simlink import mavlink
 from simlink.geo import ned_to_latlon
-from simlink.protocol import PID_ARRAY_ID, PID_ARRAY_NAME, PID_VECT_NAMES, RPM_ARRAY_ID, RPM_ARRAY_NAME
+from simlink.protocol import FLIGHT_ARRAY_FIELDS, FLIGHT_ARRAY_ID, FLIGHT_ARRAY_NAME, PID_VECT_NAMES, PRODUCT_ID, VENDOR_ID
 
-# the array streams' names and layouts: simlink.protocol
-# DEBUG_FLOAT_ARRAY's data is 58 floats, the used ones first: the padding after 12 and after 4
-_PAD12, _PAD4 = [0.0] * 46, [0.0] * 54
+# the flight array's layout: simlink.protocol; DEBUG_FLOAT_ARRAY's data is 58 floats, the used ones first
+_PAD = [0.0] * (58 - len(FLIGHT_ARRAY_FIELDS))
+_NAN4 = (math.nan,)
 
 # as PX4 says it (PARAM_FLOAT and PARAM_ENCODE_BYTEWISE both: integers travel bytewise in param_value)
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -157,17 +157,8 @@ class Telemetry:
             return [(M.MAVLink_debug_vect_message, (name, self.t_us, ps.p, ps.i, ps.d))
                     for name, ps in zip(PID_VECT_NAMES, (rs.roll, rs.pitch, rs.yaw, vp))]
         if mid == M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
-            rs = fw.rate.status
-            vp = fw.alt.status.vz_pid
-            data = []
-            for ps in (rs.roll, rs.pitch, rs.yaw, vp):
-                data += (ps.p, ps.i, ps.d)
-            out = [(M.MAVLink_debug_float_array_message, (self.t_us, PID_ARRAY_NAME, PID_ARRAY_ID, data + _PAD12))]
-            if any(self.rpm):
-                rpm = [float(m.frequency) if m is not None else 0.0 for m in self.rpm]
-                out.append((M.MAVLink_debug_float_array_message,
-                            (self.t_us, RPM_ARRAY_NAME, RPM_ARRAY_ID, rpm + _PAD4)))
-            return out
+            return M.MAVLink_debug_float_array_message, (self.t_us, FLIGHT_ARRAY_NAME, FLIGHT_ARRAY_ID,
+                                                         self._flight_array())
         if mid == M.MAVLINK_MSG_ID_RAW_RPM:
             return [(M.MAVLink_raw_rpm_message, (m.index, m.frequency)) for m in self.rpm if m is not None] or None
         if mid == M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
@@ -180,8 +171,29 @@ class Telemetry:
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return M.MAVLink_autopilot_version_message, (
                 CAPABILITIES, (1 << 24) | (15 << 16) | (0 << 8) | 255, 0, 0, 1, [0] * 8, [0] * 8, [0] * 8,
-                0x3185, 0x5153, 0x5153_0000 + self.sysid)
+                VENDOR_ID, PRODUCT_ID, (PRODUCT_ID << 16) + self.sysid)
         return None
+
+    def _flight_array(self) -> list:
+        """The flight array's data (``simlink.protocol.FLIGHT_ARRAY_FIELDS``), padded to 58."""
+        fw = self.fw
+        e = fw.est.status
+        rs = fw.rate.status
+        a = fw.alt.status
+        vp = a.vz_pid
+        data = []
+        for ps in (rs.roll, rs.pitch, rs.yaw, vp):
+            data += (ps.p, ps.i, ps.d)
+        for m in self.rpm:
+            data += _NAN4 if m is None else (float(m.frequency),)
+        data += fw.motor
+        q = fw.q_sp
+        r = fw.rate_sp
+        data += (1.0 if fw.mixer.status.saturated else 0.0, e.roll, e.pitch, e.yaw, e.p, e.q, e.r,
+                 e.x, e.y, e.z, e.vx, e.vy, e.vz, q[0], q[1], q[2], q[3], r[0], r[1], r[2],
+                 max(0.0, min(1.0, fw.collective)), fw.x_sp, fw.y_sp, -a.alt_sp, -a.climb_sp, fw.yaw_sp)
+        data += _PAD
+        return data
 
     def _sys_status(self):
         fw = self.fw
