@@ -11,6 +11,12 @@ from simlink.protocol import FC_COMPID
 from simlink.udp import LinkStats
 
 PEER_TIMEOUT_S = 30.0  # wall: a peer silent this long is forgotten (configured peers never are)
+# Telemetry coalescing (lockstep, Services.coalesce_s > 0): the streams of successive ticks wait
+# in one datagram until it is this old (wall s) or this long (bytes, under a UDP MTU), or until
+# anything else is sent on the link (replies never overtake telemetry): at 13x real time 5 ms of
+# wall time is three 20-ms telemetry ticks, a third of the datagrams and of the peers' wake-ups.
+COALESCE_S = 0.005
+COALESCE_BYTES = 1400
 
 # default stream rates (Hz of simulated time); message id → rate; 0 = off by default
 DEFAULT_RATES: dict[int, float] = {
@@ -55,6 +61,9 @@ class Link:
         self.param_next = 0.0
         self.next_any = 0  # earliest next_due of the enabled streams (0: recompute)
         self.signing = False
+        self.pending: list[bytes] = []  # telemetry frames not sent yet (coalescing)
+        self.pending_len = 0
+        self.pending_t = 0.0  # wall time the oldest of them was queued
 
     def set_rate(self, msg_id: int, hz: float, now_us: int) -> None:
         if hz <= 0.0:
@@ -82,7 +91,9 @@ class Link:
         return encode(msg, self.mav)
 
     def send(self, msg, addr=None) -> None:
-        """To one address, or to every peer of the link."""
+        """To one address, or to every peer of the link (after the telemetry queued before it)."""
+        if self.pending:
+            self.flush()
         if addr is None and not self.peers:
             return
         buf = self.pack(msg)
@@ -101,6 +112,28 @@ class Link:
                 self.stats.tx += 1
             except OSError:
                 self.stats.tx_errors += 1
+
+    def queue(self, buf: bytes, now: float, window_s: float) -> None:
+        """Telemetry frames ``buf`` to every peer: at once (``window_s`` 0), or with those queued
+        before, sent once the oldest is ``window_s`` old (wall s, ``now``) or they fill
+        COALESCE_BYTES."""
+        if window_s <= 0.0:
+            self.send_bytes(buf)
+            return
+        if not self.pending:
+            self.pending_t = now
+        self.pending.append(buf)
+        self.pending_len += len(buf)
+        if self.pending_len >= COALESCE_BYTES or now - self.pending_t >= window_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the queued telemetry (one datagram)."""
+        if self.pending:
+            buf = b"".join(self.pending)
+            self.pending = []
+            self.pending_len = 0
+            self.send_bytes(buf)
 
     def heard(self, addr, now: float) -> bool:
         """Note a datagram from addr; True if it is a new peer."""

@@ -64,6 +64,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self.truth_raw: RawFrame | None = None
         self.t_us = 0
         self.last_hb_wall = 0.0
+        self.coalesce_s = 0.0  # wall s the streams of successive ticks may wait (Link.queue; 0: at once)
         # the streams' and heartbeat's phase (simulated µs): vehicles of one world (system ids
         # 1, 2, ...) send on different ticks, not all on the same one
         self.phase_us = phase_us(sysid - 1)
@@ -205,10 +206,14 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         if t_us >= self.next_mission_current_us and self.plans.mission.items:
             self.next_mission_current_us = t_us + MISSION_CURRENT_PERIOD_US
             self.send_all(self.mission_current())
+        window = self.coalesce_s
+        now = self.wall() if window else 0.0
         for ln in self.links:
             if not ln.peers or t_us < ln.next_any:
+                if ln.pending and now - ln.pending_t >= window:
+                    ln.flush()  # nothing due now, and what waits is old enough
                 continue
-            # the streams due now go out in one datagram per peer
+            # the streams due now go out in one datagram per peer (with those waiting, coalescing)
             nd = ln.next_due
             bufs = []
             nxt_any = 1 << 62
@@ -224,7 +229,13 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
                     nxt_any = due
             ln.next_any = nxt_any
             if bufs:
-                ln.send_bytes(b"".join(bufs))
+                ln.queue(b"".join(bufs), now, window)
+            elif ln.pending and now - ln.pending_t >= window:
+                ln.flush()
+
+    def telemetry_pending(self) -> bool:
+        """Telemetry is queued on some link (coalescing): the loop should look again within coalesce_s."""
+        return any(ln.pending for ln in self.links)
 
     def _stream(self, ln: Link, mid: int, bufs: list) -> None:
         """The frames of stream mid, due now on link ln, appended to bufs: packed from their
@@ -258,6 +269,10 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
     def on_wall(self, now: float, dt_wall: float) -> None:
         """Often (every loop pass): pacing and watchdogs on the wall clock."""
         self._pump_params(now)
+        if self.coalesce_s:
+            for ln in self.links:
+                if ln.pending and now - ln.pending_t >= self.coalesce_s:
+                    ln.flush()
         if self._upload is not None:
             self._pump_mission(now)
         if now - self.last_hb_wall >= 1.0:  # the simulated clock stands still (held, no plant)

@@ -25,7 +25,7 @@ import sys
 import time
 
 from fc_firmware.firmware import Firmware
-from fc_firmware.mavlink.link import Link
+from fc_firmware.mavlink.link import COALESCE_S, Link
 from fc_firmware.mavlink.services import Services
 from fc_firmware.navigator.plan import PlanSet
 from fc_firmware.shell.param_store import ParamStore
@@ -134,6 +134,8 @@ class FcShell:
         self.svc = Services(fw, self.links, sysid, home, realtime=realtime, persist=self._persist,
                             forward_clock=self._to_plant, offboard_loss_s=offboard_loss_s, log=self.log,
                             plans=plans, persist_plans=self._persist_plans)
+        if not realtime:  # lockstep: the telemetry of ticks less than COALESCE_S of wall time apart travels together
+            self.svc.coalesce_s = COALESCE_S
         self.stop = False
         self.frames = 0
         self.resent = 0
@@ -397,6 +399,8 @@ class FcShell:
                     socks_now = socks
                 if timeout is None:
                     timeout = 0.002 if self.svc.param_queue_active() else IDLE_POLL_S
+                    if self.svc.coalesce_s and self.svc.telemetry_pending():
+                        timeout = min(timeout, self.svc.coalesce_s)
                     if self.realtime and self.got_frames:
                         timeout = min(timeout, loop_dt)
                 try:
