@@ -111,7 +111,7 @@ def test_same_seed_same_commands_same_trajectory_with_and_without_link_loss(vehi
     assert a == c, "--link-loss changed the trajectory"
     dropped = re.search(r"(\d+) dropped by --link-loss", logs[2])
     assert dropped and int(dropped.group(1)) > 0, logs[2]
-    hashes = [re.findall(r"state ([0-9a-f]{8,})", log) for log in logs]
+    hashes = [re.findall(r"state ([0-9a-f]{16})", log) for log in logs]  # 16 digits: text may follow
     if all(hashes):  # the plant reports a hash of its final state
         assert hashes[0] == hashes[1] == hashes[2], hashes
 
@@ -138,7 +138,7 @@ def test_pipelined_lockstep_flies_the_same_with_and_without_link_loss(vehicle_fa
     assert a == c, "--link-loss changed the pipelined trajectory"
     dropped = re.search(r"(\d+) dropped by --link-loss", logs[1])
     assert dropped and int(dropped.group(1)) > 0, logs[1]
-    hashes = [re.findall(r"state ([0-9a-f]{8,})", log) for log in logs]
+    hashes = [re.findall(r"state ([0-9a-f]{16})", log) for log in logs]  # 16 digits: text may follow
     assert hashes[0] and hashes[0] == hashes[1], hashes
 
 def test_param_round_trip_and_rejection(vehicle):

@@ -190,9 +190,12 @@ def test_record_duration_and_listen(tmp_path):
 
 
 def test_no_vehicle_and_bad_sinks_are_clear_errors(tmp_path):
-    port = free_udp_port()
-    r = subprocess.run(_cli("record", "--listen", f"127.0.0.1:{port}", "--out", tmp_path / "x.rrd", "--timeout", 1),
-                       capture_output=True, text=True, timeout=60, env=_env())
+    for _ in range(3):  # a free port may be taken by another test's process before `record` binds it
+        port = free_udp_port()
+        r = subprocess.run(_cli("record", "--listen", f"127.0.0.1:{port}", "--out", tmp_path / "x.rrd",
+                                "--timeout", 1), capture_output=True, text=True, timeout=60, env=_env())
+        if "Address already in use" not in r.stderr:
+            break
     assert r.returncode == 1 and f"no heartbeat from 127.0.0.1:{port} (listening) within 1 s" in r.stderr, r.stderr
     r = subprocess.run(_cli("record", "--listen", f"127.0.0.1:{port}"), capture_output=True, text=True, timeout=60,
                        env=_env())
