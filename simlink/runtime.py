@@ -17,11 +17,11 @@ RT_PRIO_ENV = "QUAD_SITL_RT_PRIO"
 SPIN_ENV = "QUAD_SITL_SPIN_US"
 STATS_DIR_ENV = "QUAD_SITL_STATS_DIR"
 
-# strict lockstep: busy-poll this long for the other side's datagram before blocking (default 0:
-# both processes share one CPU, so spinning would only delay the other)
-SPIN_S = float(os.environ.get(SPIN_ENV, "0")) * 1e-6
-# pipelined lockstep: each side busy-polls this long before blocking (they run in parallel on two
-# CPUs, and a blocking cross-CPU wake-up costs ~50 µs)
+# lockstep: each side busy-polls up to this long for the other side's datagram before it blocks
+# (a blocking wake-up costs ~35 µs, and a process put to sleep runs its next frame cache-cold):
+# strict lockstep runs the two processes unpinned, so that they spin on two CPUs when two are
+# free; pipelined on two CPUs.  Spin backs off where it does not pay (Spin).
+SPIN_S = float(os.environ.get(SPIN_ENV, "200")) * 1e-6
 PIPE_SPIN_S = float(os.environ.get(SPIN_ENV, "300")) * 1e-6
 # a shell waiting with nothing to do (clock held, no peer yet) wakes this often to see whether it
 # was told to stop (SIGTERM sets a flag; a select() in progress is resumed, not broken): it stops
@@ -110,18 +110,56 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
+class Spin:
+    """Adaptive busy-polling before a blocking wait: ``s`` is how long to poll now (s; 0: block
+    at once), and ``done(hit)`` after each wait says whether the datagram came while polling (or
+    was there already).  When more than MAX_MISSES of PROBE waits ran out (the other side was not
+    running: the CPUs are shared with other work), polling only takes CPU time from whatever the
+    other side waits for, so it stops for OFF waits and is tried again."""
+
+    PROBE = 32
+    MAX_MISSES = 8
+    OFF = 2048
+    __slots__ = ("window_s", "s", "_waits", "_misses", "_off", "backoffs")
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self.s = window_s
+        self._waits = 0
+        self._misses = 0
+        self._off = 0
+        self.backoffs = 0  # times polling was stopped (statistics)
+
+    def done(self, hit: bool) -> None:
+        if self._off:
+            self._off -= 1
+            if not self._off:
+                self.s = self.window_s
+            return
+        self._waits += 1
+        if not hit:
+            self._misses += 1
+        if self._waits >= self.PROBE:
+            if self._misses > self.MAX_MISSES:
+                self._off = self.OFF
+                self.s = 0.0
+                self.backoffs += 1
+            self._waits = self._misses = 0
+
+
 _ALLOWED_CPUS: list | None = None
 
 
 def apply_placement(sim_port: int, realtime: bool, env: dict | None = None, pipelined: bool = False,
                     role: str = "plant") -> int | None:
-    """Process placement, $QUAD_SITL_CPU: ``auto`` (default) pins the plant and the FC of one
-    vehicle to the same CPU in strict lockstep (they never run at the same time, and a same-CPU
-    hand-over avoids the cross-core wake-up that dominates an exchange: ~1.4x faster measured),
-    the CPU chosen by the simulator port so that parallel vehicles spread; in pipelined lockstep
-    (both sides compute at once) the FC (``role="fc"``) goes to the next CPU; real time is left
-    to the scheduler.  A CPU number or ``last`` pins there in all modes; ``off`` never pins.
-    Returns the CPU pinned to (None: not pinned)."""
+    """Process placement, $QUAD_SITL_CPU: ``auto`` (default) leaves strict lockstep to the
+    scheduler (the two sides, busy-polling for each other, run on two CPUs where two are free,
+    and share one where not: 1.75x faster than both pinned to one CPU on an idle 2-core VM, and
+    two vehicles at once never land on one CPU), and pins pipelined lockstep (both sides compute
+    at once) to two CPUs: the plant to the one chosen by the simulator port, so that parallel
+    vehicles spread, the FC (``role="fc"``) to the next; real time is left to the scheduler.  A
+    CPU number or ``last`` pins there in all modes; ``off`` never pins.  Returns the CPU pinned to
+    (None: not pinned)."""
     v = (os.environ if env is None else env).get(CPU_ENV, "auto").strip().lower() or "auto"
     if v in ("off", "none") or not hasattr(os, "sched_setaffinity"):
         return None
@@ -133,9 +171,9 @@ def apply_placement(sim_port: int, realtime: bool, env: dict | None = None, pipe
         if len(allowed) < 2:
             return None
         if v == "auto":
-            if realtime:
+            if realtime or not pipelined:
                 return None
-            cpu = allowed[(sim_port + (1 if pipelined and role == "fc" else 0)) % len(allowed)]
+            cpu = allowed[(sim_port + (1 if role == "fc" else 0)) % len(allowed)]
         elif v == "last":
             cpu = allowed[-1]
         else:

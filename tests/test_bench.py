@@ -85,17 +85,41 @@ def _in_child(code: str, **env) -> str:
     return r.stdout.strip()
 
 
-def test_placement_pins_strict_pairs_together_and_pipelined_ones_apart():
+def test_placement_leaves_strict_pairs_to_the_scheduler_and_pins_pipelined_ones_apart():
     code = ("import os; from simlink.runtime import apply_placement as a; "
-            "print(a(4560, False, role='plant'), a(4560, False, role='fc'), a(4560, False, pipelined=True, role='fc'), "
-            "a(4560, True), sorted(os.sched_getaffinity(0)))")
-    plant, fc, fc_pipe, rt, final = _in_child(code, QUAD_SITL_CPU="auto").split(" ", 4)
+            "print(a(4560, False, role='plant'), a(4560, False, role='fc'), a(4560, False, pipelined=True, role='plant'), "
+            "a(4560, False, pipelined=True, role='fc'), a(4560, True), sorted(os.sched_getaffinity(0)))")
+    plant, fc, plant_pipe, fc_pipe, rt, final = _in_child(code, QUAD_SITL_CPU="auto").split(" ", 5)
+    assert plant == fc == rt == "None"
     if len(os.sched_getaffinity(0)) < 2:  # one CPU: nothing to place
-        assert plant == fc == fc_pipe == rt == "None"
+        assert plant_pipe == fc_pipe == "None"
     else:
-        assert plant == fc and fc_pipe != plant and rt == "None"
+        assert plant_pipe != fc_pipe and "None" not in (plant_pipe, fc_pipe)
         assert final == f"[{fc_pipe}]"  # the last call that pinned
-    assert _in_child("from simlink.runtime import apply_placement as a; print(a(4560, False))", QUAD_SITL_CPU="off") == "None"
+    assert _in_child("from simlink.runtime import apply_placement as a; print(a(4560, False, pipelined=True))",
+                     QUAD_SITL_CPU="off") == "None"
+    assert _in_child("from simlink.runtime import apply_placement as a; print(a(4560, False))",
+                     QUAD_SITL_CPU="0") == "0"
+
+
+def test_spin_backs_off_where_it_does_not_pay_and_tries_again():
+    from simlink.runtime import Spin
+
+    sp = Spin(200e-6)
+    for _ in range(10 * Spin.PROBE):  # the answer comes while polling: polling goes on
+        sp.done(True)
+    assert sp.s == 200e-6 and sp.backoffs == 0
+    for k in range(Spin.PROBE):  # a quarter and more of the waits ran out
+        sp.done(k % 3 != 0)
+    assert sp.s == 0.0 and sp.backoffs == 1
+    for _ in range(Spin.OFF - 1):
+        sp.done(False)
+    assert sp.s == 0.0
+    sp.done(False)
+    assert sp.s == 200e-6  # tried again
+    for k in range(Spin.PROBE):  # a few misses are no reason to stop
+        sp.done(k % 8 != 0)
+    assert sp.s == 200e-6 and sp.backoffs == 1
 
 
 def test_realtime_priority_is_fifo_when_allowed_and_can_be_turned_off():

@@ -33,7 +33,7 @@ from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink
 from simlink.codec import SensorFrame, encode, lean_hil_sensor, lean_raw_rpm, split_datagram
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
-from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, apply_placement, write_stats
+from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, apply_placement, write_stats
 from simlink.udp import LinkStats, udp_socket
 
 STALL_S = 2.0
@@ -143,7 +143,7 @@ class FcShell:
         self.got_frames = False
         self.plant_heard = False  # any datagram from the plant yet
         self.pipelined = False  # the plant said its lockstep is pipelined (HEARTBEAT custom_mode)
-        self.spin_s = 0.0 if realtime else SPIN_S
+        self.spin = Spin(0.0 if realtime else SPIN_S)  # busy-poll for the plant's frame (lockstep)
         self._prev_out = None  # pipelined: (time_usec, output) of the tick before the last
         self._fast = 0  # frames taken on the lockstep fast path
         self._gap_t = -1  # pipelined: a frame that came after a missing one, held back
@@ -305,7 +305,7 @@ class FcShell:
                 pipelined = bool(m.custom_mode & PIPELINED) and not self.realtime
                 if pipelined != self.pipelined:
                     self.pipelined = pipelined
-                    self.spin_s = PIPE_SPIN_S if pipelined else SPIN_S
+                    self.spin = Spin(PIPE_SPIN_S if pipelined else SPIN_S)
                     cpu = apply_placement(self.sim_addr[1], self.realtime, pipelined=pipelined, role="fc")
                     self.log(f"fc: {'pipelined' if pipelined else 'strict'} lockstep"
                              f"{'' if cpu is None else f' (on CPU {cpu})'}")
@@ -378,13 +378,16 @@ class FcShell:
                 r = ()
                 if not self.realtime and self.got_frames and not self.held:
                     # lockstep fast path: the next frame straight off the socket (busy-polled for
-                    # spin_s: a blocking wake-up costs ~35 µs), the ground links and the
+                    # self.spin: a blocking wake-up costs ~35 µs), the ground links and the
                     # housekeeping below on every FAST_EVERY-th frame only
                     data = self._try_sim()
-                    if data is None and self.spin_s > 0.0:
-                        end = time.perf_counter() + self.spin_s
-                        while data is None and time.perf_counter() < end:
-                            data = self._try_sim()
+                    spin = self.spin
+                    if spin.window_s > 0.0:
+                        if data is None and spin.s > 0.0:
+                            end = time.perf_counter() + spin.s
+                            while data is None and time.perf_counter() < end:
+                                data = self._try_sim()
+                        spin.done(data is not None)
                     if data is not None:
                         self._t_rx = time.perf_counter()
                         self._sim_datagram(data)
@@ -451,7 +454,7 @@ class FcShell:
             for s in socks:
                 s.close()
             d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
-                 "resent": self.resent, "sim_s": fw.time_us * 1e-6}
+                 "resent": self.resent, "sim_s": fw.time_us * 1e-6, "spin_backoffs": self.spin.backoffs}
             if self.realtime:
                 d["period"] = self.period.summary()
                 d["out_period"] = self.out_period.summary()

@@ -62,8 +62,9 @@ class SimLinkIO:
             self._flush_delayed()
             timeout = min(timeout, max(0.0, min(d[0] for d in self._delayed) - time.perf_counter())) \
                 if self._delayed else timeout
-        if self.spin_s > 0.0:  # busy-poll briefly: a blocking wake-up costs ~35 µs each way
-            end = time.perf_counter() + min(self.spin_s, timeout)
+        spin = self.spin
+        if spin.s > 0.0:  # busy-poll briefly (simlink.runtime.Spin): a blocking wake-up costs ~35 µs each way
+            end = time.perf_counter() + min(spin.s, timeout)
             while True:
                 try:
                     data, addr = sock.recvfrom(4096)
@@ -73,6 +74,8 @@ class SimLinkIO:
                         break
                 except OSError:
                     return None
+        if spin.window_s > 0.0:
+            spin.done(data is not None)
         if data is None:
             try:
                 r, _, _ = select.select((sock,), (), (), max(0.0, timeout))

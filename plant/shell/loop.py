@@ -54,7 +54,7 @@ from simlink import mavlink
 from simlink.codec import parse_actuators, split_datagram
 from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
 from simlink.protocol import PIPELINED, PLANT_COMPID, PLANT_SYSID, SIM_CLOCK, SIM_FAULT
-from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, write_stats
+from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, write_stats
 from simlink.udp import LinkStats, udp_socket
 
 if TYPE_CHECKING:
@@ -93,7 +93,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
         self.sock = udp_socket((bind, port))
         self.pipeline = pipeline and not realtime
-        self.spin_s = 0.0 if realtime else (PIPE_SPIN_S if self.pipeline else SPIN_S)
+        self.spin = Spin(0.0 if realtime else (PIPE_SPIN_S if self.pipeline else SPIN_S))  # busy-poll for the FC
         self._prev_t: int | None = None  # pipelined: the frame whose answer is still to come
         self._prev_frame: bytes | None = None
         self._stash = None  # an answer that came while held (pipelined: consumed on resume)
@@ -250,7 +250,8 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
 
     def run_stats(self) -> dict:
         d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
-             "frame_us": self.frame_us, "sim_s": self.plant.time_us * 1e-6, "resends": self.stats.resends}
+             "frame_us": self.frame_us, "sim_s": self.plant.time_us * 1e-6, "resends": self.stats.resends,
+             "spin_backoffs": self.spin.backoffs}
         if self.realtime:
             d["period"] = self.period.summary()
         else:
