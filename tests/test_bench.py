@@ -122,6 +122,33 @@ def test_spin_backs_off_where_it_does_not_pay_and_tries_again():
     assert sp.s == 200e-6 and sp.backoffs == 1
 
 
+def test_the_plants_idle_waits_neither_poll_nor_count():
+    """Held (or with no FC yet) the plant waits with nothing in flight: a long hold must not make
+    it stop polling for the frames after it."""
+    import socket
+
+    from plant.shell.link import SimLinkIO
+    from simlink.runtime import Spin
+
+    class _Link(SimLinkIO):
+        def __init__(self, sock) -> None:
+            self.sock, self._delayed, self.spin = sock, [], Spin(200e-6)
+
+        def _datagram(self, data, addr):
+            return data
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.setblocking(False)
+        ln = _Link(sock)
+        for _ in range(2 * Spin.PROBE):
+            assert ln._recv(0.001, idle=True) is None
+        assert ln.spin.s == 200e-6 and ln.spin.backoffs == 0
+        for _ in range(Spin.PROBE):  # waits for an answer that does not come: they count
+            assert ln._recv(0.0005) is None
+        assert ln.spin.s == 0.0 and ln.spin.backoffs == 1
+
+
 def test_realtime_priority_is_fifo_when_allowed_and_can_be_turned_off():
     code = ("import os; from simlink.runtime import realtime_priority as r; s = r(); "
             "print(s, '|', os.sched_getscheduler(0) == os.SCHED_FIFO)")

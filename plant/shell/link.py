@@ -54,8 +54,10 @@ class SimLinkIO:
             for _, data in due:
                 self._sendto(data)
 
-    def _recv(self, timeout: float):
-        """Wait up to timeout for one datagram; returns the HIL_ACTUATOR_CONTROLS in it (or None)."""
+    def _recv(self, timeout: float, idle: bool = False):
+        """Wait up to timeout for one datagram; returns the HIL_ACTUATOR_CONTROLS in it (or None).
+        ``idle``: a wait with nothing in flight (held, no FC yet): no busy-polling, and not counted
+        as a wait that polling failed to shorten."""
         sock = self.sock
         data = None
         if self._delayed:
@@ -63,7 +65,7 @@ class SimLinkIO:
             timeout = min(timeout, max(0.0, min(d[0] for d in self._delayed) - time.perf_counter())) \
                 if self._delayed else timeout
         spin = self.spin
-        if spin.s > 0.0:  # busy-poll briefly (simlink.runtime.Spin): a blocking wake-up costs ~35 µs each way
+        if spin.s > 0.0 and not idle:  # busy-poll briefly (simlink.runtime.Spin): a blocking wake-up costs ~35 µs each way
             end = time.perf_counter() + min(spin.s, timeout)
             while True:
                 try:
@@ -74,7 +76,7 @@ class SimLinkIO:
                         break
                 except OSError:
                     return None
-        if spin.window_s > 0.0:
+        if spin.window_s > 0.0 and not idle:
             spin.done(data is not None)
         if data is None:
             try:

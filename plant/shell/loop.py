@@ -263,7 +263,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         t0 = time.perf_counter()
         told = False
         while self.fc_addr is None and not self.stop:
-            self._recv(IDLE_POLL_S)
+            self._recv(IDLE_POLL_S, idle=True)
             if not told and time.perf_counter() - t0 > STALL_S:
                 told = True
                 self.log(f"plant: no flight controller has said hello on UDP port {self.port} after {STALL_S:.0f} s "
@@ -282,7 +282,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         while not self.stop:
             if self.held:
                 t_prev = 0.0
-                a = self._recv(IDLE_POLL_S)
+                a = self._recv(IDLE_POLL_S, idle=True)
                 if a is not None and self.pipeline:
                     self._stash = a
                 continue
