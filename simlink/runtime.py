@@ -154,8 +154,9 @@ def apply_placement(sim_port: int, realtime: bool, env: dict | None = None, pipe
                     role: str = "plant") -> int | None:
     """Process placement, $QUAD_SITL_CPU: ``auto`` (default) leaves strict lockstep to the
     scheduler (the two sides, busy-polling for each other, run on two CPUs where two are free,
-    and share one where not: 1.75x faster than both pinned to one CPU on an idle 2-core VM, and
-    two vehicles at once never land on one CPU), and pins pipelined lockstep (both sides compute
+    and share one where not: 1.75x faster than both pinned to one CPU on an idle 2-core VM; and
+    two vehicles at once are spread by the scheduler, where pinning by port could put both pairs
+    on one CPU), and pins pipelined lockstep (both sides compute
     at once) to two CPUs: the plant to the one chosen by the simulator port, so that parallel
     vehicles spread, the FC (``role="fc"``) to the next; real time is left to the scheduler.  A
     CPU number or ``last`` pins there in all modes; ``off`` never pins.  Returns the CPU pinned to
