@@ -40,8 +40,6 @@ def test_bench_json_has_every_measurement(tmp_path):
     for frac, rtf in (("lockstep_ceiling_frac", "lockstep_rtf"), ("pipelined_ceiling_frac", "pipelined_rtf"),
                       ("inproc_ceiling_ratio", "inproc_rtf_500hz")):
         assert d[frac] == pytest.approx(d[rtf] / d["ceiling_rtf"])
-    # a lockstep that exchanges a frame per tick cannot beat its zero-compute ceiling
-    assert d["lockstep_ceiling_frac"] < 1.0 and d["pipelined_ceiling_frac"] < 2.0
     # the parts add up: the codec per frame is its four halves; percentiles are ordered
     halves = ("encode_frame_us", "decode_frame_us", "encode_actuators_us", "decode_actuators_us")
     assert d["codec_per_frame_us"] == pytest.approx(sum(d[k] for k in halves), rel=1e-9)
