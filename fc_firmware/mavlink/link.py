@@ -124,7 +124,14 @@ class Link:
             self.pending_t = now
         self.pending.append(buf)
         self.pending_len += len(buf)
-        if self.pending_len >= COALESCE_BYTES or now - self.pending_t >= window_s:
+        if self.pending_len >= COALESCE_BYTES:
+            self.flush()
+        else:
+            self.flush_aged(now, window_s)
+
+    def flush_aged(self, now: float, window_s: float) -> None:
+        """Send the queued telemetry if the oldest of it is ``window_s`` old (wall s, ``now``)."""
+        if self.pending and now - self.pending_t >= window_s:
             self.flush()
 
     def flush(self) -> None:

@@ -210,8 +210,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         now = self.wall() if window else 0.0
         for ln in self.links:
             if not ln.peers or t_us < ln.next_any:
-                if ln.pending and now - ln.pending_t >= window:
-                    ln.flush()  # nothing due now, and what waits is old enough
+                ln.flush_aged(now, window)  # nothing due now: what waits goes if it is old enough
                 continue
             # the streams due now go out in one datagram per peer (with those waiting, coalescing)
             nd = ln.next_due
@@ -230,8 +229,8 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
             ln.next_any = nxt_any
             if bufs:
                 ln.queue(b"".join(bufs), now, window)
-            elif ln.pending and now - ln.pending_t >= window:
-                ln.flush()
+            else:
+                ln.flush_aged(now, window)
 
     def telemetry_pending(self) -> bool:
         """Telemetry is queued on some link (coalescing): the loop should look again within coalesce_s."""
@@ -271,8 +270,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self._pump_params(now)
         if self.coalesce_s:
             for ln in self.links:
-                if ln.pending and now - ln.pending_t >= self.coalesce_s:
-                    ln.flush()
+                ln.flush_aged(now, self.coalesce_s)
         if self._upload is not None:
             self._pump_mission(now)
         if now - self.last_hb_wall >= 1.0:  # the simulated clock stands still (held, no plant)
