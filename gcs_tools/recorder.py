@@ -26,8 +26,9 @@ one before it; at one time stamp ATTITUDE_QUATERNION's quaternion before ATTITUD
 From a quad-sitl FC (its AUTOPILOT_VERSION says so) :meth:`MavlinkRecorder.request_streams` asks
 for the flight array, the truth and the battery only (``FLIGHT_STREAMS_HZ``): two messages per
 20 ms where the standard streams (``STREAMS_HZ``, what it asks any other FC for) are up to
-fifteen, for both the FC and this side.  Once the recorder takes the flight array (asked for, or the first one
-seen) the standard messages it replaces are not recorded (they still come at their default rates).
+fifteen, for both the FC and this side.  Once the recorder takes the flight array (asked for, or
+the first one seen) the standard messages it replaces are not recorded (they still come at their
+default rates).
 Lost messages are counted from gaps in each sender's MAVLink sequence numbers (``lost``).  The
 FC numbers all messages of a link in one sequence, also those it sends to one peer only
 (COMMAND_ACK, answers to another ground station), so with other peers active on the link
@@ -44,7 +45,7 @@ from simlink import protocol as P
 from simlink.geo import latlon_to_ned
 from simlink.protocol import FLIGHT_ARRAY_NAME, PID_VECT_NAMES
 
-from gcs_tools.client import TextJoiner
+from gcs_tools.client import TextJoiner, VehicleError
 from gcs_tools.lean_rx import LeanParser
 from gcs_tools.nav_view import PlanView
 from gcs_tools.recorder_rows import Rows, euler_to_quat_columns, quat_to_euler_columns
@@ -70,7 +71,8 @@ FLIGHT_COVERS = frozenset(("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NE
 # Time-stamped messages: (time field, scale to s, whether it is the recorder's "now" (the time of
 # the events and of BATTERY_STATUS), the requested period in s of a stream with one message per
 # time stamp, whose gaps are counted as ``missing``, else 0)
-_TIME = {t: (f, k, now, 1.0 / {**STREAMS_HZ, **FLIGHT_STREAMS_HZ}[t] if period else 0.0) for t, f, k, now, period in (
+_HZ = {**STREAMS_HZ, **FLIGHT_STREAMS_HZ}
+_TIME = {t: (f, k, now, 1.0 / _HZ[t] if period else 0.0) for t, f, k, now, period in (
     ("ATTITUDE", "time_boot_ms", 1e-3, True, True), ("ATTITUDE_TARGET", "time_boot_ms", 1e-3, True, True),
     ("LOCAL_POSITION_NED", "time_boot_ms", 1e-3, True, True),
     ("HIL_STATE_QUATERNION", "time_usec", 1e-6, True, True), ("SERVO_OUTPUT_RAW", "time_usec", 1e-6, False, True),
@@ -186,14 +188,12 @@ class MavlinkRecorder:
         asked for once with REQUEST_MESSAGE; False without an answer in ``wall_timeout`` wall s)."""
         av = vehicle.messages.get("AUTOPILOT_VERSION")
         if av is None:
-            ts, tc = vehicle._tgt()
-            req = mavlink.MAV_CMD_REQUEST_MESSAGE
-            vehicle._send(mavlink.MAVLink_command_long_message(
-                ts, tc, req, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
-            av = vehicle.pump(wall_timeout, until=lambda m: m.get_type() == "AUTOPILOT_VERSION" or (
-                m.get_type() == "COMMAND_ACK" and m.command == req and m.result != mavlink.MAV_RESULT_ACCEPTED))
-        return (av is not None and av.get_type() == "AUTOPILOT_VERSION"
-                and (av.vendor_id, av.product_id) == (P.VENDOR_ID, P.PRODUCT_ID))
+            try:
+                av = vehicle.request_message("AUTOPILOT_VERSION", timeout=wall_timeout, ack_timeout=wall_timeout,
+                                             retries=1)
+            except VehicleError:  # refused, or no answer (signing on without our key)
+                return False
+        return av is not None and (av.vendor_id, av.product_id) == (P.VENDOR_ID, P.PRODUCT_ID)
 
     def __call__(self, m) -> None:
         t = m.get_type()

@@ -154,10 +154,13 @@ class CommandsMixin:
         return self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval,
                                  what=f"SET_MESSAGE_INTERVAL {msg_id}")
 
-    def request_message(self, msg_id: int | str, wait: bool = True, timeout: float = 2.0):
-        """REQUEST_MESSAGE; with ``wait`` returns the message that answered it (``timeout`` wall s)."""
+    def request_message(self, msg_id: int | str, wait: bool = True, timeout: float = 2.0, *,
+                        ack_timeout: float | None = None, retries: int | None = None):
+        """REQUEST_MESSAGE; with ``wait`` returns the message that answered it (``timeout`` wall s).
+        ``ack_timeout`` and ``retries``: as :meth:`command_long`'s ``timeout`` and ``retries``."""
         mid = self._msg_id(msg_id)
-        ack = self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mid, what=f"REQUEST_MESSAGE {msg_id}")
+        ack = self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mid, timeout=ack_timeout, retries=retries,
+                                what=f"REQUEST_MESSAGE {msg_id}")
         if not wait:
             return ack
         name = mavlink.mavlink_map[mid].msgname if mid in mavlink.mavlink_map else None
