@@ -90,8 +90,9 @@ PID_VECT_NAMES = (b"PIDR", b"PIDP", b"PIDY", b"PIDZ")  # roll, pitch, yaw rate l
 # flight recording takes at 50 Hz from the estimator, the controllers and the mixer, where the
 # standard messages need eight (ATTITUDE, LOCAL_POSITION_NED, ATTITUDE_TARGET,
 # POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT MIXSAT, and the PID terms and
-# RPMs above); time_usec = the tick's; data (float32) in FLIGHT_ARRAY_FIELDS order, indices FA_*
-# (the first of a group); a value not known yet (a motor's RPM before its first RAW_RPM) is NaN.
+# RPMs above); time_usec = the tick's; data (float32) in FLIGHT_ARRAY_FIELDS order, indices FA
+# (FA_*: the first of a group the recorder reads); a value not known yet (a motor's RPM before
+# its first RAW_RPM) is NaN.
 FLIGHT_ARRAY_NAME, FLIGHT_ARRAY_ID = b"FLIGHT", 3
 FLIGHT_ARRAY_FIELDS = (
     *(f"pid_{loop}_{k}" for loop in ("roll", "pitch", "yaw", "climb") for k in "pid"),  # PID terms
@@ -111,8 +112,7 @@ FLIGHT_ARRAY_FIELDS = (
 )
 FA = {name: i for i, name in enumerate(FLIGHT_ARRAY_FIELDS)}
 FA_PID, FA_RPM, FA_CMD, FA_MIXSAT = FA["pid_roll_p"], FA["rpm1"], FA["cmd1"], FA["mixsat"]
-FA_ATT, FA_RATE, FA_POS, FA_VEL = FA["roll"], FA["p"], FA["x"], FA["vx"]
-FA_Q_SP, FA_RATE_SP, FA_THRUST, FA_POS_SP, FA_VZ_SP, FA_YAW_SP = (
-    FA["qw_sp"], FA["p_sp"], FA["thrust"], FA["x_sp"], FA["vz_sp"], FA["yaw_sp"])
+FA_ATT, FA_RATE, FA_POS = FA["roll"], FA["p"], FA["x"]
+FA_Q_SP, FA_RATE_SP, FA_POS_SP = FA["qw_sp"], FA["p_sp"], FA["x_sp"]
 # AUTOPILOT_VERSION of a quad-sitl FC: how a recorder knows it may ask for the flight array
 VENDOR_ID, PRODUCT_ID = 0x3185, 0x5153

@@ -22,7 +22,7 @@ from simlink.protocol import FLIGHT_ARRAY_FIELDS, FLIGHT_ARRAY_ID, FLIGHT_ARRAY_
 
 # the flight array's layout: simlink.protocol; DEBUG_FLOAT_ARRAY's data is 58 floats, the used ones first
 _PAD = [0.0] * (58 - len(FLIGHT_ARRAY_FIELDS))
-_NAN4 = (math.nan,)
+_NAN = (math.nan,)  # a motor speed not known yet
 
 # as PX4 says it (PARAM_FLOAT and PARAM_ENCODE_BYTEWISE both: integers travel bytewise in param_value)
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -185,7 +185,7 @@ class Telemetry:
         for ps in (rs.roll, rs.pitch, rs.yaw, vp):
             data += (ps.p, ps.i, ps.d)
         for m in self.rpm:
-            data += _NAN4 if m is None else (float(m.frequency),)
+            data += _NAN if m is None else (float(m.frequency),)
         data += fw.motor
         q = fw.q_sp
         r = fw.rate_sp
