@@ -295,3 +295,42 @@ def test_param_encoding_helpers():
     assert decode_param(encode_param(1000, mav.MAV_PARAM_TYPE_INT32), mav.MAV_PARAM_TYPE_INT32) == 1000
     assert decode_param(encode_param(-3, mav.MAV_PARAM_TYPE_INT32), mav.MAV_PARAM_TYPE_INT32) == -3
     assert encode_param(2.5, mav.MAV_PARAM_TYPE_REAL32) == 2.5
+
+
+def test_setpoints_of_two_kinds_are_resent_in_one_datagram():
+    """The keep-alive resends the active setpoints while the clock runs, at times the wall clock
+    chooses: an attitude with thrust and then an altitude target (which takes the thrust back)
+    must reach the FC together, or for the ticks between two datagrams it flies on the thrust."""
+    import socket
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(0.5)
+    v = Vehicle.connect(f"udpout:127.0.0.1:{rx.getsockname()[1]}", wait=False, keepalive=False)
+    try:
+        v.target_system, v.target_component = 1, 1
+        v.send_attitude_deg(0.0, 5.0, 0.0, thrust=0.23)
+        v.send_position_target(z=-6.0)
+        parser = mav.MAVLink(None)
+
+        def datagrams() -> list[list]:
+            out = []
+            rx.settimeout(0.2)
+            try:
+                while True:
+                    ms = [m for m in parser.parse_buffer(rx.recv(65535)) or [] if m.get_type() != "HEARTBEAT"]
+                    if ms:
+                        out.append(ms)
+            except socket.timeout:
+                return out
+
+        assert [[m.get_type() for m in g] for g in datagrams()] == [["SET_ATTITUDE_TARGET"],
+                                                                   ["SET_POSITION_TARGET_LOCAL_NED"]]
+        v.resend_setpoints()
+        (one,) = datagrams()
+        assert [m.get_type() for m in one] == ["SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"]
+        assert one[0].thrust == pytest.approx(0.23) and one[1].z == -6.0
+        assert (one[1].get_seq() - one[0].get_seq()) % 256 == 1  # numbered as mav.send numbers them
+    finally:
+        v.close()
+        rx.close()

@@ -197,10 +197,12 @@ class CommandsMixin:
             self._last_sp_send = self._keepalive_clock()
 
     def resend_setpoints(self) -> None:
-        """Send every active offboard setpoint again (the firmware needs them at ≥ 1 Hz wall)."""
+        """Send every active offboard setpoint again (the firmware needs them at ≥ 1 Hz wall), all
+        in one datagram: the FC takes them at one tick, so that two kinds (an attitude with thrust,
+        then an altitude target that takes the thrust back) never act apart for the ticks between
+        two datagrams, at a time the wall clock chose (the keep-alive resends while the clock runs)."""
         with self._send_lock:
-            for s in list(self._setpoints.values()):
-                s()
+            self._send_as_one(list(self._setpoints.values()))
             self._last_sp_send = self._keepalive_clock()
 
     def clear_setpoints(self, keep: tuple[str, ...] = ()) -> None:

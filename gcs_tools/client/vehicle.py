@@ -43,6 +43,16 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink's mavutil was im
 DEFAULT_LISTEN = DEFAULT_GCS
 
 
+class _Gather:
+    """A ``mav.file`` that keeps what is written (:meth:`Vehicle._send_as_one`)."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+
+    def write(self, b) -> None:
+        self.buf += b
+
+
 class Vehicle(TelemetryMixin, CommandsMixin, MissionMixin, ParamsMixin, ClockMixin):
     """A connection to one vehicle: its link and state here, commands, plans and navigation,
     parameters and the simulated clock from the mixins.
@@ -315,6 +325,22 @@ class Vehicle(TelemetryMixin, CommandsMixin, MissionMixin, ParamsMixin, ClockMix
             if self._closed:
                 raise VehicleError("connection closed")
             self.conn.mav.send(msg)
+
+    def _send_as_one(self, senders) -> None:
+        """Call each of ``senders`` (functions that send with :meth:`_send`) and send what they
+        send as one datagram: pymavlink still packs, numbers and signs each message (``mav.send``),
+        only its writes are gathered."""
+        with self._send_lock:
+            mav = self.conn.mav
+            out, gathered = mav.file, _Gather()
+            mav.file = gathered
+            try:
+                for send in senders:
+                    send()
+            finally:
+                mav.file = out
+            if gathered.buf:
+                out.write(bytes(gathered.buf))
 
     def _tgt(self) -> tuple[int, int]:
         if self.target_system is None:
