@@ -76,11 +76,13 @@ def new_record(cls: type, values: object | None = None, n: int = 1) -> np.ndarra
 def struct(arr: np.ndarray):
     """Python's view of the record of a one-element structured array: an object whose attributes
     are its fields (``struct(S).qw = 1.0`` writes into ``S``; reads give Python floats, bools
-    and ints), about 0.3 µs a field: for code outside the compiled tick."""
+    and ints), about 0.1 µs a read (through a memoryview of the field's bytes) and 0.3 µs a
+    write: for code outside the compiled tick."""
     return _accessor(arr.dtype)(arr)
 
 
 _ACCESSORS: dict = {}
+_FORMATS = {"f": "d", "b": "?", "i": "q"}  # numpy dtype kind → memoryview format (float64, bool, int64)
 
 
 def _accessor(dtype: np.dtype) -> type:
@@ -88,17 +90,20 @@ def _accessor(dtype: np.dtype) -> type:
     if cls is not None:
         return cls
     names = dtype.names
+    spans = [(dtype.fields[n][1], dtype.fields[n][0].itemsize, _FORMATS[dtype.fields[n][0].kind]) for n in names]
 
     def __init__(self, arr: np.ndarray) -> None:
+        raw = memoryview(np.ndarray.view(arr[:1], np.uint8))
         object.__setattr__(self, "_v", tuple(arr[n] for n in names))
+        object.__setattr__(self, "_m", tuple(raw[o:o + size].cast(fmt) for o, size, fmt in spans))
         object.__setattr__(self, "dtype", arr.dtype)
 
     def __repr__(self) -> str:
-        return "struct(" + ", ".join(f"{n}={v.item(0)!r}" for n, v in zip(names, self._v)) + ")"
+        return "struct(" + ", ".join(f"{n}={m[0]!r}" for n, m in zip(names, self._m)) + ")"
 
-    ns = {"__slots__": ("_v", "dtype"), "__init__": __init__, "__repr__": __repr__}
+    ns = {"__slots__": ("_v", "_m", "dtype"), "__init__": __init__, "__repr__": __repr__}
     for i, n in enumerate(names):
-        ns[n] = property(lambda self, i=i: self._v[i].item(0),
+        ns[n] = property(lambda self, i=i: self._m[i][0],
                          lambda self, value, i=i: self._v[i].__setitem__(0, value))
     cls = type("Struct", (), ns)
     _ACCESSORS[dtype] = cls

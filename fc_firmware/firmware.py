@@ -14,9 +14,12 @@ Task table (simulated time; main loop = the sensor frame rate SYS_LOOP_HZ, 500 H
 | battery   | 10 Hz             | battery monitor, its failsafe                                  |
 | commander | 50 Hz             | land and crash detectors, arming, failsafe timers, setpoints   |
 | altitude  | ALT_RATE_HZ (100) | position → attitude setpoint, altitude → collective            |
-| attitude  | ATT_RATE_HZ (250) | attitude → body-rate setpoint                                  |
-| rate      | every tick        | body-rate PIDs → torque                                        |
-| mixer     | every tick        | torque + collective → motors (blind descent, disarmed: fixed)  |
+| attitude  | ATT_RATE_HZ (250) | attitude → body-rate setpoint (run by ``control`` on this tick) |
+| control   | every tick        | [attitude →] body-rate PIDs → torque → mixer → motors (blind    |
+|           |                   | descent, disarmed: fixed): one compiled call                   |
+
+``control`` is ``fc_firmware.control.chain``: the attitude controller, the rate PIDs and the mixer
+stepped by one compiled function on the blocks' records, reading the estimator's status record.
 
 Where the rest lives: arming, modes, takeoff, landing and the land detector in
 ``fc_firmware.commander``; the failsafes in ``fc_firmware.failsafe`` (the crash detector in
@@ -40,6 +43,7 @@ from fc_firmware.battery_monitor import BatteryMonitor
 from fc_firmware.commander import Commander, LandDetector, LandParams
 from fc_firmware.control import altitude as alt_mod
 from fc_firmware.control import attitude as att_mod
+from fc_firmware.control.chain import X_MOTOR, X_RATES, X_TORQUE, ControlChain
 from fc_firmware.control import mixer as mix_mod
 from fc_firmware.control import position as pos_mod
 from fc_firmware.control import rate as rate_mod
@@ -117,6 +121,10 @@ class Firmware(FirmwareApi):
         self.failsafe = Failsafe(self)
         self.crash = cd_mod.CrashDetector()
         self.sp = Setpoints(self)
+        self.chain = ControlChain(self.est, self.att, self.rate, self.mixer)  # attitude → rate → mixer
+        x = self.chain.x
+        self.sp.rates = x[X_RATES:X_RATES + 3]  # rad/s FRD: the attitude controller's output (or H_RATES)
+        self._att_due = False  # the attitude task came due on this tick
         self.rtl = rtl_mod.Rtl(self)  # AUTO.RTL's phases
         self.mission = mis_mod.Mission(self)  # AUTO.MISSION's progress
         self.orbit_nav = orbit_mod.Orbit(self)  # POSCTL.ORBIT's circle (DO_ORBIT)
@@ -137,8 +145,8 @@ class Firmware(FirmwareApi):
         self.armed = False
         self.mode = Mode.MANUAL
         self.collective = 0.0  # thrust space 0..1
-        self.torque = [0.0, 0.0, 0.0]  # normalised roll, pitch, yaw
-        self.motor = [0.0, 0.0, 0.0, 0.0]  # commands 0..1, motors 1..4
+        self.torque = x[X_TORQUE:X_TORQUE + 3]  # normalised roll, pitch, yaw (a view of the chain's array)
+        self.motor = x[X_MOTOR:X_MOTOR + 4]  # commands 0..1, motors 1..4 (a view of the chain's array)
         self.last_output: mavlink.MAVLink_hil_actuator_controls_message | None = None
         self._outs = tuple(mavlink.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, _MODE_DISARMED, 1)
                            for _ in range(2))
@@ -173,8 +181,7 @@ class Firmware(FirmwareApi):
         s.add("commander", self._task_commander, 50.0)
         t_alt = s.add("altitude", self._task_outer, reg["ALT_RATE_HZ"])
         t_att = s.add("attitude", self._task_attitude, reg["ATT_RATE_HZ"])
-        s.add("rate", self._task_rate)
-        s.add("mixer", self._task_mixer)
+        s.add("control", self._task_control)
         reg.subscribe(lambda r: (t_alt.set_rate(r["ALT_RATE_HZ"]), t_att.set_rate(r["ATT_RATE_HZ"])),
                       _names(TASK_PARAMS))
 
@@ -272,8 +279,8 @@ class Firmware(FirmwareApi):
         object per tick; the one before stays as it was, for the pipelined shell's history)."""
         self._out_i ^= 1
         out = self._outs[self._out_i]
-        m, c = self.motor, out.controls
-        c[0], c[1], c[2], c[3] = m[0], m[1], m[2], m[3]
+        c = out.controls
+        c[0], c[1], c[2], c[3] = self.motor.tolist()
         out.time_usec = t
         out.mode = _MODE_ARMED if self.armed else _MODE_DISARMED
         self.last_output = out
@@ -379,34 +386,14 @@ class Firmware(FirmwareApi):
             self.collective = sp.thrust
 
     def _task_attitude(self, dt: float) -> None:
-        sp = self.sp
-        if sp.h_kind == H_RATES:
-            return
-        e = self.est.status
-        rp, rq, rr = self.att.update(sp.q, (e.qw, e.qx, e.qy, e.qz))
-        r = sp.rates
-        r[0], r[1], r[2] = rp, rq, rr
+        self._att_due = self.sp.h_kind != H_RATES  # the control task runs the attitude controller
 
-    def _task_rate(self, dt: float) -> None:
-        e = self.est.status
-        r = self.sp.rates
-        tq = self.rate.update(r[0], r[1], r[2], e.p, e.q, e.r, dt, self.mixer.status_array)
-        self.torque[0], self.torque[1], self.torque[2] = tq
-
-    def _task_mixer(self, dt: float) -> None:
-        m = self.motor
-        if not self.armed:
-            m[0] = m[1] = m[2] = m[3] = 0.0
-            self.mixer.update(0.0, 0.0, 0.0, 0.0, armed=False)
-            return
-        if self.failsafe.blind_descent:
-            u = self.mixer.thrust_to_command(self.params["FS_SENS_THR"] * self.alt.params.thr_hover)
-            m[0] = m[1] = m[2] = m[3] = u
-            return
-        ts = self.batt.status.thrust_scale
-        if self.land.status.landed and self.collective <= self.mixer.t_idle:
-            tq = (0.0, 0.0, 0.0)  # no torque at idle on the ground
-        else:
-            tq = self.torque
-        out = self.mixer.update(tq[0], tq[1], tq[2], self.collective, True, ts)
-        m[0], m[1], m[2], m[3] = out
+    def _task_control(self, dt: float) -> None:
+        """Attitude (when due) → rate PIDs → mixer, one compiled call (fc_firmware.control.chain)."""
+        att_due, self._att_due = self._att_due, False
+        armed = self.armed
+        blind_u = -1.0
+        if armed and self.failsafe.blind_descent:
+            blind_u = self.mixer.thrust_to_command(self.params["FS_SENS_THR"] * self.alt.params.thr_hover)
+        self.chain.step(att_due, self.sp.q, armed, self.land.status.landed, blind_u, self.collective,
+                        self.batt.status.thrust_scale, dt)

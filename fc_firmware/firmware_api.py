@@ -164,6 +164,6 @@ class FirmwareApi:
         return self.sp.q
 
     @property
-    def rate_sp(self) -> list[float]:
-        """Body-rate setpoint, rad/s FRD."""
+    def rate_sp(self):
+        """Body-rate setpoint, rad/s FRD: three float64, a view of the control chain's array."""
         return self.sp.rates

@@ -62,7 +62,7 @@ def run_sequence(seed: int = 3, n: int = 2500, use_truth: bool = False) -> list[
         if truth is not None:
             est.set_truth(*truth)
         st = est.update(0.002, *s, mag_new, baro_new)
-        rows.append([float(getattr(st, f)) for f in type(st).__slots__])
+        rows.append([float(getattr(st, f)) for f in st.dtype.names])
     return rows
 
 
@@ -106,6 +106,31 @@ def run_control_sequence(seed: int = 5, n: int = 2500) -> list[list[float]]:
     return rows
 
 
+def run_flight_sequence(seed: int = 2) -> list[list[float]]:
+    """A whole in-process flight (plant and firmware): disarmed until the estimator is ready, a
+    takeoff to 3 m, the sensor frames stopped for 0.3 s 3 s later (the IMU failsafe's blind
+    descent), frames back: after each tick the motor commands, torque demands, body-rate
+    setpoint, collective, the estimate and the blind-descent flag."""
+    from gcs_tools.inproc import InProcessSim
+
+    s = InProcessSim(seed=seed)
+    rows = []
+
+    def step(sensor: bool = True) -> None:
+        s.sensor_enabled = sensor
+        s.step()
+        e = s.fw.est.status
+        rows.append([*s.fw.motor.tolist(), *s.fw.torque.tolist(), *s.fw.rate_sp.tolist(), float(s.fw.collective),
+                     e.x, e.y, e.z, e.vz, e.qw, e.qx, e.qy, e.qz, float(s.fw.failsafe.blind_descent)])
+
+    while not s.fw.arm()[0]:
+        step()
+    assert s.fw.takeoff(3.0)[0]
+    for k in range(2000):
+        step(not 1500 <= k < 1650)
+    return rows
+
+
 def _interpreted(use_truth: bool, what: str = "run_sequence") -> list[list[float]]:
     call = f"{what}(use_truth={use_truth})" if what == "run_sequence" else f"{what}()"
     code = (f"import json, sys; sys.path.insert(0, sys.argv[1]); from test_compiled_core import {what}; "
@@ -118,7 +143,7 @@ def _interpreted(use_truth: bool, what: str = "run_sequence") -> list[list[float
 
 def _same(a: list, b: list) -> None:
     a, b = np.array(a), np.array(b)
-    assert a.shape == b.shape and a.shape[0] == 2500
+    assert a.shape == b.shape and a.shape[0] >= 2000
     both_nan = np.isnan(a) & np.isnan(b)
     err = np.where(both_nan, 0.0, np.abs(a - b) / np.maximum(1.0, np.abs(b)))
     k = np.unravel_index(np.argmax(err), err.shape)
@@ -148,6 +173,20 @@ def test_the_compiled_rate_loop_mixer_pid_and_attitude_controller_equal_the_inte
     from fc_firmware.control.pid import PidState, PidStatus
     sat = 8 + 4 * len(PidStatus.__slots__) + len(PidState.__slots__) + MixerStatus.__slots__.index("saturated")
     assert 0 < a[:, sat].sum() < len(a)  # it saturated at times, not always
+
+
+def test_a_whole_flight_compiled_equals_the_interpreted_one():
+    """The firmware's tick (estimator, the control chain: attitude → rate → mixer, in every branch:
+    disarmed, landed at idle, flying, blind descent) and the plant, compiled and interpreted."""
+    compiled = run_flight_sequence()
+    _same(compiled, _interpreted(False, "run_flight_sequence"))
+    a = np.array(compiled)
+    k0 = len(a) - 2000  # the takeoff's tick
+    assert k0 > 100 and a[:k0, :4].max() == 0.0 and a[k0 + 50:k0 + 1500, :4].min() > 0.1  # disarmed, flying
+    assert a[k0 + 1500:k0 + 1650, -1].max() == 1.0 and a[:k0 + 1500, -1].max() == 0.0  # the blind descent
+    blind = a[k0 + 1500:k0 + 1650][a[k0 + 1500:k0 + 1650, -1] == 1.0, :4]
+    assert len(blind) >= 40 and np.ptp(blind, axis=1).max() == 0.0 and blind.min() > 0.1  # one fixed command
+    assert -a[k0 + 1499, 13] > 2.5  # at about 3 m when the frames stopped
 
 
 def test_the_interpreter_switch_really_interprets():

@@ -433,5 +433,5 @@ def test_arbitrary_inputs_never_raise_or_leave_non_finite_state(ticks, gps):
     for name in est.state.dtype.names:
         v = getattr(est.state, name)
         assert math.isfinite(v), name
-    for name in type(est.status).__slots__:
+    for name in est.status.dtype.names:
         assert math.isfinite(getattr(est.status, name)), name

@@ -13,7 +13,7 @@ from fc_firmware.estimator.horizontal import gps_correct, propagate
 from fc_firmware.estimator.params import PARAMS, SHOCK_ACC, SHOCK_FAST_S, SHOCK_TAU_FAC, EstimatorParams
 from fc_firmware.estimator.state import EstimatorState, EstimatorStatus
 from fc_firmware.estimator.vertical import gains, vertical_step
-from fc_firmware.params import ParamRegistry, reset_to_defaults
+from fc_firmware.params import ParamRegistry
 
 _DT_MAX = 0.05               # s: dt is clamped to this (a stalled loop does not explode the filter)
 _GYRO_MAX = 50.0             # rad/s: beyond any MEMS gyro range (2000 deg/s = 35 rad/s)
@@ -194,8 +194,9 @@ class Estimator:
     """Attitude + vertical + horizontal estimator; see the package docstring.
 
     ``update`` once per firmware tick (250 Hz .. 1 kHz), ``update_gps`` per GPS sample,
-    ``set_truth`` per truth sample (only used when EKF_USE_TRUTH = 1).  Read ``status`` (a plain
-    struct, refreshed by every call).  The filters are compiled (:mod:`fc_firmware.compiled`):
+    ``set_truth`` per truth sample (only used when EKF_USE_TRUTH = 1).  Read ``status``: the
+    status record's fields by name (:func:`fc_firmware.compiled.struct`, always the last tick's;
+    about 0.2 µs a read, and nothing to copy per tick).  The filters are compiled (:mod:`fc_firmware.compiled`):
     ``state`` is the state record (fields of :class:`EstimatorState`), read and written by name.
     """
 
@@ -206,7 +207,7 @@ class Estimator:
         self._P = new_record(EstimatorParams, self.params)
         self._K = np.zeros(6)
         self.state = struct(self._S)
-        self.status = EstimatorStatus()
+        self.status = struct(self._ST)
         self.set_params(self.params)
 
     # --- parameters --------------------------------------------------------------------------
@@ -226,16 +227,9 @@ class Estimator:
         """Forget everything (attitude, bias, home, GPS origin, counters); realign on next sample."""
         reset_record(self._S, EstimatorState)
         reset_record(self._ST, EstimatorStatus)
-        reset_to_defaults(self.status)
-
-    def _refresh(self) -> EstimatorStatus:
-        """The status struct from the status record (in place: holders of ``status`` see it)."""
-        EstimatorStatus.__init__(self.status, *self._ST.item(0))
-        return self.status
 
     def _count(self, name: str) -> None:
         self._ST[name][0] += 1
-        setattr(self.status, name, int(self._ST[name][0]))
 
     # --- inputs ------------------------------------------------------------------------------
     def set_truth(self, q, p: float, q_: float, r: float, x: float, y: float, z: float,
@@ -259,10 +253,10 @@ class Estimator:
     # --- the tick ----------------------------------------------------------------------------
     def update(self, dt: float, gx: float, gy: float, gz: float, ax: float, ay: float, az: float,
                mx: float, my: float, mz: float, baro_alt_m: float,
-               mag_valid: bool, baro_valid: bool) -> EstimatorStatus:
+               mag_valid: bool, baro_valid: bool):
         """One tick: gyro (rad/s, FRD), specific force (m/s^2, FRD), mag (any unit, FRD),
         baro pressure altitude (m); ``*_valid`` say whether mag/baro carry a new sample."""
         _tick(self._S, self._P, self._ST, self._K, float(dt), float(gx), float(gy), float(gz), float(ax),
              float(ay), float(az), float(mx), float(my), float(mz), float(baro_alt_m), bool(mag_valid),
              bool(baro_valid))
-        return self._refresh()
+        return self.status

@@ -186,7 +186,7 @@ class Telemetry:
             data += (ps.p, ps.i, ps.d)
         for m in self.rpm:
             data += _NAN if m is None else (float(m.frequency),)
-        data += fw.motor
+        data += fw.motor.tolist()
         q = fw.q_sp
         r = fw.rate_sp
         data += (1.0 if fw.mixer.status.saturated else 0.0, e.roll, e.pitch, e.yaw, e.p, e.q, e.r,

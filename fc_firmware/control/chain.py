@@ -1,0 +1,83 @@
+"""The every-tick control chain as one compiled call: attitude (when due) → body rates → mixer.
+
+The firmware's tasks ``attitude`` (ATT_RATE_HZ), ``rate`` and ``mixer`` (every tick) call the
+blocks' compiled steps (``attitude_step``, ``rate_step``, ``mix_update``) from one compiled
+function, :func:`chain_step`, on the blocks' own record arrays, reading the estimate straight
+from the estimator's status record: the tick's Python shrinks to gathering a few flags.
+
+The chain's state between ticks is one float64 array ``X`` (indices ``X_*``): the body-rate
+setpoint (rad/s FRD: the attitude controller's output, or the H_RATES setpoint written there),
+the torque demands (normalised roll, pitch, yaw) and the motor commands (0..1, motors 1..4).
+The firmware's ``sp.rates``, ``torque`` and ``motor`` are views of it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from fc_firmware.compiled import entry, jit, new_record
+from fc_firmware.control.attitude import AttitudeGains, AttitudeStatus, attitude_step
+from fc_firmware.control.mixer import MixerGains, MixerStatus, mix_update
+from fc_firmware.control.pid import PidParams, PidState, PidStatus
+from fc_firmware.control.rate import RateGains, RateOut, rate_step
+from fc_firmware.estimator.state import EstimatorStatus
+
+X_RATES = 0  # 0..2: body-rate setpoint p, q, r (rad/s FRD)
+X_TORQUE = 3  # 3..5: torque demands roll, pitch, yaw (normalised)
+X_MOTOR = 6  # 6..9: motor commands 1..4 (0..1)
+X_LEN = 10
+
+
+@jit
+def chain_step(EST, AST, AG, RS, RST, RP, RG, RO, MST, MG, X, att_due: bool, qw: float, qx: float, qy: float,
+               qz: float, armed: bool, landed: bool, blind_u: float, collective: float, thrust_scale: float,
+               dt: float) -> None:
+    """One tick of the chain on the blocks' record arrays (estimator status EST; attitude AST, AG;
+    rate RS, RST, RP, RG, RO; mixer MST, MG) and ``X`` (see the module docstring).
+
+    ``att_due``: the attitude controller runs (its rate came due, and the setpoint is not
+    body rates), to the attitude setpoint (qw, qx, qy, qz) (body to NED); disarmed, the motors are 0 (the mixer still runs, unarmed); ``blind_u`` >= 0
+    (the IMU failsafe's blind descent) is every motor's command; landed at idle collective
+    (<= the mixer's t_idle) no torque is mixed.  ``collective`` is thrust space 0..1,
+    ``thrust_scale`` the battery monitor's sag factor, dt in s."""
+    e = EST[0]
+    if att_due:
+        rp, rq, rr = attitude_step(AST, AG, (qw, qx, qy, qz), (e.qw, e.qx, e.qy, e.qz),
+                                   (0.0, 0.0, 0.0), 0.0)
+        X[X_RATES], X[X_RATES + 1], X[X_RATES + 2] = rp, rq, rr
+    tr, tp, ty = rate_step(RS, RST, RP, RG, RO, MST, X[X_RATES], X[X_RATES + 1], X[X_RATES + 2], e.p, e.q, e.r, dt)
+    X[X_TORQUE], X[X_TORQUE + 1], X[X_TORQUE + 2] = tr, tp, ty
+    if not armed:
+        mix_update(MST, MG, 0.0, 0.0, 0.0, 0.0, False, 1.0)
+        u1 = u2 = u3 = u4 = 0.0
+    elif blind_u >= 0.0:
+        u1 = u2 = u3 = u4 = blind_u
+    else:
+        if landed and collective <= MG[0].t_idle:
+            tr = tp = ty = 0.0  # no torque at idle on the ground
+        u1, u2, u3, u4 = mix_update(MST, MG, tr, tp, ty, collective, True, thrust_scale)
+    X[X_MOTOR], X[X_MOTOR + 1], X[X_MOTOR + 2], X[X_MOTOR + 3] = u1, u2, u3, u4
+
+
+_chain_step = entry(chain_step, new_record(EstimatorStatus), new_record(AttitudeStatus), new_record(AttitudeGains),
+                    new_record(PidState, n=3), new_record(PidStatus, n=3), new_record(PidParams, n=3),
+                    new_record(RateGains), new_record(RateOut), new_record(MixerStatus), new_record(MixerGains),
+                    np.zeros(X_LEN), True, 1.0, 0.0, 0.0, 0.0, True, False, -1.0, 0.5, 1.0, 0.002)
+
+
+class ControlChain:
+    """The chain bound to a firmware's blocks (their record arrays, gathered once) and its ``X``.
+    ``step(att_due, q_sp, armed, landed, blind_u, collective, thrust_scale, dt)`` runs one tick."""
+
+    __slots__ = ("x", "_rec")
+
+    def __init__(self, est, att, rate, mixer) -> None:
+        self.x = np.zeros(X_LEN)
+        self._rec = (est._ST, att._ST, att._G, rate._S, rate._ST, rate._P, rate._G, rate._O, mixer.status_array,
+                     mixer._G, self.x)
+
+    def step(self, att_due: bool, q_sp, armed: bool, landed: bool, blind_u: float, collective: float,
+             thrust_scale: float, dt: float) -> None:
+        """q_sp: the attitude setpoint (w, x, y, z), used when ``att_due``; see :func:`chain_step`
+        (numbers of any Python or numpy kind: the entry point converts them as floats and bools)."""
+        _chain_step(*self._rec, att_due, q_sp[0], q_sp[1], q_sp[2], q_sp[3], armed, landed, blind_u, collective,
+                    thrust_scale, dt)
