@@ -375,7 +375,7 @@ class Firmware(FirmwareApi):
             sp.q = sp.q_att
         # vertical
         tilt_cos = 1.0 - 2.0 * (e.qx * e.qx + e.qy * e.qy)
-        sat = self.mixer.status
+        sat = self.mixer.status_array
         if sp.v_kind == V_ALT:
             self.collective = self.alt.update(sp.z, e.z, e.vz, dt, tilt_cos, sat, sp.vz_ff)
         elif sp.v_kind == V_VZ:

@@ -67,16 +67,20 @@ def run_sequence(seed: int = 3, n: int = 2500, use_truth: bool = False) -> list[
 
 
 def run_control_sequence(seed: int = 5, n: int = 2500) -> list[list[float]]:
-    """Rate controller → mixer (saturating at times, its flags fed back), a standalone PID and
-    the attitude controller on random setpoints and measurements with some non-finite values:
+    """Rate controller → mixer (saturating at times, its flags fed back), a standalone PID, the
+    attitude controller, the position controller and the altitude controller (both structures,
+    and climb-rate setpoints) on random setpoints and measurements with some non-finite values:
     every output, status field and PID state after each tick."""
+    from fc_firmware.control.altitude import AltitudeController, AltitudeParams
     from fc_firmware.control.attitude import AttitudeController
     from fc_firmware.control.mixer import Mixer, MixerParams
     from fc_firmware.control.pid import Pid, PidParams
+    from fc_firmware.control.position import PositionController
     from fc_firmware.control.rate import RateController
 
     rng = np.random.default_rng(seed)
     rc, mx, ac = RateController(), Mixer(MixerParams(airmode=bool(seed % 2))), AttitudeController()
+    pc, alts = PositionController(), (AltitudeController(), AltitudeController(AltitudeParams(mode=1)))
     pid = Pid(PidParams(p=0.5, i=2.0, d=0.01, n=50.0, out_min=-0.3, out_max=0.8, i_max=0.5))
     rows = []
     for k in range(n):
@@ -102,6 +106,24 @@ def run_control_sequence(seed: int = 5, n: int = 2500) -> list[list[float]]:
             row += [float(getattr(st, f)) for f in st.dtype.names]
         row += [float(getattr(rc.status, f)) for f in ("sp_p", "sp_q", "sp_r", "sp_limited", "nonfinite")]
         row += [*rates] + [float(getattr(ac.status, f)) for f in ac.status.dtype.names]
+        pos = rng.normal(0.0, 5.0, 8)
+        if k % 101 == 5:
+            pos[k % 8] = math.nan
+        if k % 3:
+            rp = pc.update(*pos[:6], pos[6], 0.01, 0.3 * pos[7], -0.2 * pos[7], vel_max=None if k % 5 else 2.0,
+                           ax_ff=0.1 * pos[0], vel_limit=None if k % 7 else 3.0)
+        else:
+            rp = pc.update_velocity(*pos[:4], pos[6], 0.01)
+        row += [*rp] + [float(getattr(pc.status, f)) for f in pc.status.dtype.names]
+        row += [float(getattr(p.state, f)) for p in (pc.pid_x, pc.pid_y) for f in p.state.dtype.names]
+        for alt in alts:
+            z_sp, z, vz, tc = rng.normal(-5.0, 3.0), rng.normal(-5.0, 3.0), rng.normal(0.0, 2.0), rng.uniform(-0.2, 1.0)
+            if k % 89 == 4:
+                z = math.nan
+            t = (alt.update(z_sp, z, vz, 0.01, tc, mx.status_array, 0.1 * vz) if k % 4
+                 else alt.update_vz(z_sp / 5.0, vz, 0.01, tc, mx.status))
+            row += [t] + [float(getattr(alt.status, f)) for f in alt.status._out.dtype.names]
+            row += [float(getattr(p.state, f)) for p in (alt.pid_vz, alt.pid_single) for f in p.state.dtype.names]
         rows.append(row)
     return rows
 

@@ -40,10 +40,11 @@ ALT_VEL_UP limit with < 3 % excess).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from fc_firmware.control.mixer import MixerStatus
-from fc_firmware.control.pid import Pid, PidParams, PidStatus, pid_param_defs
+from fc_firmware.compiled import copy_into, entry, jit, new_record, struct
+from fc_firmware.control.mixer import sat_record
+from fc_firmware.control.pid import Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams
 
 PARAMS: tuple[ParamDef, ...] = (
@@ -85,11 +86,10 @@ class AltitudeParams(RegistryParams):
 
 
 @dataclass(slots=True)
-class AltitudeStatus:
-    """Last tick, up-positive: alt (m), climb (m/s), setpoints, feed-forward, tilt factor, thrust."""
+class AltitudeOut:
+    """The controller's own status fields, up-positive: alt (m), climb (m/s), their setpoints,
+    feed-forward, tilt factor, thrust (the status record compiled code writes)."""
 
-    vz_pid: PidStatus = field(default_factory=PidStatus)
-    single_pid: PidStatus = field(default_factory=PidStatus)
     mode: int = 0  # structure used this tick: 0 cascade, 1 single PID, 2 direct climb rate
     alt_sp: float = 0.0
     alt: float = 0.0
@@ -107,17 +107,188 @@ class AltitudeStatus:
     nonfinite: int = 0
 
 
+@dataclass(slots=True)
+class AltitudeGains:
+    """What the compiled step uses of AltitudeParams besides the two PIDs."""
+
+    mode: int = 0
+    alt_p: float = 0.0
+    vel_up: float = 0.0
+    vel_dn: float = 0.0
+    thr_hover: float = 0.0
+    thr_min: float = 0.0
+    thr_max: float = 0.0
+    cos_min: float = 1.0  # max(cos(ALT_TILT_MAX), 1e-3)
+    single_full_n: float = 1.0
+
+
+class AltitudeStatus:
+    """The PIDs' terms (``vz_pid``, ``single_pid``: PidStatus fields) and the AltitudeOut fields
+    (``mode`` ... ``nonfinite``, read and written by name)."""
+
+    __slots__ = ("vz_pid", "single_pid", "_out")
+
+    def __init__(self, vz_pid, single_pid, out) -> None:
+        object.__setattr__(self, "vz_pid", vz_pid)
+        object.__setattr__(self, "single_pid", single_pid)
+        object.__setattr__(self, "_out", out)
+
+    def __getattr__(self, name: str):
+        return getattr(self._out, name)
+
+    def __setattr__(self, name: str, value) -> None:
+        setattr(self._out, name, value)
+
+
+VZ, SINGLE = 0, 1  # the PIDs' rows in the records: climb rate, the report's single PID
+
+
+@jit
+def _tilt_factor(o, g, tilt_cos: float) -> float:
+    if not math.isfinite(tilt_cos):
+        o.nonfinite += 1
+        tilt_cos = 1.0
+    c = tilt_cos if tilt_cos < 1.0 else 1.0
+    o.inverted = c <= 0.0
+    o.tilt_clamped = c < g.cos_min
+    if o.tilt_clamped:
+        c = g.cos_min
+    k = 1.0 / c
+    o.tilt_factor = k
+    return k
+
+
+@jit
+def _finish(o, g, u: float, k: float, pid_st) -> float:
+    t = (g.thr_hover + u) * k
+    # at the limit: the PID was limited there (its flags), or rounding put t just beyond
+    o.sat_pos = pid_st.sat_pos or t >= g.thr_max
+    o.sat_neg = pid_st.sat_neg or t <= g.thr_min
+    if t > g.thr_max:
+        t = g.thr_max
+    elif t < g.thr_min:
+        t = g.thr_min
+    o.thrust = t
+    return t
+
+
+@jit
+def _inverted(o, g) -> float:
+    """Upside down (tilt ≥ 90°) thrust only pushes towards the ground: minimum collective,
+    integrators held, until the vehicle is upright again."""
+    o.thrust = g.thr_min
+    o.sat_pos = False
+    o.sat_neg = True
+    return o.thrust
+
+
+@jit
+def _set_limits(s, out_min: float, out_max: float) -> None:
+    """A PID's output limits for this tick (``Pid.set_output_limits``: non-finite or inverted
+    limits are ignored)."""
+    if math.isfinite(out_min) and math.isfinite(out_max) and out_min <= out_max:
+        s.out_min = out_min
+        s.out_max = out_max
+
+
+@jit
+def _vz_loop(S, ST, P, o, g, sat, climb_sp: float, climb: float, dt: float, k: float) -> float:
+    lim = climb_sp
+    if lim > g.vel_up:
+        lim = g.vel_up
+    elif lim < -g.vel_dn:
+        lim = -g.vel_dn
+    o.climb_limited = lim != climb_sp
+    o.climb_sp = lim
+    o.climb = climb
+    if o.inverted:
+        return _inverted(o, g)
+    # PID output range such that (hover + u)·k stays inside [thr_min, thr_max]
+    _set_limits(S[VZ], g.thr_min / k - g.thr_hover, g.thr_max / k - g.thr_hover)
+    # beyond the tilt limit the collective has too little vertical authority: hold the integral
+    hold = o.tilt_clamped
+    u = pid_step(S[VZ], ST[VZ], P[VZ], lim, climb, dt, sat.thrust_pos or hold, sat.thrust_neg or hold, 0.0)
+    return _finish(o, g, u, k, ST[VZ])
+
+
+@jit
+def altitude_step(S, ST, P, G, O, SAT, z_sp: float, z: float, vz: float, dt: float, tilt_cos: float,
+                  vz_ff: float) -> float:
+    """:meth:`AltitudeController.update` on record arrays: the PIDs (S, ST, P; rows VZ, SINGLE),
+    the gains G, the status O and the mixer's last status SAT (its thrust flags)."""
+    o = O[0]
+    g = G[0]
+    if not (math.isfinite(z) and math.isfinite(vz) and math.isfinite(dt) and dt > 0.0):
+        o.nonfinite += 1
+        return o.thrust
+    h = -z
+    if math.isfinite(z_sp):
+        o.alt_sp = -z_sp
+        o.have_sp = True
+    else:
+        o.nonfinite += 1
+        if not o.have_sp:
+            o.alt_sp = h
+            o.have_sp = True
+    if not math.isfinite(vz_ff):
+        o.nonfinite += 1
+        vz_ff = 0.0
+    o.alt = h
+    k = _tilt_factor(o, g, tilt_cos)
+    sat = SAT[0]
+    if g.mode == 1:
+        o.mode = 1
+        o.climb = -vz
+        o.climb_sp = 0.0
+        o.climb_limited = False
+        if o.inverted:
+            return _inverted(o, g)
+        fn = g.single_full_n
+        _set_limits(S[SINGLE], (g.thr_min / k - g.thr_hover) * fn, (g.thr_max / k - g.thr_hover) * fn)
+        u_n = pid_step(S[SINGLE], ST[SINGLE], P[SINGLE], o.alt_sp, h, dt, sat.thrust_pos, sat.thrust_neg, 0.0)
+        return _finish(o, g, u_n / fn, k, ST[SINGLE])
+    o.mode = 0
+    return _vz_loop(S, ST, P, o, g, sat, g.alt_p * (o.alt_sp - h) - vz_ff, -vz, dt, k)
+
+
+@jit
+def climb_step(S, ST, P, G, O, SAT, vz_sp: float, vz: float, dt: float, tilt_cos: float) -> float:
+    """:meth:`AltitudeController.update_vz` on the record arrays of :func:`altitude_step`."""
+    o = O[0]
+    if not (math.isfinite(vz) and math.isfinite(dt) and dt > 0.0):
+        o.nonfinite += 1
+        return o.thrust
+    if not math.isfinite(vz_sp):
+        o.nonfinite += 1
+        vz_sp = 0.0
+    o.mode = 2
+    k = _tilt_factor(o, G[0], tilt_cos)
+    return _vz_loop(S, ST, P, o, G[0], SAT[0], -vz_sp, -vz, dt, k)
+
+
+def _records() -> tuple:
+    return (new_record(PidState, n=2), new_record(PidStatus, n=2), new_record(PidParams, n=2),
+            new_record(AltitudeGains), new_record(AltitudeOut))
+
+
+_altitude_step = entry(altitude_step, *_records(), sat_record(None), *([0.0] * 6))
+_climb_step = entry(climb_step, *_records(), sat_record(None), *([0.0] * 4))
+
+
 class AltitudeController:
     """``update(z_sp, z, vz, dt, tilt_cos=1.0, sat=None, vz_ff=0.0) -> T`` and
-    ``update_vz(vz_sp, vz, dt, tilt_cos=1.0, sat=None) -> T`` (NED inputs, T normalised 0..1)."""
+    ``update_vz(vz_sp, vz, dt, tilt_cos=1.0, sat=None) -> T`` (NED inputs, T normalised 0..1).
+    Compiled (:mod:`fc_firmware.compiled`); ``sat`` is the mixer's last status (its
+    ``status_array``, or any object with ``thrust_pos`` / ``thrust_neg``), or None."""
 
-    __slots__ = ("params", "pid_vz", "pid_single", "status", "_cos_min")
+    __slots__ = ("params", "pid_vz", "pid_single", "status", "_rec")
 
     def __init__(self, params: AltitudeParams | None = None) -> None:
         params = params if params is not None else AltitudeParams()
-        self.pid_vz = Pid(params.vz)
-        self.pid_single = Pid(params.single)
-        self.status = AltitudeStatus(vz_pid=self.pid_vz.status, single_pid=self.pid_single.status)
+        S, ST, P, _, O = self._rec = _records()
+        self.pid_vz, self.pid_single = (Pid(pp, (S[i:i + 1], ST[i:i + 1], P[i:i + 1]))
+                                        for i, pp in ((VZ, params.vz), (SINGLE, params.single)))
+        self.status = AltitudeStatus(self.pid_vz.status, self.pid_single.status, struct(O))
         self.set_params(params)
         self.status.thrust = params.thr_hover
 
@@ -125,7 +296,9 @@ class AltitudeController:
         self.params = params
         self.pid_vz.set_params(params.vz)
         self.pid_single.set_params(params.single)
-        self._cos_min = max(math.cos(params.tilt_max), 1e-3)
+        copy_into(self._rec[3], AltitudeGains(params.mode, params.alt_p, params.vel_up, params.vel_dn,
+                                              params.thr_hover, params.thr_min, params.thr_max,
+                                              max(math.cos(params.tilt_max), 1e-3), params.single_full_n))
         self.status.hover_ff = params.thr_hover
 
     def reset(self, thrust: float | None = None) -> None:
@@ -146,114 +319,11 @@ class AltitudeController:
         st.sat_neg = True
         return st.thrust
 
-    def _tilt(self, tilt_cos: float) -> float:
-        st = self.status
-        if not math.isfinite(tilt_cos):
-            st.nonfinite += 1
-            tilt_cos = 1.0
-        c = tilt_cos if tilt_cos < 1.0 else 1.0
-        st.inverted = c <= 0.0
-        st.tilt_clamped = c < self._cos_min
-        if st.tilt_clamped:
-            c = self._cos_min
-        k = 1.0 / c
-        st.tilt_factor = k
-        return k
-
-    def _finish(self, u: float, k: float, pid: Pid) -> float:
-        pr = self.params
-        st = self.status
-        t = (pr.thr_hover + u) * k
-        # at the limit: the PID was limited there (its flags), or rounding put t just beyond
-        st.sat_pos = pid.status.sat_pos or t >= pr.thr_max
-        st.sat_neg = pid.status.sat_neg or t <= pr.thr_min
-        if t > pr.thr_max:
-            t = pr.thr_max
-        elif t < pr.thr_min:
-            t = pr.thr_min
-        st.thrust = t
-        return t
-
-    def _vz_loop(self, climb_sp: float, climb: float, dt: float, k: float, sat: MixerStatus | None) -> float:
-        pr = self.params
-        st = self.status
-        lim = climb_sp
-        if lim > pr.vel_up:
-            lim = pr.vel_up
-        elif lim < -pr.vel_dn:
-            lim = -pr.vel_dn
-        st.climb_limited = lim != climb_sp
-        st.climb_sp = lim
-        st.climb = climb
-        if st.inverted:
-            return self._inverted()
-        # PID output range such that (hover + u)·k stays inside [thr_min, thr_max]
-        self.pid_vz.set_output_limits(pr.thr_min / k - pr.thr_hover, pr.thr_max / k - pr.thr_hover)
-        # beyond the tilt limit the collective has too little vertical authority: hold the integral
-        hold = st.tilt_clamped
-        if sat is not None:
-            u = self.pid_vz.update(lim, climb, dt, sat.thrust_pos or hold, sat.thrust_neg or hold)
-        else:
-            u = self.pid_vz.update(lim, climb, dt, hold, hold)
-        return self._finish(u, k, self.pid_vz)
-
-    def _inverted(self) -> float:
-        """Upside down (tilt ≥ 90°) thrust only pushes towards the ground: minimum collective,
-        integrators held, until the vehicle is upright again."""
-        st = self.status
-        st.thrust = self.params.thr_min
-        st.sat_pos = False
-        st.sat_neg = True
-        return st.thrust
-
     def update(self, z_sp: float, z: float, vz: float, dt: float, tilt_cos: float = 1.0,
-               sat: MixerStatus | None = None, vz_ff: float = 0.0) -> float:
+               sat=None, vz_ff: float = 0.0) -> float:
         """Hold altitude: NED z_sp, z (m), vz (m/s); ``vz_ff`` an NED climb-rate feed-forward (cascade)."""
-        st = self.status
-        if not (math.isfinite(z) and math.isfinite(vz) and math.isfinite(dt) and dt > 0.0):
-            st.nonfinite += 1
-            return st.thrust
-        pr = self.params
-        h = -z
-        if math.isfinite(z_sp):
-            st.alt_sp = -z_sp
-            st.have_sp = True
-        else:
-            st.nonfinite += 1
-            if not st.have_sp:
-                st.alt_sp = h
-                st.have_sp = True
-        if not math.isfinite(vz_ff):
-            st.nonfinite += 1
-            vz_ff = 0.0
-        st.alt = h
-        k = self._tilt(tilt_cos)
-        if pr.mode == 1:
-            st.mode = 1
-            st.climb = -vz
-            st.climb_sp = 0.0
-            st.climb_limited = False
-            if st.inverted:
-                return self._inverted()
-            fn = pr.single_full_n
-            self.pid_single.set_output_limits((pr.thr_min / k - pr.thr_hover) * fn, (pr.thr_max / k - pr.thr_hover) * fn)
-            u_n = self.pid_single.update(st.alt_sp, h, dt,
-                                         sat.thrust_pos if sat is not None else False,
-                                         sat.thrust_neg if sat is not None else False)
-            return self._finish(u_n / pr.single_full_n, k, self.pid_single)
-        st.mode = 0
-        return self._vz_loop(pr.alt_p * (st.alt_sp - h) - vz_ff, -vz, dt, k, sat)
+        return _altitude_step(*self._rec, sat_record(sat), z_sp, z, vz, dt, tilt_cos, vz_ff)
 
-    def update_vz(self, vz_sp: float, vz: float, dt: float, tilt_cos: float = 1.0,
-                  sat: MixerStatus | None = None) -> float:
+    def update_vz(self, vz_sp: float, vz: float, dt: float, tilt_cos: float = 1.0, sat=None) -> float:
         """Follow an NED climb-rate setpoint vz_sp (m/s, down positive) directly."""
-        st = self.status
-        if not (math.isfinite(vz) and math.isfinite(dt) and dt > 0.0):
-            st.nonfinite += 1
-            return st.thrust
-        if not math.isfinite(vz_sp):
-            st.nonfinite += 1
-            vz_sp = 0.0
-        st.mode = 2
-        k = self._tilt(tilt_cos)
-        return self._vz_loop(-vz_sp, -vz, dt, k, sat)
+        return _climb_step(*self._rec, sat_record(sat), vz_sp, vz, dt, tilt_cos)

@@ -44,6 +44,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from fc_firmware.compiled import copy_into, entry, jit, new_record, struct
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams, flag
 
@@ -102,6 +104,24 @@ class MixerStatus:
     unalloc_thrust: float = 0.0
     armed: bool = False
     nonfinite: int = 0
+
+
+_SAT_FLAGS = ("roll_pos", "roll_neg", "pitch_pos", "pitch_neg", "yaw_pos", "yaw_neg", "thrust_pos", "thrust_neg")
+_NO_SAT = new_record(MixerStatus)  # no flags set (never written)
+
+
+def sat_record(sat) -> np.ndarray:
+    """The mixer's status as a record array, for the compiled controllers that read its
+    saturation flags: the mixer's own (``Mixer.status_array``, as it is), none (no flags), or any
+    object with the flags (a MixerStatus, a mixer's ``status``), copied."""
+    if sat is None:
+        return _NO_SAT
+    if type(sat) is np.ndarray and sat.dtype is _NO_SAT.dtype and sat.flags.c_contiguous:
+        return sat
+    arr = new_record(MixerStatus)
+    for name in _SAT_FLAGS:
+        arr[name] = bool(getattr(sat, name))
+    return arr
 
 
 @dataclass(slots=True)

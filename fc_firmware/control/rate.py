@@ -22,10 +22,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 
-from fc_firmware.compiled import copy_into, entry, jit, new_record, record_dtype, reset_record, struct
-from fc_firmware.control.mixer import MixerStatus
+from fc_firmware.compiled import copy_into, entry, jit, new_record, reset_record, struct
+from fc_firmware.control.mixer import sat_record
 from fc_firmware.control.pid import Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams
 
@@ -106,24 +105,6 @@ class RateStatus:
         return getattr(self._out, name)
 
 
-_SAT_FLAGS = ("roll_pos", "roll_neg", "pitch_pos", "pitch_neg", "yaw_pos", "yaw_neg")
-_NO_SAT = new_record(MixerStatus)
-_SAT_DTYPE = record_dtype(MixerStatus)
-
-
-def _sat_array(sat) -> np.ndarray:
-    """The mixer's status as a record array: the mixer's own (``Mixer.status_array``), none
-    (no flags), or any object with the flags (a MixerStatus, a mixer's ``status``), copied."""
-    if sat is None:
-        return _NO_SAT
-    if type(sat) is np.ndarray and sat.dtype is _SAT_DTYPE and sat.flags.c_contiguous:
-        return sat
-    arr = new_record(MixerStatus)
-    for name in _SAT_FLAGS:
-        arr[name] = bool(getattr(sat, name))
-    return arr
-
-
 @jit(inline="always")
 def _clip(x: float, lim: float) -> float:
     return lim if x > lim else (-lim if x < -lim else x)
@@ -160,7 +141,7 @@ def rate_step(S, ST, P, G, O, SAT, sp_p: float, sp_q: float, sp_r: float, p: flo
 
 
 _rate_step = entry(rate_step, new_record(PidState, n=3), new_record(PidStatus, n=3), new_record(PidParams, n=3),
-                   new_record(RateGains), new_record(RateOut), _NO_SAT, *([0.0] * 6), 0.002)
+                   new_record(RateGains), new_record(RateOut), sat_record(None), *([0.0] * 6), 0.002)
 
 
 class RateController:
@@ -200,5 +181,5 @@ class RateController:
                sat=None) -> tuple[float, float, float]:
         """Rates in rad/s (body FRD), dt in s; ``sat`` is the mixer's status from the last tick
         (``Mixer.status_array``, or any object with its saturation flags)."""
-        return _rate_step(self._S, self._ST, self._P, self._G, self._O, _sat_array(sat), float(sp_p), float(sp_q),
+        return _rate_step(self._S, self._ST, self._P, self._G, self._O, sat_record(sat), float(sp_p), float(sp_q),
                          float(sp_r), float(p), float(q), float(r), float(dt))
