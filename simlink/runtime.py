@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import gc
 import json
+import math
 import os
 import signal
+import time
+from typing import Any, Callable
 
 CPU_ENV = "QUAD_SITL_CPU"
 RT_PRIO_ENV = "QUAD_SITL_RT_PRIO"
@@ -112,15 +115,17 @@ def freeze_heap() -> None:
 
 class Spin:
     """Adaptive busy-polling before a blocking wait: ``s`` is how long to poll now (s; 0: block
-    at once), and ``done(hit)`` after each wait says whether the datagram came while polling (or
-    was there already).  When more than MAX_MISSES of PROBE waits ran out (the other side was not
-    running: the CPUs are shared with other work), polling only takes CPU time from whatever the
-    other side waits for, so it stops for OFF waits and is tried again."""
+    at once); :meth:`poll` polls a read for that long, or ``done(hit)`` after a wait polled
+    elsewhere says whether the datagram came while polling (or was there already).  When more
+    than MAX_MISSES of PROBE waits ran out (the other side was not running: the CPUs are shared
+    with other work), polling only takes CPU time from whatever the other side waits for, so it
+    stops for OFF waits and is tried again.  ``waits`` and ``hits`` count the polled waits and
+    those polling ended (statistics)."""
 
     PROBE = 32
     MAX_MISSES = 8
     OFF = 2048
-    __slots__ = ("window_s", "s", "_waits", "_misses", "_off", "backoffs")
+    __slots__ = ("window_s", "s", "_waits", "_misses", "_off", "backoffs", "waits", "hits")
 
     def __init__(self, window_s: float) -> None:
         self.window_s = window_s
@@ -129,8 +134,25 @@ class Spin:
         self._misses = 0
         self._off = 0
         self.backoffs = 0  # times polling was stopped (statistics)
+        self.waits = 0
+        self.hits = 0
+
+    def poll(self, read: Callable[[], Any], limit_s: float = math.inf) -> Any:
+        """``read()`` (the datagram, or None: nothing waiting) until it gives one or this wait's
+        polling time, at most ``limit_s``, has run out; the wait counted.  None: block now."""
+        data = read()
+        if self.window_s <= 0.0:
+            return data
+        if data is None and self.s > 0.0:
+            end = time.perf_counter() + min(self.s, limit_s)
+            while data is None and time.perf_counter() < end:
+                data = read()
+        self.done(data is not None)
+        return data
 
     def done(self, hit: bool) -> None:
+        self.waits += 1
+        self.hits += hit
         if self._off:
             self._off -= 1
             if not self._off:

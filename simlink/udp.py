@@ -1,7 +1,9 @@
 """UDP link helpers of both processes: the socket set-up and one set of link statistics."""
 from __future__ import annotations
 
+import select
 import socket
+from typing import Callable
 
 RCVBUF = 1 << 20  # bytes: a burst from a ground peer (a parameter upload, a fuzzer) is not dropped
 
@@ -18,6 +20,15 @@ def udp_socket(bind: tuple[str, int], rcvbuf: int = RCVBUF) -> socket.socket:
         raise
     s.setblocking(False)
     return s
+
+
+def poll_ready(sock: socket.socket) -> Callable[[int], list]:
+    """``ready(0)``: a non-empty list if a datagram (or an error) waits on ``sock``, at once.
+    Busy-polling asks this before ``recvfrom``: poll(2) neither raises when nothing is there nor
+    takes the socket's receive lock, which the peer's ``sendto`` needs to deliver."""
+    poller = select.poll()
+    poller.register(sock, select.POLLIN)
+    return poller.poll
 
 
 class LinkStats:

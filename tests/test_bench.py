@@ -120,6 +120,30 @@ def test_spin_backs_off_where_it_does_not_pay_and_tries_again():
     assert sp.s == 200e-6 and sp.backoffs == 1
 
 
+def test_spin_poll_reads_until_the_datagram_comes_or_its_time_runs_out():
+    from simlink.runtime import Spin
+
+    reads = []
+
+    def read_after(n):
+        def read():
+            reads.append(1)
+            return b"frame" if len(reads) > n else None
+        return read
+
+    sp = Spin(0.05)
+    assert sp.poll(read_after(3)) == b"frame" and len(reads) == 4 and (sp.waits, sp.hits) == (1, 1)
+    reads.clear()
+    assert sp.poll(read_after(10 ** 9), limit_s=0.002) is None and len(reads) > 1  # polled, then gave up
+    assert (sp.waits, sp.hits) == (2, 1)
+    reads.clear()
+    sp.s = 0.0  # backed off: one look, no polling
+    assert sp.poll(read_after(10 ** 9)) is None and len(reads) == 1 and sp.waits == 3
+    reads.clear()
+    off = Spin(0.0)  # real time: one look, nothing counted
+    assert off.poll(read_after(0)) == b"frame" and len(reads) == 1 and off.waits == 0
+
+
 def test_the_plants_idle_waits_neither_poll_nor_count():
     """Held (or with no FC yet) the plant waits with nothing in flight: a long hold must not make
     it stop polling for the frames after it."""
@@ -130,7 +154,8 @@ def test_the_plants_idle_waits_neither_poll_nor_count():
 
     class _Link(SimLinkIO):
         def __init__(self, sock) -> None:
-            self.sock, self._delayed, self.spin = sock, [], Spin(200e-6)
+            self._delayed, self.spin = [], Spin(200e-6)
+            self._bind_sim(sock)
 
         def _datagram(self, data, addr):
             return data

@@ -34,7 +34,7 @@ from simlink import mavlink
 from simlink.codec import SensorFrame, encode, lean_hil_sensor, lean_raw_rpm, split_datagram
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
 from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, apply_placement, write_stats
-from simlink.udp import LinkStats, udp_socket
+from simlink.udp import LinkStats, poll_ready, udp_socket
 
 STALL_S = 2.0
 FAST_EVERY = 8  # lockstep: ground links and housekeeping once per this many frames at most
@@ -144,6 +144,7 @@ class FcShell:
         self.plant_heard = False  # any datagram from the plant yet
         self.pipelined = False  # the plant said its lockstep is pipelined (HEARTBEAT custom_mode)
         self.spin = Spin(0.0 if realtime else SPIN_S)  # busy-poll for the plant's frame (lockstep)
+        self._sim_ready = poll_ready(self.sim)
         self._prev_out = None  # pipelined: (time_usec, output) of the tick before the last
         self._fast = 0  # frames taken on the lockstep fast path
         self._gap_t = -1  # pipelined: a frame that came after a missing one, held back
@@ -199,7 +200,10 @@ class FcShell:
             self.sim_stats.tx_errors += 1
 
     def _try_sim(self) -> bytes | None:
-        """One datagram from the simulator link if one is waiting (non-blocking)."""
+        """One datagram from the simulator link if one is waiting (non-blocking; asked with
+        ``simlink.udp.poll_ready`` first)."""
+        if not self._sim_ready(0):
+            return None
         try:
             return self.sim.recvfrom(4096)[0]
         except OSError:  # nothing waiting (EAGAIN), interrupted, or the plant is not there (ICMP)
@@ -380,14 +384,7 @@ class FcShell:
                     # lockstep fast path: the next frame straight off the socket (busy-polled for
                     # self.spin: a blocking wake-up costs ~35 µs), the ground links and the
                     # housekeeping below on every FAST_EVERY-th frame only
-                    data = self._try_sim()
-                    spin = self.spin
-                    if spin.window_s > 0.0:
-                        if data is None and spin.s > 0.0:
-                            end = time.perf_counter() + spin.s
-                            while data is None and time.perf_counter() < end:
-                                data = self._try_sim()
-                        spin.done(data is not None)
+                    data = self.spin.poll(self._try_sim)
                     if data is not None:
                         self._t_rx = time.perf_counter()
                         self._sim_datagram(data)
@@ -454,7 +451,8 @@ class FcShell:
             for s in socks:
                 s.close()
             d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
-                 "resent": self.resent, "sim_s": fw.time_us * 1e-6, "spin_backoffs": self.spin.backoffs}
+                 "resent": self.resent, "sim_s": fw.time_us * 1e-6, "spin_backoffs": self.spin.backoffs,
+                 "spin_waits": self.spin.waits, "spin_hits": self.spin.hits}
             if self.realtime:
                 d["period"] = self.period.summary()
                 d["out_period"] = self.out_period.summary()

@@ -8,12 +8,18 @@ import select
 import time
 
 from simlink.codec import encode
+from simlink.udp import poll_ready
 
 REORDER_P = 0.05  # --link-reorder: the fraction of datagrams overtaken by the next one
 
 
 class SimLinkIO:
     """Mixin of :class:`plant.shell.loop.PlantShell`: the socket's sending and receiving."""
+
+    def _bind_sim(self, sock) -> None:
+        """Use ``sock`` (a non-blocking UDP socket, bound) as the simulator link."""
+        self.sock = sock
+        self._ready = poll_ready(sock)
 
     def _pack(self, msg) -> bytes:
         """msg as one MAVLink 2 frame of this link (the next sequence number): pymavlink's bytes,
@@ -59,36 +65,29 @@ class SimLinkIO:
         ``idle``: a wait with nothing in flight (held, no FC yet): no busy-polling, and not counted
         as a wait that polling failed to shorten."""
         sock = self.sock
-        data = None
         if self._delayed:
             self._flush_delayed()
             timeout = min(timeout, max(0.0, min(d[0] for d in self._delayed) - time.perf_counter())) \
                 if self._delayed else timeout
-        spin = self.spin
-        if spin.s > 0.0 and not idle:  # busy-poll briefly (simlink.runtime.Spin): a blocking wake-up costs ~35 µs each way
-            end = time.perf_counter() + min(spin.s, timeout)
-            while True:
-                try:
-                    data, addr = sock.recvfrom(4096)
-                    break
-                except (BlockingIOError, InterruptedError):
-                    if time.perf_counter() >= end:
-                        break
-                except OSError:
-                    return None
-        if spin.window_s > 0.0 and not idle:
-            spin.done(data is not None)
-        if data is None:
-            try:
-                r, _, _ = select.select((sock,), (), (), max(0.0, timeout))
-            except InterruptedError:
-                return None
-            if not r:
-                return None
-            try:
-                data, addr = sock.recvfrom(4096)
-            except (BlockingIOError, InterruptedError):
-                return None
-            except OSError:
-                return None
-        return self._datagram(data, addr)
+        if not idle:  # busy-poll briefly (simlink.runtime.Spin): a blocking wake-up costs ~35 µs each way
+            got = self.spin.poll(self._try_recv, timeout)
+            if got is not None:
+                return self._datagram(*got)
+        try:
+            r, _, _ = select.select((sock,), (), (), max(0.0, timeout))
+        except InterruptedError:
+            return None
+        if not r:
+            return None
+        got = self._try_recv()
+        return None if got is None else self._datagram(*got)
+
+    def _try_recv(self):
+        """(data, address) of one datagram if one is waiting, else None (non-blocking; asked with
+        ``simlink.udp.poll_ready`` first; an ICMP error from an earlier send: None)."""
+        if not self._ready(0):
+            return None
+        try:
+            return self.sock.recvfrom(4096)
+        except OSError:
+            return None

@@ -91,7 +91,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         self.resend_s = resend_s if resend_s is not None else RESEND_MAX_S
         self.rtt_s = 0.0
         self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
-        self.sock = udp_socket((bind, port))
+        self._bind_sim(udp_socket((bind, port)))
         self.pipeline = pipeline and not realtime
         self.spin = Spin(0.0 if realtime else (PIPE_SPIN_S if self.pipeline else SPIN_S))  # busy-poll for the FC
         self._prev_t: int | None = None  # pipelined: the frame whose answer is still to come
@@ -251,7 +251,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
     def run_stats(self) -> dict:
         d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
              "frame_us": self.frame_us, "sim_s": self.plant.time_us * 1e-6, "resends": self.stats.resends,
-             "spin_backoffs": self.spin.backoffs}
+             "spin_backoffs": self.spin.backoffs, "spin_waits": self.spin.waits, "spin_hits": self.spin.hits}
         if self.realtime:
             d["period"] = self.period.summary()
         else:
