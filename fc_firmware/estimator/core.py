@@ -256,7 +256,6 @@ class Estimator:
                mag_valid: bool, baro_valid: bool):
         """One tick: gyro (rad/s, FRD), specific force (m/s^2, FRD), mag (any unit, FRD),
         baro pressure altitude (m); ``*_valid`` say whether mag/baro carry a new sample."""
-        _tick(self._S, self._P, self._ST, self._K, float(dt), float(gx), float(gy), float(gz), float(ax),
-             float(ay), float(az), float(mx), float(my), float(mz), float(baro_alt_m), bool(mag_valid),
-             bool(baro_valid))
+        _tick(self._S, self._P, self._ST, self._K, dt, gx, gy, gz, ax, ay, az, mx, my, mz, baro_alt_m, mag_valid,
+              baro_valid)  # numbers of any kind: the entry point converts them (float64, bool)
         return self.status
