@@ -51,7 +51,7 @@ class InProcessSim:
         sensor = self._sensor
         sensor.fill(pl.hil_sensor_fields())
         if pl.due:
-            for m in pl.due_messages():
+            for m in pl.due_messages(esc=False):  # the firmware reads no ESC telemetry (RAW_RPM)
                 fw.handle_sim_message(m)
         if self.truth:
             fw.handle_sim_message(pl.hil_state_quaternion())

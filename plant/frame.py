@@ -22,7 +22,7 @@ from numba import njit
 from plant import kernel
 from plant.aero import isa_pressure_pa
 from plant.mav2 import HEADER, finish, put_f32, put_u16, put_u32, put_u64, put_u8
-from simlink.codec import HIL_SENSOR, HIL_STATE_QUATERNION
+from simlink.codec import HIL_SENSOR, HIL_STATE_QUATERNION, RAW_RPM
 from simlink.frames import dcm
 from simlink.geo import ned_to_latlon
 from simlink.protocol import HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG
@@ -63,6 +63,7 @@ TQ_SIZE = 9
 
 _HS_ID, _HS_EXTRA, _HS_LEN = HIL_SENSOR.id, HIL_SENSOR.crc_extra[0], HIL_SENSOR.struct.size
 _HQ_ID, _HQ_EXTRA, _HQ_LEN = HIL_STATE_QUATERNION.id, HIL_STATE_QUATERNION.crc_extra[0], HIL_STATE_QUATERNION.struct.size
+_RR_ID, _RR_EXTRA, _RR_LEN = RAW_RPM.id, RAW_RPM.crc_extra[0], RAW_RPM.struct.size
 
 
 @njit(cache=True)
@@ -206,6 +207,18 @@ def pack(buf, s, sn, sp, tq, t, seq_sensor, seq_truth, sysid, compid):
     return finish(buf, at, _HQ_ID, _HQ_EXTRA, _HQ_LEN, seq_truth, sysid, compid)
 
 
+
+@njit(cache=True)
+def pack_rpm(buf, at, rpm, seq, sysid, compid):
+    """ESC telemetry: one RAW_RPM per motor (index 0..3 = motors 1..4, frequency rpm[i] in RPM)
+    at buf[at:], sequence numbers seq, seq + 1, ... (mod 256).  Returns the end of the last."""
+    for i in range(4):
+        p = at + HEADER
+        put_f32(buf, p, rpm[i])  # wire order: frequency (float), index (uint8)
+        put_u8(buf, p + 4, i)
+        at = finish(buf, at, _RR_ID, _RR_EXTRA, _RR_LEN, (seq + i) & 0xFF, sysid, compid)
+    return at
+
 # ---------------------------------------------------------------------- the on-disk cache
 # numba checks only this file's time stamp before reusing a cached compilation, but step() and
 # pack() compile in code from other files: when one of those changes, this file's cached
@@ -235,7 +248,7 @@ def _flush_stale_cache() -> None:
                 return
     except OSError:
         pass
-    for fn in (normal, sample, step, truth, pack):
+    for fn in (normal, sample, step, truth, pack, pack_rpm):
         fn._cache.flush()
     try:
         os.makedirs(path, exist_ok=True)

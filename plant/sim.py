@@ -42,6 +42,7 @@ _F, _I = np.zeros(1), np.zeros(1, dtype=np.int64)
 # the every-frame kernels' entry points (simlink.jit): a plain call, without numba's type dispatch
 _step = entry(fr.step, *([_F] * 12), np.zeros((1, 3)), 1, 0.001, 0.002, 0, _F, _F, _I, _F, _I)
 _pack = entry(fr.pack, np.zeros(1, dtype=np.uint8), _F, _F, _F, _F, 0, 0, 0, 0, 0)
+_pack_rpm = entry(fr.pack_rpm, np.zeros(1, dtype=np.uint8), 0, _F, 0, 0, 0)
 
 
 class Plant:
@@ -222,6 +223,11 @@ class Plant:
         return _pack(buf, self.state, self._sn, self._sp, self._tq, self.time_us, int(seq),
                      (seq + 1 + DUE_COUNT[self.due & 7]) & 0xFF, int(sysid), int(compid))
 
+    def pack_rpm(self, buf, at: int, seq: int, sysid: int, compid: int) -> int:
+        """The four RAW_RPM of :meth:`rpm_messages` packed into buf (a uint8 numpy array) from
+        ``at``, numbered from seq; returns the end (``plant.frame.pack_rpm``)."""
+        return _pack_rpm(buf, at, self.rpm, seq, sysid, compid)
+
     def hil_sensor_fields(self) -> tuple:
         """HIL_SENSOR's fields in wire order (= the constructor's order)."""
         v = self._sn.tolist()
@@ -294,14 +300,16 @@ class Plant:
         """The messages of one frame: HIL_SENSOR always, then :meth:`due_messages`."""
         return [self.hil_sensor()] + self.due_messages()
 
-    def due_messages(self) -> list:
-        """The frame's slower sensors, those that came due: HIL_GPS, BATTERY_STATUS, RAW_RPM."""
+    def due_messages(self, esc: bool = True) -> list:
+        """The frame's slower sensors, those that came due: HIL_GPS, BATTERY_STATUS, RAW_RPM (not
+        with ``esc=False``: for a reader that ignores ESC telemetry; it draws no noise, so the
+        flight is the same)."""
         out = []
         if self.gps_due:
             out.append(self.hil_gps())
         if self.batt_due:
             out.append(self.battery_status())
-        if self.esc_due:
+        if esc and self.esc_due:
             out += self.rpm_messages()
         return out
 
