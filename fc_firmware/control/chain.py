@@ -35,10 +35,11 @@ def chain_step(EST, AST, AG, RS, RST, RP, RG, RO, MST, MG, X, att_due: bool, qw:
     rate RS, RST, RP, RG, RO; mixer MST, MG) and ``X`` (see the module docstring).
 
     ``att_due``: the attitude controller runs (its rate came due, and the setpoint is not
-    body rates), to the attitude setpoint (qw, qx, qy, qz) (body to NED); disarmed, the motors are 0 (the mixer still runs, unarmed); ``blind_u`` >= 0
-    (the IMU failsafe's blind descent) is every motor's command; landed at idle collective
-    (<= the mixer's t_idle) no torque is mixed.  ``collective`` is thrust space 0..1,
-    ``thrust_scale`` the battery monitor's sag factor, dt in s."""
+    body rates), towards the attitude setpoint (qw, qx, qy, qz), body to NED.  Disarmed, the
+    motors are 0 (the mixer still runs, unarmed); ``blind_u`` >= 0 (the IMU failsafe's blind
+    descent) is every motor's command; landed at idle collective (<= the mixer's t_idle) no
+    torque is mixed.  ``collective`` is thrust space 0..1, ``thrust_scale`` the battery
+    monitor's sag factor, dt in s."""
     e = EST[0]
     if att_due:
         rp, rq, rr = attitude_step(AST, AG, (qw, qx, qy, qz), (e.qw, e.qx, e.qy, e.qz),
