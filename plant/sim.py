@@ -118,6 +118,13 @@ class Plant:
     def set_commands(self, cmds) -> None:
         """Set the four motor commands (0..1); NaN → 0 and out-of-range → clamped, counted."""
         c = self.cmd
+        try:  # the usual case, four numbers in range, without the per-motor checks below
+            a, b, d, e = cmds[0], cmds[1], cmds[2], cmds[3]
+            if 0.0 <= a <= 1.0 and 0.0 <= b <= 1.0 and 0.0 <= d <= 1.0 and 0.0 <= e <= 1.0:
+                c[0], c[1], c[2], c[3] = a, b, d, e
+                return
+        except (TypeError, ValueError, IndexError):
+            pass
         for i in range(4):
             try:
                 u = float(cmds[i])
