@@ -44,7 +44,8 @@ from dataclasses import dataclass
 
 from fc_firmware.compiled import copy_into, entry, jit, new_record, struct
 from fc_firmware.control.mixer import sat_record
-from fc_firmware.control.pid import Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step
+from fc_firmware.control.pid import (Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step,
+                                     set_output_limits)
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams
 
 PARAMS: tuple[ParamDef, ...] = (
@@ -183,15 +184,6 @@ def _inverted(o, g) -> float:
 
 
 @jit
-def _set_limits(s, out_min: float, out_max: float) -> None:
-    """A PID's output limits for this tick (``Pid.set_output_limits``: non-finite or inverted
-    limits are ignored)."""
-    if math.isfinite(out_min) and math.isfinite(out_max) and out_min <= out_max:
-        s.out_min = out_min
-        s.out_max = out_max
-
-
-@jit
 def _vz_loop(S, ST, P, o, g, sat, climb_sp: float, climb: float, dt: float, k: float) -> float:
     lim = climb_sp
     if lim > g.vel_up:
@@ -204,7 +196,7 @@ def _vz_loop(S, ST, P, o, g, sat, climb_sp: float, climb: float, dt: float, k: f
     if o.inverted:
         return _inverted(o, g)
     # PID output range such that (hover + u)·k stays inside [thr_min, thr_max]
-    _set_limits(S[VZ], g.thr_min / k - g.thr_hover, g.thr_max / k - g.thr_hover)
+    set_output_limits(S[VZ], g.thr_min / k - g.thr_hover, g.thr_max / k - g.thr_hover)
     # beyond the tilt limit the collective has too little vertical authority: hold the integral
     hold = o.tilt_clamped
     u = pid_step(S[VZ], ST[VZ], P[VZ], lim, climb, dt, sat.thrust_pos or hold, sat.thrust_neg or hold, 0.0)
@@ -244,7 +236,7 @@ def altitude_step(S, ST, P, G, O, SAT, z_sp: float, z: float, vz: float, dt: flo
         if o.inverted:
             return _inverted(o, g)
         fn = g.single_full_n
-        _set_limits(S[SINGLE], (g.thr_min / k - g.thr_hover) * fn, (g.thr_max / k - g.thr_hover) * fn)
+        set_output_limits(S[SINGLE], (g.thr_min / k - g.thr_hover) * fn, (g.thr_max / k - g.thr_hover) * fn)
         u_n = pid_step(S[SINGLE], ST[SINGLE], P[SINGLE], o.alt_sp, h, dt, sat.thrust_pos, sat.thrust_neg, 0.0)
         return _finish(o, g, u_n / fn, k, ST[SINGLE])
     o.mode = 0

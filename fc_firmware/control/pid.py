@@ -198,6 +198,16 @@ def pid_step(s, st, pr, setpoint: float, measurement: float, dt: float,
 
 
 @jit
+def set_output_limits(s, out_min: float, out_max: float) -> None:
+    """Override the output limits of the PidState record ``s`` until the next
+    ``Pid.set_params`` (for limits that move every tick, e.g. tilt-scaled thrust).  Non-finite
+    or inverted limits are ignored."""
+    if math.isfinite(out_min) and math.isfinite(out_max) and out_min <= out_max:
+        s.out_min = out_min
+        s.out_max = out_max
+
+
+@jit
 def pid_update(S, ST, P, setpoint: float, measurement: float, dt: float,
                block_pos: bool, block_neg: bool, ff: float) -> float:
     """:func:`pid_step` on one-element record arrays (the entry point Python calls)."""
@@ -233,13 +243,6 @@ class Pid:
         self.state.dt_cached = -1.0
         self.state.out_min = params.out_min
         self.state.out_max = params.out_max
-
-    def set_output_limits(self, out_min: float, out_max: float) -> None:
-        """Override the output limits until the next ``set_params`` (for limits that move every
-        tick, e.g. tilt-scaled thrust).  Non-finite or inverted limits are ignored."""
-        if math.isfinite(out_min) and math.isfinite(out_max) and out_min <= out_max:
-            self._S["out_min"][0] = out_min
-            self._S["out_max"][0] = out_max
 
     def reset(self, integral: float = 0.0) -> None:
         """Zero the filter and output; set the integral (default 0)."""
