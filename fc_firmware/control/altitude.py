@@ -259,6 +259,7 @@ def climb_step(S, ST, P, G, O, SAT, vz_sp: float, vz: float, dt: float, tilt_cos
 
 
 def _records() -> tuple:
+    """Fresh record arrays of one controller: PID state, status, params (rows VZ, SINGLE), gains, status."""
     return (new_record(PidState, n=2), new_record(PidStatus, n=2), new_record(PidParams, n=2),
             new_record(AltitudeGains), new_record(AltitudeOut))
 

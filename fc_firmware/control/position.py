@@ -126,6 +126,7 @@ def velocity_step(S, ST, P, G, O, vx_sp: float, vy_sp: float, vx: float, vy: flo
 
 
 def _records() -> tuple:
+    """Fresh record arrays of one controller: PID state, status, params (rows x, y), gains, status."""
     return (new_record(PidState, n=2), new_record(PidStatus, n=2), new_record(PidParams, n=2),
             new_record(PositionGains), new_record(PositionStatus))
 
@@ -141,7 +142,7 @@ class PositionController:
     __slots__ = ("params", "pid_x", "pid_y", "status", "_rec")
 
     def __init__(self, params: PositionParams | None = None) -> None:
-        S, ST, P, Gn, O = self._rec = _records()
+        S, ST, P, _, O = self._rec = _records()
         self.pid_x, self.pid_y = (Pid(None, (S[i:i + 1], ST[i:i + 1], P[i:i + 1])) for i in range(2))
         self.status = struct(O)
         self.set_params(params or PositionParams())
