@@ -119,7 +119,7 @@ class Setpoints:
         self.vz_ff = 0.0  # m/s NED, feed-forward of a moving V_ALT target
         self.roll = 0.0
         self.pitch = 0.0
-        self.rates = [0.0, 0.0, 0.0]  # rad/s FRD
+        self.rates = [0.0, 0.0, 0.0]  # rad/s FRD (the firmware makes it a view of its control chain's array)
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.q_att = (1.0, 0.0, 0.0, 0.0)
         self.ob_q = None  # offboard attitude (w, x, y, z) or None

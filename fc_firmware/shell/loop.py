@@ -200,10 +200,12 @@ class FcShell:
             self.sim_stats.tx_errors += 1
 
     def _try_sim(self) -> bytes | None:
-        """One datagram from the simulator link if one is waiting (non-blocking; asked with
-        ``simlink.udp.poll_ready`` first)."""
-        if not self._sim_ready(0):
-            return None
+        """One datagram from the simulator link if one is waiting (asked with
+        ``simlink.udp.poll_ready`` first: for busy-polling)."""
+        return self._read_sim() if self._sim_ready(0) else None
+
+    def _read_sim(self) -> bytes | None:
+        """One datagram from the simulator link (non-blocking; after select said it is readable)."""
         try:
             return self.sim.recvfrom(4096)[0]
         except OSError:  # nothing waiting (EAGAIN), interrupted, or the plant is not there (ICMP)
@@ -414,7 +416,7 @@ class FcShell:
                     if self.api.sock in r:
                         self._drain_ground(self.api, now)
                     if self.sim in r:
-                        data = self._try_sim()
+                        data = self._read_sim()
                         if data is not None:
                             self._t_rx = time.perf_counter()
                             self._sim_datagram(data)

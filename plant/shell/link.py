@@ -79,14 +79,17 @@ class SimLinkIO:
             return None
         if not r:
             return None
-        got = self._try_recv()
+        got = self._read()
         return None if got is None else self._datagram(*got)
 
     def _try_recv(self):
-        """(data, address) of one datagram if one is waiting, else None (non-blocking; asked with
-        ``simlink.udp.poll_ready`` first; an ICMP error from an earlier send: None)."""
-        if not self._ready(0):
-            return None
+        """(data, address) of one datagram if one is waiting, else None (asked with
+        ``simlink.udp.poll_ready`` first: for busy-polling)."""
+        return self._read() if self._ready(0) else None
+
+    def _read(self):
+        """(data, address) of one datagram, or None (non-blocking: nothing there, or an ICMP error
+        from an earlier send); after select said the socket is readable."""
         try:
             return self.sock.recvfrom(4096)
         except OSError:
