@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+from fc_firmware.modes import Mode
 from gcs_tools.client import CommandDenied
 from gcs_tools.inproc_link import InProcessError, launch_inproc, world_options
 from gcs_tools.scenarios import SCENARIOS, run
@@ -85,10 +86,18 @@ def test_gcs_link_loss_is_timed_on_simulated_time(vehicle):
     v.arm_when_ready(sim_timeout_s=20.0)
     v.takeoff(5.0)
     v.wait_until(lambda vv: vv.mode_name == "AUTO.LOITER", 20.0)
-    t0 = v.clock_time_s
+    rtl_at: list[float] = []  # simulated s at the end of the first frame the FC flies AUTO.RTL in
+
+    def watch(_now: float) -> None:
+        if not rtl_at and v.conn.fw.mode == Mode.AUTO_RTL:
+            rtl_at.append(v.conn.time_s)
+
+    v.conn.add_frame_hook(watch)
+    v.send_heartbeat()  # the last one, now: the clock is held, so it is heard at this instant
+    t0 = v.conn.time_s
     v.go_silent()
-    v.wait_until(lambda vv: vv.mode_name == "AUTO.RTL", sim_timeout_s=10.0, step_s=0.02)
-    assert 2.0 < v.clock_time_s - t0 <= 3.0  # the last heartbeat went at most 1 s before t0
+    v.wait_until(lambda vv: vv.mode_name == "AUTO.RTL", sim_timeout_s=10.0)
+    assert 2.0 - 1e-9 <= rtl_at[0] - t0 <= 2.0 + 0.002 + 1e-9  # COM_DL_LOSS_T of silence, to the frame (2 ms)
 
 
 def test_only_the_worlds_options_are_taken():
