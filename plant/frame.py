@@ -16,13 +16,15 @@ owned by :class:`plant.sim.Plant` (schedules and the noise cursor in int64), cac
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
 from plant import kernel
 from plant.aero import isa_pressure_pa
 from plant.mav2 import HEADER, finish, put_f32, put_u16, put_u32, put_u64, put_u8
-from simlink.codec import HIL_SENSOR, HIL_STATE_QUATERNION, RAW_RPM
+from simlink.codec import BATTERY_STATUS, HIL_GPS, HIL_SENSOR, HIL_STATE_QUATERNION, RAW_RPM
 from simlink.frames import dcm
 from simlink.geo import ned_to_latlon
 from simlink.protocol import HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG
@@ -41,11 +43,14 @@ _isa_pressure_pa = njit(cache=True)(isa_pressure_pa)
 SN_SIZE = 20
 # sensor constants sp[]: white noise σ of accel (m/s²), gyro (rad/s), mag (gauss), baro (hPa);
 # earth field (gauss, NED); biases of accel (m/s²), gyro (rad/s), baro (hPa); home latitude,
-# longitude (deg), altitude (m AMSL); gravity (m/s²)
+# longitude (deg), altitude (m AMSL); gravity (m/s²); GPS: σ of the wandering position error and
+# of its white part (m), of the velocity (m/s), the wandering error's step coefficient exp(-1/(rate
+# × tau)); battery sensor: σ of voltage (V) and current (A), number of cells
 (SP_ACC_NOISE, SP_GYRO_NOISE, SP_MAG_NOISE, SP_BARO_NOISE, SP_MAG_N, SP_MAG_E, SP_MAG_D,
  SP_BA_X, SP_BA_Y, SP_BA_Z, SP_BG_X, SP_BG_Y, SP_BG_Z, SP_B_BARO, SP_HOME_LAT, SP_HOME_LON,
- SP_HOME_ALT, SP_G) = range(18)
-SP_SIZE = 18
+ SP_HOME_ALT, SP_G, SP_GPS_POS, SP_GPS_WHITE, SP_GPS_VEL, SP_GPS_A, SP_VOLT_NOISE, SP_CURR_NOISE,
+ SP_CELLS) = range(25)
+SP_SIZE = 25
 # schedule sc[] (int64, µs of simulated time): next mag, baro, GPS, battery, ESC sample; their periods
 (SC_NEXT_MAG, SC_NEXT_BARO, SC_NEXT_GPS, SC_NEXT_BATT, SC_NEXT_ESC, SC_MAG_US, SC_BARO_US,
  SC_GPS_US, SC_BATT_US, SC_ESC_US) = range(10)
@@ -60,10 +65,17 @@ DUE_GPS, DUE_BATT, DUE_ESC, NOISE_LOW = 1, 2, 4, 8
 # (cm/s, NED), xacc yacc zacc (mG, body FRD)
 TQ_LAT, TQ_LON, TQ_ALT, TQ_VX, TQ_VY, TQ_VZ, TQ_XACC, TQ_YACC, TQ_ZACC = range(9)
 TQ_SIZE = 9
+# a GPS fix go[] (int64): HIL_GPS's fields in the constructor's order
+GO_SIZE = 15
+# a battery reading bo[] (int64): cell voltage (mV, every cell), current (cA), over-current flag
+BO_MV, BO_CA, BO_OC = range(3)
+BO_SIZE = 3
 
 _HS_ID, _HS_EXTRA, _HS_LEN = HIL_SENSOR.id, HIL_SENSOR.crc_extra[0], HIL_SENSOR.struct.size
 _HQ_ID, _HQ_EXTRA, _HQ_LEN = HIL_STATE_QUATERNION.id, HIL_STATE_QUATERNION.crc_extra[0], HIL_STATE_QUATERNION.struct.size
 _RR_ID, _RR_EXTRA, _RR_LEN = RAW_RPM.id, RAW_RPM.crc_extra[0], RAW_RPM.struct.size
+_GP_ID, _GP_EXTRA, _GP_LEN = HIL_GPS.id, HIL_GPS.crc_extra[0], HIL_GPS.struct.size
+_BS_ID, _BS_EXTRA, _BS_LEN = BATTERY_STATUS.id, BATTERY_STATUS.crc_extra[0], BATTERY_STATUS.struct.size
 
 
 @njit(cache=True)
@@ -218,6 +230,87 @@ def pack_rpm(buf, at, rpm, seq, sysid, compid):
         put_u8(buf, p + 4, i)
         at = finish(buf, at, _RR_ID, _RR_EXTRA, _RR_LEN, (seq + i) & 0xFF, sysid, compid)
     return at
+
+@njit(cache=True, inline="always")
+def _round(v):
+    """v rounded to the nearest integer, halves to even (Python's ``round``), as int64."""
+    return np.int64(np.rint(v))
+
+
+@njit(cache=True)
+def gps_sample(go, s, sp, ge, t, nbuf, ns):
+    """A GPS fix at time t (µs) of the true state s into go (HIL_GPS's fields): position with a
+    slowly wandering error (first-order Gauss–Markov, its state ge: m NED) plus white noise,
+    velocity with white noise (cm/s NED), ground speed and course over ground; fix 3D, 12
+    satellites.  Draws 9 normals (fewer when a σ is 0)."""
+    a = sp[SP_GPS_A]
+    b = math.sqrt(1.0 - a * a)
+    pos, white = sp[SP_GPS_POS], sp[SP_GPS_WHITE]
+    ge[0] = a * ge[0] + b * normal(nbuf, ns, pos)
+    ge[1] = a * ge[1] + b * normal(nbuf, ns, pos)
+    ge[2] = a * ge[2] + b * normal(nbuf, ns, 1.5 * pos)
+    x = s[0] + ge[0] + normal(nbuf, ns, white)
+    y = s[1] + ge[1] + normal(nbuf, ns, white)
+    lat, lon = _ned_to_latlon(x, y, sp[SP_HOME_LAT], sp[SP_HOME_LON])
+    alt = sp[SP_HOME_ALT] - s[2] + ge[2] + normal(nbuf, ns, 1.5 * white)
+    vs = sp[SP_GPS_VEL]
+    vn = s[3] + normal(nbuf, ns, vs)
+    ve = s[4] + normal(nbuf, ns, vs)
+    vd = s[5] + normal(nbuf, ns, vs)
+    vel = math.hypot(vn, ve)
+    cog = (math.degrees(math.atan2(ve, vn)) % 360.0) if vel > 0.2 else 0.0
+    go[0], go[1], go[2], go[3], go[4] = t, 3, _round(lat * 1e7), _round(lon * 1e7), _round(alt * 1000)
+    go[5], go[6], go[7], go[8], go[9] = 80, 120, _round(vel * 100), _round(vn * 100), _round(ve * 100)
+    go[10], go[11], go[12], go[13], go[14] = _round(vd * 100), _round(cog * 100) % 36000, 12, 0, 0
+
+
+@njit(cache=True)
+def battery_sample(bo, sp, volt, current, overcurrent, nbuf, ns):
+    """The battery's voltage and current sensor: terminal voltage volt (V) and current (A) with
+    white noise, not below 0, into bo (cell mV, cA, over-current flag).  Draws 2 normals."""
+    v = max(0.0, volt + normal(nbuf, ns, sp[SP_VOLT_NOISE]))
+    i = max(0.0, current + normal(nbuf, ns, sp[SP_CURR_NOISE]))
+    bo[BO_MV] = min(65534, _round(v * 1000.0 / sp[SP_CELLS]))
+    bo[BO_CA] = min(32767, _round(i * 100))
+    bo[BO_OC] = 1 if overcurrent else 0
+
+
+@njit(cache=True)
+def pack_gps(buf, at, go, seq, sysid, compid):
+    """HIL_GPS of the fix go at buf[at:], sequence seq; returns the end."""
+    p = at + HEADER
+    put_u64(buf, p, go[0])  # wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog,
+    for k in range(3):  # fix_type, satellites_visible, id, yaw
+        put_u32(buf, p + 8 + 4 * k, go[2 + k])
+    for k in range(7):
+        put_u16(buf, p + 20 + 2 * k, go[5 + k])
+    put_u8(buf, p + 34, go[1])
+    put_u8(buf, p + 35, go[12])
+    put_u8(buf, p + 36, go[13])
+    put_u16(buf, p + 37, go[14])
+    return finish(buf, at, _GP_ID, _GP_EXTRA, _GP_LEN, seq & 0xFF, sysid, compid)
+
+
+@njit(cache=True)
+def pack_battery(buf, at, bo, cells, seq, sysid, compid):
+    """BATTERY_STATUS of the reading bo (cells cells, the rest of the 10 unused: 65535; id 0,
+    function all, type LiPo, temperature unknown, consumption unknown, fault flag over-current) at
+    buf[at:], sequence seq; returns the end."""
+    p = at + HEADER
+    put_u32(buf, p, -1)  # wire order: current_consumed, energy_consumed, temperature, voltages[10],
+    put_u32(buf, p + 4, -1)  # current_battery, id, battery_function, type, battery_remaining,
+    put_u16(buf, p + 8, 32767)  # then the extensions: time_remaining, charge_state, voltages_ext[4],
+    for k in range(10):  # mode, fault_bitmask
+        put_u16(buf, p + 10 + 2 * k, bo[BO_MV] if k < cells else 65535)
+    put_u16(buf, p + 30, bo[BO_CA])
+    put_u8(buf, p + 32, 0)
+    put_u8(buf, p + 33, 1)
+    put_u8(buf, p + 34, 3)
+    put_u8(buf, p + 35, -1)
+    for k in range(14):  # time_remaining 0, charge_state 0, voltages_ext 0 x 4, mode 0
+        put_u8(buf, p + 36 + k, 0)
+    put_u32(buf, p + 50, bo[BO_OC])
+    return finish(buf, at, _BS_ID, _BS_EXTRA, _BS_LEN, seq & 0xFF, sysid, compid)
 
 # ---------------------------------------------------------------------- the on-disk cache
 # numba checks only this file's time stamp before reusing a cached compilation, but step() and

@@ -51,10 +51,14 @@ class NoiseSource:
     def normal(self, sigma: float) -> float:
         """sigma × the next standard normal (0, nothing drawn, when off or sigma is 0)."""
         v = float(normal(self.buf, self.ns, sigma))
+        self.keep_reserve()
+        return v
+
+    def keep_reserve(self) -> None:
+        """After draws outside the compiled step: refill when fewer than NOISE_RESERVE are left."""
         ns = self.ns
         if ns[NS_ON] and ns[NS_END] - ns[NS_POS] < NOISE_RESERVE:
             self.refill()
-        return v
 
 
 class SensorBiases:

@@ -30,7 +30,6 @@ from plant.battery import Battery  # noqa: E402
 from plant.motor import MotorModel  # noqa: E402
 from plant.rigid_body import RigidBody, quat_to_euler  # noqa: E402
 from plant.sensors import NoiseSource, SensorBiases  # noqa: E402
-from simlink.geo import ned_to_latlon  # noqa: E402
 from simlink.protocol import DEFAULT_HOME  # noqa: E402
 
 ESC_PERIOD_US = 20_000  # ESC telemetry (RAW_RPM: rotor speeds) at 50 Hz
@@ -43,6 +42,10 @@ _F, _I = np.zeros(1), np.zeros(1, dtype=np.int64)
 _step = entry(fr.step, *([_F] * 12), np.zeros((1, 3)), 1, 0.001, 0.002, 0, _F, _F, _I, _F, _I)
 _pack = entry(fr.pack, np.zeros(1, dtype=np.uint8), _F, _F, _F, _F, 0, 0, 0, 0, 0)
 _pack_rpm = entry(fr.pack_rpm, np.zeros(1, dtype=np.uint8), 0, _F, 0, 0, 0)
+_gps_sample = entry(fr.gps_sample, _I, _F, _F, _F, 0, _F, _I)
+_battery_sample = entry(fr.battery_sample, _I, _F, 0.0, 0.0, False, _F, _I)
+_pack_gps = entry(fr.pack_gps, np.zeros(1, dtype=np.uint8), 0, _I, 0, 0, 0)
+_pack_battery = entry(fr.pack_battery, np.zeros(1, dtype=np.uint8), 0, _I, 0, 0, 0, 0)
 
 
 class Plant:
@@ -100,6 +103,9 @@ class Plant:
         c[fr.SP_B_BARO] = self.bias.baro_hpa
         c[fr.SP_HOME_LAT], c[fr.SP_HOME_LON], c[fr.SP_HOME_ALT] = home
         c[fr.SP_G] = b.g_mps2
+        c[fr.SP_GPS_POS], c[fr.SP_GPS_WHITE], c[fr.SP_GPS_VEL] = sp.gps_pos_noise_m, sp.gps_pos_white_m, sp.gps_vel_noise_mps
+        c[fr.SP_GPS_A] = math.exp(-1.0 / (sp.gps_rate_hz * sp.gps_noise_tau_s))
+        c[fr.SP_VOLT_NOISE], c[fr.SP_CURR_NOISE], c[fr.SP_CELLS] = sp.volt_noise_v, sp.curr_noise_a, af.battery.n_cells
         sc = self._sc = np.zeros(fr.SC_SIZE, dtype=np.int64)
         sc[fr.SC_BARO_US] = int(round(1e6 / sp.baro_rate_hz))
         sc[fr.SC_MAG_US] = int(round(1e6 / sp.mag_rate_hz))
@@ -110,8 +116,9 @@ class Plant:
         sc[fr.SC_NEXT_GPS] = sc[fr.SC_NEXT_BATT] = sc[fr.SC_NEXT_ESC] = phase_us
         self._tq = np.zeros(fr.TQ_SIZE)
         self.due = 0  # plant.frame.DUE_* bits of this frame's slower messages
-        self._gps_a = math.exp(-1.0 / (sp.gps_rate_hz * sp.gps_noise_tau_s))
-        self._gps_err = [0.0, 0.0, 0.0]
+        self._gps_err = np.zeros(3)  # m NED: the GPS position error's wandering part
+        self._go = np.zeros(fr.GO_SIZE, dtype=np.int64)  # the last GPS fix (plant.frame.gps_sample)
+        self._bo = np.zeros(fr.BO_SIZE, dtype=np.int64)  # the last battery reading (plant.frame.battery_sample)
         self._sample(0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------------ inputs
@@ -245,45 +252,44 @@ class Plant:
     def hil_sensor(self) -> mavlink.MAVLink_hil_sensor_message:
         return mavlink.MAVLink_hil_sensor_message(*self.hil_sensor_fields())
 
+    def sample_gps(self) -> np.ndarray:
+        """A new GPS fix (draws its noise): HIL_GPS's fields in the constructor's order, int64
+        (``plant.frame.gps_sample``; the array is reused by the next fix)."""
+        n = self.noise
+        _gps_sample(self._go, self.state, self._sp, self._gps_err, self.time_us, n.buf, n.ns)
+        n.keep_reserve()
+        return self._go
+
+    def sample_battery(self) -> np.ndarray:
+        """A new battery sensor reading (draws its noise): cell mV, cA, over-current flag, int64
+        (``plant.frame.battery_sample``; the FC estimates the charge itself)."""
+        n, b = self.noise, self.battery
+        _battery_sample(self._bo, self._sp, b.voltage, b.current, b.overcurrent, n.buf, n.ns)
+        n.keep_reserve()
+        return self._bo
+
     def hil_gps(self) -> mavlink.MAVLink_hil_gps_message:
-        sp = self.af.sensors
-        nz = self.noise.normal
-        s = self.state.tolist()
-        lat0, lon0, alt0 = self.home
-        # position error: slowly wandering (first-order Gauss–Markov, as GPS errors are) + white
-        a = self._gps_a
-        b = math.sqrt(1.0 - a * a)
-        e = self._gps_err
-        e[0] = a * e[0] + b * nz(sp.gps_pos_noise_m)
-        e[1] = a * e[1] + b * nz(sp.gps_pos_noise_m)
-        e[2] = a * e[2] + b * nz(1.5 * sp.gps_pos_noise_m)
-        x = s[0] + e[0] + nz(sp.gps_pos_white_m)
-        y = s[1] + e[1] + nz(sp.gps_pos_white_m)
-        lat, lon = ned_to_latlon(x, y, lat0, lon0)
-        alt = alt0 - s[2] + e[2] + nz(1.5 * sp.gps_pos_white_m)
-        vn = s[3] + nz(sp.gps_vel_noise_mps)
-        ve = s[4] + nz(sp.gps_vel_noise_mps)
-        vd = s[5] + nz(sp.gps_vel_noise_mps)
-        vel = math.hypot(vn, ve)
-        cog = (math.degrees(math.atan2(ve, vn)) % 360.0) if vel > 0.2 else 0.0
-        return mavlink.MAVLink_hil_gps_message(
-            self.time_us, 3, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            80, 120, int(round(vel * 100)), int(round(vn * 100)), int(round(ve * 100)),
-            int(round(vd * 100)), int(round(cog * 100)) % 36000, 12, 0, 0)
+        """A new GPS fix as a message (:meth:`sample_gps`)."""
+        return mavlink.MAVLink_hil_gps_message(*self.sample_gps().tolist())
 
     def battery_status(self) -> mavlink.MAVLink_battery_status_message:
-        """The battery's voltage and current sensor (the FC estimates the charge itself)."""
-        sp = self.af.sensors
-        nz = self.noise.normal
-        b = self.battery
-        v = max(0.0, b.voltage + nz(sp.volt_noise_v))
-        i = max(0.0, b.current + nz(sp.curr_noise_a))
+        """A new battery reading as a message (:meth:`sample_battery`)."""
+        mv, ca, oc = self.sample_battery().tolist()
         n = self.af.battery.n_cells
-        cell_mv = min(65534, int(round(v * 1000.0 / n)))
-        volts = [cell_mv] * n + [65535] * (10 - n)
         return mavlink.MAVLink_battery_status_message(
-            0, 1, 3, 32767, volts, min(32767, int(round(i * 100))), -1, -1, -1, 0,
-            0, [0, 0, 0, 0], 0, 1 if b.overcurrent else 0)
+            0, 1, 3, 32767, [mv] * n + [65535] * (10 - n), ca, -1, -1, -1, 0, 0, [0, 0, 0, 0], 0, oc)
+
+    def pack_due(self, buf, at: int, seq: int, sysid: int, compid: int) -> int:
+        """The frame's HIL_GPS and BATTERY_STATUS that came due (:meth:`due_messages` without the
+        ESC telemetry, the same draws in the same order) sampled and packed into buf (a uint8
+        numpy array) from ``at``, numbered from seq; returns the end."""
+        due = self.due
+        if due & fr.DUE_GPS:
+            at = _pack_gps(buf, at, self.sample_gps(), seq, sysid, compid)
+            seq += 1
+        if due & fr.DUE_BATT:
+            at = _pack_battery(buf, at, self.sample_battery(), self.af.battery.n_cells, seq, sysid, compid)
+        return at
 
     def hil_state_quaternion_fields(self) -> tuple:
         """HIL_STATE_QUATERNION's fields in wire order, the quaternion flattened (w, x, y, z)."""

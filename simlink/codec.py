@@ -64,6 +64,8 @@ HIL_SENSOR = Lean(mavlink.MAVLink_hil_sensor_message)
 HIL_STATE_QUATERNION = Lean(mavlink.MAVLink_hil_state_quaternion_message)
 HIL_ACTUATOR_CONTROLS = Lean(mavlink.MAVLink_hil_actuator_controls_message)
 RAW_RPM = Lean(mavlink.MAVLink_raw_rpm_message)
+HIL_GPS = Lean(mavlink.MAVLink_hil_gps_message)
+BATTERY_STATUS = Lean(mavlink.MAVLink_battery_status_message)
 
 _ENCODERS: dict = {}
 _ARG_ENCODERS: dict = {}

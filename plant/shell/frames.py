@@ -13,7 +13,8 @@ from simlink import mavlink
 from simlink.protocol import SIM_CLOCK
 
 DUE_ANY = DUE_GPS | DUE_BATT | DUE_ESC
-FRAME_BUF_BYTES = 512  # HIL_SENSOR + HIL_STATE_QUATERNION + 4 RAW_RPM: 2 x (12 + 65) + 4 x (12 + 5) bytes at most
+FRAME_BUF_BYTES = 512  # HIL_SENSOR, HIL_STATE_QUATERNION, HIL_GPS, BATTERY_STATUS, 4 RAW_RPM: 2 x (12 + 65) + (12 + 39) +
+# (12 + 54) + 4 x (12 + 5) = 339 bytes at most
 
 
 class Frames:
@@ -29,8 +30,9 @@ class Frames:
     def _build_frame(self) -> bytes:
         """HIL_SENSOR, [HIL_GPS, BATTERY_STATUS, RAW_RPM when due,] HIL_STATE_QUATERNION: the
         messages of ``Plant.sensor_messages`` + truth, the two every-frame ones packed by one
-        compiled call into the shell's reused buffer (``Plant.pack_frame``), the ESC telemetry by
-        another (``Plant.pack_rpm``), then copied out."""
+        compiled call into the shell's reused buffer (``Plant.pack_frame``), GPS and battery by
+        another (``Plant.pack_due``), the ESC telemetry by a third (``Plant.pack_rpm``), then
+        copied out."""
         pl = self.plant
         mav = self.mav
         seq = mav.seq
@@ -43,11 +45,14 @@ class Frames:
         n1 = 12 + self._fbuf[1]  # the end of HIL_SENSOR
         parts = [fb[:n1]]
         mav.seq = (seq + 1) & 0xFF
-        for m in pl.due_messages(esc=False):
-            parts.append(self._pack(m))
-        if pl.esc_due:  # RAW_RPM x 4, packed by one compiled call after the truth's frame
-            end = pl.pack_rpm(self._fbuf_u8, n, mav.seq, mav.srcSystem, mav.srcComponent)
+        end = n
+        if pl.due & (DUE_GPS | DUE_BATT):  # sampled and packed by compiled calls after the truth's frame
+            end = pl.pack_due(self._fbuf_u8, n, mav.seq, mav.srcSystem, mav.srcComponent)
             parts.append(fb[n:end])
+            mav.seq = (mav.seq + bool(pl.due & DUE_GPS) + bool(pl.due & DUE_BATT)) & 0xFF
+        if pl.esc_due:  # RAW_RPM x 4, one compiled call
+            at, end = end, pl.pack_rpm(self._fbuf_u8, end, mav.seq, mav.srcSystem, mav.srcComponent)
+            parts.append(fb[at:end])
             mav.seq = (mav.seq + 4) & 0xFF
         parts.append(fb[n1:n])
         mav.seq = (mav.seq + 1) & 0xFF
