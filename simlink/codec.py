@@ -229,22 +229,33 @@ def lean_hil_sensor(data: bytes, i: int, ln: int):
     return None if f is None else HIL_SENSOR.cls(*f)
 
 
-class SensorFrame:
-    """HIL_SENSOR's fields (pymavlink's names), refilled in place for every frame by the parser
-    :meth:`parser` makes: the FC's frame path reads the sensor without an object per frame."""
+def _fill_method(names: tuple, doc: str):
+    """A method ``fill(self, f)`` setting the attributes ``names`` from the tuple ``f``, in order."""
+    ns: dict = {}
+    exec("def fill(self, f):\n    " + ", ".join(f"self.{n}" for n in names) + " = f", ns)  # noqa: S102
+    ns["fill"].__doc__ = doc
+    return ns["fill"]
 
-    __slots__ = tuple(HIL_SENSOR.cls.ordered_fieldnames)
+
+class _Refilled:
+    """A message of the simulator link refilled in place by the lean parser :meth:`parser` makes
+    (pymavlink's field names; ``get_type`` as pymavlink's): the FC's frame path reads it without
+    an object per frame.  Subclasses name the message (``LEAN``, a :class:`Lean`) and ``fill``
+    from its wire-order fields."""
+
+    __slots__ = ()
+    LEAN: Lean
 
     def __init__(self) -> None:
-        self.fill(HIL_SENSOR.struct.unpack(bytes(HIL_SENSOR.struct.size)))
+        self.fill(self.LEAN.struct.unpack(bytes(self.LEAN.struct.size)))
 
     def get_type(self) -> str:
-        return "HIL_SENSOR"
+        return self.LEAN.cls.msgname
 
     def parser(self):
-        """A ``split_datagram`` lean parser of HIL_SENSOR that refills this object (after the
+        """A ``split_datagram`` lean parser of the message that refills this object (after the
         CRC check; None for a bad frame) and returns it."""
-        payload, fill = HIL_SENSOR.payload, self.fill
+        payload, fill = self.LEAN.payload, self.fill
 
         def parse(data: bytes, i: int, ln: int):
             f = payload(data, i, ln)
@@ -255,10 +266,35 @@ class SensorFrame:
         return parse
 
 
-exec("def _fill(self, f):\n    " + ", ".join(f"self.{n}" for n in SensorFrame.__slots__) + " = f")  # noqa: S102
-SensorFrame.fill = _fill  # type: ignore[attr-defined]
-SensorFrame.fill.__doc__ = "Set every field from the wire-order tuple ``f``."
-del _fill
+class SensorFrame(_Refilled):
+    """HIL_SENSOR's fields, refilled for every frame."""
+
+    __slots__ = tuple(HIL_SENSOR.cls.ordered_fieldnames)
+    LEAN = HIL_SENSOR
+    fill = _fill_method(__slots__, "Set every field from the wire-order tuple ``f``.")
+
+
+class GpsFix(_Refilled):
+    """HIL_GPS's fields, refilled for every fix (the firmware keeps the last one for GPS_RAW_INT)."""
+
+    __slots__ = tuple(HIL_GPS.cls.ordered_fieldnames)
+    LEAN = HIL_GPS
+    fill = _fill_method(__slots__, "Set every field from the wire-order tuple ``f``.")
+
+
+class BatteryReading(_Refilled):
+    """BATTERY_STATUS as the FC reads it off the simulator link: ``voltages`` (mV per cell, 10,
+    65535 unused), ``current_battery`` (cA, -1 unknown), ``fault_bitmask``."""
+
+    __slots__ = ("voltages", "current_battery", "fault_bitmask")
+    LEAN = BATTERY_STATUS
+
+    def fill(self, f) -> None:
+        """From the wire-order fields (arrays flattened): current_consumed, energy_consumed,
+        temperature, voltages[10], current_battery, ..., fault_bitmask last."""
+        self.voltages = list(f[3:13])
+        self.current_battery = f[13]
+        self.fault_bitmask = f[-1]
 
 
 class RpmSample:

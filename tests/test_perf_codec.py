@@ -96,9 +96,9 @@ def test_fc_sim_split_matches_pymavlink_split():
 
 
 def test_the_fc_reads_hil_sensor_into_one_reused_frame():
-    """The FC's lean parsers: one SensorFrame refilled with exactly pymavlink's field values, and
-    RAW_RPM samples with pymavlink's."""
-    from simlink.codec import SensorFrame, lean_raw_rpm, split_datagram
+    """The FC's lean parsers: one SensorFrame, one GpsFix and one BatteryReading refilled with
+    exactly pymavlink's field values, and RAW_RPM samples with pymavlink's."""
+    from simlink.codec import BatteryReading, GpsFix, SensorFrame, lean_raw_rpm, split_datagram
     from fc_firmware.shell.loop import split_sim_datagram
 
     pl = Plant(seed=6)
@@ -106,8 +106,11 @@ def test_the_fc_reads_hil_sensor_into_one_reused_frame():
     shell = PlantShell(pl, 0, log=lambda s: None)
     rx = mavlink.MAVLink(None, 0, 0)
     frame = SensorFrame()
-    lean = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: frame.parser(), mavlink.MAVLINK_MSG_ID_RAW_RPM: lean_raw_rpm}
+    gps, batt = GpsFix(), BatteryReading()
+    lean = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: frame.parser(), mavlink.MAVLINK_MSG_ID_RAW_RPM: lean_raw_rpm,
+            mavlink.MAVLINK_MSG_ID_HIL_GPS: gps.parser(), mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: batt.parser()}
     rpms = 0
+    fixes = {"HIL_GPS": 0, "BATTERY_STATUS": 0}
     try:
         for k in range(100):
             pl.advance(0.002)
@@ -122,10 +125,19 @@ def test_the_fc_reads_hil_sensor_into_one_reused_frame():
                        if m.get_type() == "RAW_RPM"]
             assert got_rpm == ref_rpm
             rpms += len(got_rpm)
+            for kind, obj in (("HIL_GPS", gps), ("BATTERY_STATUS", batt)):
+                ref_m = [m for m in split_datagram(rx, data) if m.get_type() == kind]
+                got_m = [m for m in split_sim_datagram(rx, data, True, lean) if m.get_type() == kind]
+                assert got_m == ([obj] if ref_m else [])
+                if ref_m:
+                    assert {n: getattr(obj, n) for n in obj.__slots__} == \
+                        {n: getattr(ref_m[0], n) for n in obj.__slots__}, (k, kind)
+                    fixes[kind] += 1
             bad = bytearray(data)
             bad[20] ^= 0x40
             assert split_sim_datagram(rx, bytes(bad), True, lean) is None
         assert rpms == 40  # RAW_RPM for four motors at 50 Hz: 10 of the 100 frames
+        assert fixes == {"HIL_GPS": 2, "BATTERY_STATUS": 2}  # 10 Hz each
     finally:
         shell.sock.close()
 

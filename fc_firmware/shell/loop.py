@@ -31,7 +31,7 @@ from fc_firmware.navigator.plan import PlanSet
 from fc_firmware.shell.param_store import ParamStore
 from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink
-from simlink.codec import SensorFrame, encode, lean_hil_sensor, lean_raw_rpm, split_datagram
+from simlink.codec import BatteryReading, GpsFix, SensorFrame, encode, lean_hil_sensor, lean_raw_rpm, split_datagram
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
 from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, apply_placement, write_stats
 from simlink.udp import LinkStats, poll_ready, udp_socket
@@ -55,9 +55,12 @@ def split_sim_datagram(mav, data: bytes, truth_lazy: bool, lean: dict | None = N
 
 
 def sim_lean_parsers() -> dict:
-    """The FC's lean parsers of the simulator link's every-frame messages, for
-    :func:`split_sim_datagram`: HIL_SENSOR into one reused SensorFrame, RAW_RPM as RpmSamples."""
+    """The FC's lean parsers of the simulator link's sensor messages, for
+    :func:`split_sim_datagram`: HIL_SENSOR, HIL_GPS and BATTERY_STATUS each into one reused
+    object (SensorFrame, GpsFix, BatteryReading), RAW_RPM as RpmSamples."""
     return {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: SensorFrame().parser(),
+            mavlink.MAVLINK_MSG_ID_HIL_GPS: GpsFix().parser(),
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: BatteryReading().parser(),
             mavlink.MAVLINK_MSG_ID_RAW_RPM: lean_raw_rpm}
 
 
