@@ -82,7 +82,6 @@ class Plant:
         self._gc = np.array([1.0 if (af.aero.isa_density and drag) else 0.0, af.aero.rho, home[2],
                              gp.crash_speed_mps, math.cos(math.radians(gp.crash_tilt_deg)),
                              gp.friction_per_s, b.mass_kg * b.g_mps2, mp.tau_up_s, mp.tau_down_s])
-        self._wind = {}  # substep count -> (n, 3) wind buffer
         self.bad_commands = 0
         self.time_us = 0
         # sensors: plant.frame's arrays
@@ -119,6 +118,11 @@ class Plant:
         self._gps_err = np.zeros(3)  # m NED: the GPS position error's wandering part
         self._go = np.zeros(fr.GO_SIZE, dtype=np.int64)  # the last GPS fix (plant.frame.gps_sample)
         self._bo = np.zeros(fr.BO_SIZE, dtype=np.int64)  # the last battery reading (plant.frame.battery_sample)
+        # plant.frame.step's arrays before and after its per-frame arguments (bound for good here)
+        self._step_head = (self.state, self.rpm, self.cmd, self.efficiency, self.thrust_n, self.torque_nm,
+                           self.battery.x, self.battery.c, self.body.c, self._mc, self._gc, self._gs)
+        self._step_tail = (self._sn, self._sp, self._sc, self.noise.buf, self.noise.ns)
+        self._plans: dict = {}  # frame dt (s) -> (substeps, substep s, dt µs, wind buffer)
         self._sample(0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------------ inputs
@@ -172,24 +176,24 @@ class Plant:
         """Integrate dt seconds (in substeps of at most physics_dt) with the commands held."""
         if self.fault_schedule:
             self._apply_due_faults()
-        n = max(1, int(round(dt / self.physics_dt)))
-        h = dt / n
-        s = self.state
-        wind = self._wind.get(n)
-        if wind is None:
-            wind = self._wind[n] = np.zeros((n, 3))
+        plan = self._plans.get(dt)
+        if plan is None:
+            plan = self._plans[dt] = self._plan(dt)
+        n, h, dt_us, wind = plan
         if self.wind is not None:  # at each substep's own time: turbulence advances once per substep
             t = self.time_us * 1e-6
             for i in range(n):
                 wind[i] = self.wind.velocity(t + i * h, h)
-        bat = self.battery
-        self.time_us += int(round(dt * 1e6))
-        noise = self.noise
-        self.due = due = _step(s, self.rpm, self.cmd, self.efficiency, self.thrust_n, self.torque_nm, bat.x,
-                               bat.c, self.body.c, self._mc, self._gc, self._gs, wind, n, h, float(dt), self.time_us,
-                               self._sn, self._sp, self._sc, noise.buf, noise.ns)
+        self.time_us += dt_us
+        self.due = due = _step(*self._step_head, wind, n, h, float(dt), self.time_us, *self._step_tail)
         if due & fr.NOISE_LOW:
-            noise.refill()
+            self.noise.refill()
+
+    def _plan(self, dt: float) -> tuple:
+        """How a frame of dt s is integrated: substeps (of at most physics_dt), their length (s),
+        dt in µs, the substeps' wind buffer ((n, 3) m/s NED, zero without wind)."""
+        n = max(1, int(round(dt / self.physics_dt)))
+        return n, dt / n, int(round(dt * 1e6)), np.zeros((n, 3))
 
     # ------------------------------------------------------------------ ground contact
     on_ground = property(lambda self: bool(self._gs[kernel.GS_ON_GROUND]),
