@@ -65,6 +65,17 @@ DUE_GPS, DUE_BATT, DUE_ESC, NOISE_LOW = 1, 2, 4, 8
 # (cm/s, NED), xacc yacc zacc (mG, body FRD)
 TQ_LAT, TQ_LON, TQ_ALT, TQ_VX, TQ_VY, TQ_VZ, TQ_XACC, TQ_YACC, TQ_ZACC = range(9)
 TQ_SIZE = 9
+# the plant's float64 arena a[]: the arrays step() works on, each a view of one array the plant
+# holds, so that a frame's call takes one array, not fourteen: true state (plant.rigid_body
+# layout), rotor speeds (RPM), commands, motor efficiencies, thrusts (N), torques (N·m), battery
+# state and constants (plant.kernel B_*, BP_*), body constants (BC_*), motor constants, ground
+# constants, ground state (GS_*), sensor state sn[], sensor constants sp[]: start offsets, sizes
+A_SIZES = (13, 4, 4, 4, 4, 4, 8, 7, 6, 13, 9, 5, SN_SIZE, SP_SIZE)
+(A_STATE, A_RPM, A_CMD, A_EFF, A_THRUST, A_TORQUE, A_BX, A_BC, A_BODY, A_MC, A_GC, A_GS, A_SN,
+ A_SP) = (sum(A_SIZES[:i]) for i in range(len(A_SIZES)))
+A_SIZE = sum(A_SIZES)
+A_SIZE_AT = dict(zip((A_STATE, A_RPM, A_CMD, A_EFF, A_THRUST, A_TORQUE, A_BX, A_BC, A_BODY, A_MC, A_GC, A_GS,
+                      A_SN, A_SP), A_SIZES))
 # a GPS fix go[] (int64): HIL_GPS's fields in the constructor's order
 GO_SIZE = 15
 # a battery reading bo[] (int64): cell voltage (mV, every cell), current (cA), over-current flag
@@ -160,6 +171,15 @@ def step(s, rpm, cmd, eff, thrust_n, torque_nm, b, bp, bc, mc, gc, gs, wind, n, 
     ax, ay, az = (s[3] - v0x) / dt, (s[4] - v0y) / dt, (s[5] - v0z) / dt - g
     sn[SN_AWX], sn[SN_AWY], sn[SN_AWZ] = ax, ay, az + g
     return sample(s, t, ax, ay, az, gx / n, gy / n, gz / n, sn, sp, sc, nbuf, ns)
+
+
+@njit(cache=True)
+def step_arena(a, wind, n, h, dt, t, sc, nbuf, ns):
+    """:func:`step` on the arrays of the arena a (``A_*``): one frame; returns its due bits."""
+    return step(a[A_STATE:A_STATE + 13], a[A_RPM:A_RPM + 4], a[A_CMD:A_CMD + 4], a[A_EFF:A_EFF + 4],
+                a[A_THRUST:A_THRUST + 4], a[A_TORQUE:A_TORQUE + 4], a[A_BX:A_BX + 8], a[A_BC:A_BC + 7],
+                a[A_BODY:A_BODY + 6], a[A_MC:A_MC + 13], a[A_GC:A_GC + 9], a[A_GS:A_GS + 5], wind, n, h, dt, t,
+                a[A_SN:A_SN + SN_SIZE], a[A_SP:A_SP + SP_SIZE], sc, nbuf, ns)
 
 
 @njit(cache=True, inline="always")

@@ -39,13 +39,23 @@ DUE_COUNT = tuple(bool(d & fr.DUE_GPS) + bool(d & fr.DUE_BATT) + 4 * bool(d & fr
 
 _F, _I = np.zeros(1), np.zeros(1, dtype=np.int64)
 # the every-frame kernels' entry points (simlink.jit): a plain call, without numba's type dispatch
-_step = entry(fr.step, *([_F] * 12), np.zeros((1, 3)), 1, 0.001, 0.002, 0, _F, _F, _I, _F, _I)
+_step = entry(fr.step_arena, _F, np.zeros((1, 3)), 1, 0.001, 0.002, 0, _I, _F, _I)
 _pack = entry(fr.pack, np.zeros(1, dtype=np.uint8), _F, _F, _F, _F, 0, 0, 0, 0, 0)
 _pack_rpm = entry(fr.pack_rpm, np.zeros(1, dtype=np.uint8), 0, _F, 0, 0, 0)
 _gps_sample = entry(fr.gps_sample, _I, _F, _F, _F, 0, _F, _I)
 _battery_sample = entry(fr.battery_sample, _I, _F, 0.0, 0.0, False, _F, _I)
 _pack_gps = entry(fr.pack_gps, np.zeros(1, dtype=np.uint8), 0, _I, 0, 0, 0)
 _pack_battery = entry(fr.pack_battery, np.zeros(1, dtype=np.uint8), 0, _I, 0, 0, 0, 0)
+
+
+def _into(arena: np.ndarray, at: int, owner, name: str) -> None:
+    """Move the float64 array ``owner.name`` into ``arena[at:]`` and make the attribute that view."""
+    old = getattr(owner, name)
+    if old.size != fr.A_SIZE_AT[at]:
+        raise ValueError(f"{name}: {old.size} values where plant.frame's arena has {fr.A_SIZE_AT[at]}")
+    view = arena[at:at + old.size]
+    view[:] = old
+    setattr(owner, name, view)
 
 
 class Plant:
@@ -57,43 +67,50 @@ class Plant:
                  gravity: bool = True, drag: bool = True, phase_us: int = 0) -> None:
         af = airframe or Airframe()
         self.af = af
+        a = self._a = np.zeros(fr.A_SIZE)  # plant.frame's arena: the arrays below are its views
         self.motor = MotorModel(af.motor)
         self.battery = Battery(af.battery, ideal_voltage)
+        _into(a, fr.A_BX, self.battery, "x")
+        _into(a, fr.A_BC, self.battery, "c")
         self.wind = wind
         self.home = home
         self.physics_dt = 1.0 / physics_hz
         b = af.body
         self.body = RigidBody(b.mass_kg, b.g_mps2, b.ixx, b.iyy, b.izz, af.aero.rho,
                               af.aero.area_m2, af.aero.cd if drag else 0.0, gravity)
+        _into(a, fr.A_BODY, self.body, "c")
         self._drag = drag
         self.arm_a = b.arm_a_m
-        self.state = np.zeros(13)  # plant.rigid_body layout
+        self.state = a[fr.A_STATE:fr.A_STATE + 13]  # plant.rigid_body layout
         self.state[6] = 1.0
-        self.rpm = np.zeros(4)
-        self.cmd = np.zeros(4)
-        self.efficiency = np.ones(4)
-        self.thrust_n = np.zeros(4)
-        self.torque_nm = np.zeros(4)
-        self._gs = np.zeros(5)  # plant.kernel.GS_* layout
+        self.rpm = a[fr.A_RPM:fr.A_RPM + 4]
+        self.cmd = a[fr.A_CMD:fr.A_CMD + 4]
+        self.efficiency = a[fr.A_EFF:fr.A_EFF + 4]
+        self.efficiency[:] = 1.0
+        self.thrust_n = a[fr.A_THRUST:fr.A_THRUST + 4]
+        self.torque_nm = a[fr.A_TORQUE:fr.A_TORQUE + 4]
+        self._gs = a[fr.A_GS:fr.A_GS + 5]  # plant.kernel.GS_* layout
         self._gs[kernel.GS_ON_GROUND] = 1.0
         mp, gp = af.motor, af.ground
-        self._mc = np.array([mp.rpm_v3, mp.rpm_v1, mp.v_max, mp.ct3, mp.ct2, mp.ct1, mp.ct0,
-                             mp.q3, mp.q2, mp.q1, self.motor.d4, self.motor.kt, b.arm_a_m])
-        self._gc = np.array([1.0 if (af.aero.isa_density and drag) else 0.0, af.aero.rho, home[2],
-                             gp.crash_speed_mps, math.cos(math.radians(gp.crash_tilt_deg)),
-                             gp.friction_per_s, b.mass_kg * b.g_mps2, mp.tau_up_s, mp.tau_down_s])
+        self._mc = a[fr.A_MC:fr.A_MC + 13]
+        self._mc[:] = (mp.rpm_v3, mp.rpm_v1, mp.v_max, mp.ct3, mp.ct2, mp.ct1, mp.ct0,
+                       mp.q3, mp.q2, mp.q1, self.motor.d4, self.motor.kt, b.arm_a_m)
+        self._gc = a[fr.A_GC:fr.A_GC + 9]
+        self._gc[:] = (1.0 if (af.aero.isa_density and drag) else 0.0, af.aero.rho, home[2],
+                       gp.crash_speed_mps, math.cos(math.radians(gp.crash_tilt_deg)),
+                       gp.friction_per_s, b.mass_kg * b.g_mps2, mp.tau_up_s, mp.tau_down_s)
         self.bad_commands = 0
         self.time_us = 0
         # sensors: plant.frame's arrays
         self.noise = NoiseSource(np.random.default_rng(seed), noise)
         self.bias = SensorBiases(af.sensors, self.noise)
         sp = af.sensors
-        sn = self._sn = np.zeros(fr.SN_SIZE)
+        sn = self._sn = a[fr.A_SN:fr.A_SN + fr.SN_SIZE]
         sn[fr.SN_AZ] = -b.g_mps2
         sn[fr.SN_BARO_TEMP] = 15.0
         self.faults = SensorFaults(sn)
         self.fault_schedule: list = []  # plant.faults.Fault, applied when their time comes
-        c = self._sp = np.zeros(fr.SP_SIZE)
+        c = self._sp = a[fr.A_SP:fr.A_SP + fr.SP_SIZE]
         c[fr.SP_ACC_NOISE], c[fr.SP_GYRO_NOISE] = sp.accel_noise, sp.gyro_noise
         c[fr.SP_MAG_NOISE], c[fr.SP_BARO_NOISE] = sp.mag_noise, sp.baro_noise_hpa
         c[fr.SP_MAG_N:fr.SP_MAG_D + 1] = sp.mag_field_ned
@@ -118,10 +135,7 @@ class Plant:
         self._gps_err = np.zeros(3)  # m NED: the GPS position error's wandering part
         self._go = np.zeros(fr.GO_SIZE, dtype=np.int64)  # the last GPS fix (plant.frame.gps_sample)
         self._bo = np.zeros(fr.BO_SIZE, dtype=np.int64)  # the last battery reading (plant.frame.battery_sample)
-        # plant.frame.step's arrays before and after its per-frame arguments (bound for good here)
-        self._step_head = (self.state, self.rpm, self.cmd, self.efficiency, self.thrust_n, self.torque_nm,
-                           self.battery.x, self.battery.c, self.body.c, self._mc, self._gc, self._gs)
-        self._step_tail = (self._sn, self._sp, self._sc, self.noise.buf, self.noise.ns)
+        self._step_tail = (self._sc, self.noise.buf, self.noise.ns)  # plant.frame.step_arena's last arguments
         self._plans: dict = {}  # frame dt (s) -> (substeps, substep s, dt µs, wind buffer)
         self._sample(0.0, 0.0, 0.0)
 
@@ -185,7 +199,7 @@ class Plant:
             for i in range(n):
                 wind[i] = self.wind.velocity(t + i * h, h)
         self.time_us += dt_us
-        self.due = due = _step(*self._step_head, wind, n, h, float(dt), self.time_us, *self._step_tail)
+        self.due = due = _step(self._a, wind, n, h, float(dt), self.time_us, *self._step_tail)
         if due & fr.NOISE_LOW:
             self.noise.refill()
 
