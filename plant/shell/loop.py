@@ -62,7 +62,9 @@ if TYPE_CHECKING:
 
 STALL_S = 2.0
 FC_LOST_S = 1.0  # lockstep: no actuator command for this long (wall) means the FC is gone
-RESEND_MIN_S, RESEND_MAX_S = 0.005, 0.05
+# lockstep: a frame not answered within 20 round trips (the mean of the clean ones) is re-sent, not
+# sooner than MIN nor later than MAX; a re-sent frame the FC already ticked is answered again
+RESEND_MIN_S, RESEND_MAX_S = 0.002, 0.05
 # real time: sleep until this long before a frame is due, then busy-wait for it (env
 # QUAD_SITL_RT_SPIN_US; 0 = sleep all the way: select's wake-up lateness becomes period jitter)
 RT_SPIN_S = float(os.environ.get("QUAD_SITL_RT_SPIN_US", "0")) * 1e-6
