@@ -344,3 +344,22 @@ def test_gps_lost_drops_position_hold_and_keeps_altitude():
     assert not s.fw.est.status.xy_valid
     assert any("GPS lost" in t for t in s.texts())
     assert abs(s.altitude_m - 20.0) < 0.5 and s.fw.armed and s.finite()
+
+
+def test_a_repeated_frame_is_answered_without_ticking_and_an_older_one_is_refused():
+    """Lockstep re-sends a frame whose answer was lost: the FC answers it with the last output and
+    does not tick again; a frame older than the last one is refused and counted."""
+    s = InProcessSim(seed=2)
+    s.takeoff(5.0)
+    fw, pl = s.fw, s.plant
+    sensor = s._sensor
+    sensor.fill(pl.hil_sensor_fields())
+    out = fw.tick(sensor)
+    ticks, state = fw.ticks, fw.est.state.qw
+    again = fw.tick(sensor)
+    assert again is out and fw.ticks == ticks and fw.est.state.qw == state and fw.bad_inputs == 0
+    t = sensor.time_usec
+    sensor.time_usec = t - 2000
+    assert fw.tick(sensor) is out and fw.ticks == ticks and fw.bad_inputs == 1
+    sensor.time_usec = t + 2000
+    assert fw.tick(sensor) is not out and fw.ticks == ticks + 1
