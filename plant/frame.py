@@ -1,5 +1,6 @@
 """The plant's per-frame work, compiled (numba): one call integrates the frame and samples the
-sensors (:func:`step`), one call packs the every-frame messages (:func:`pack`).
+sensors (:func:`step`, :func:`step_arena` on the plant's arena), one call packs the every-frame
+messages (:func:`pack`), others sample and pack the slower ones.
 
 Sensors (units as ``plant.sensors``): accelerometer (m/s², body FRD, specific force) and gyro
 (rad/s, body FRD) every frame, the mean over the frame's substeps; magnetometer (gauss, body FRD)
@@ -7,8 +8,9 @@ and barometer (hPa, °C, m) when their period has passed.  Each reading is truth
 bias + white noise; the noise is ``sigma * z`` with z the next standard normal of the plant's
 noise block (:class:`plant.sensors.NoiseSource`), consumed in a fixed order: accel x y z, gyro
 x y z (not while the gyro is stuck), mag x y z (when due), baro (when due and not frozen).
-The slower messages (HIL_GPS, BATTERY_STATUS, RAW_RPM) stay in ``plant.sim``, in Python, at
-10 and 50 Hz; they draw from the same block through :func:`normal`.
+The slower messages come due at 10 Hz (HIL_GPS: :func:`gps_sample`, :func:`pack_gps`;
+BATTERY_STATUS: :func:`battery_sample`, :func:`pack_battery`; they draw from the same block
+after the frame's, GPS first) and 50 Hz (RAW_RPM, :func:`pack_rpm`: no noise).
 
 Array layouts are the ``*_I`` index names below; the functions are pure, on float64 arrays
 owned by :class:`plant.sim.Plant` (schedules and the noise cursor in int64), cached on disk.
@@ -251,6 +253,7 @@ def pack_rpm(buf, at, rpm, seq, sysid, compid):
         at = finish(buf, at, _RR_ID, _RR_EXTRA, _RR_LEN, (seq + i) & 0xFF, sysid, compid)
     return at
 
+
 @njit(cache=True, inline="always")
 def _round(v):
     """v rounded to the nearest integer, halves to even (Python's ``round``), as int64."""
@@ -298,9 +301,11 @@ def battery_sample(bo, sp, volt, current, overcurrent, nbuf, ns):
 @njit(cache=True)
 def pack_gps(buf, at, go, seq, sysid, compid):
     """HIL_GPS of the fix go at buf[at:], sequence seq; returns the end."""
+    # wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type,
+    # satellites_visible, id, yaw (an extension)
     p = at + HEADER
-    put_u64(buf, p, go[0])  # wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog,
-    for k in range(3):  # fix_type, satellites_visible, id, yaw
+    put_u64(buf, p, go[0])
+    for k in range(3):
         put_u32(buf, p + 8 + 4 * k, go[2 + k])
     for k in range(7):
         put_u16(buf, p + 20 + 2 * k, go[5 + k])
@@ -316,11 +321,14 @@ def pack_battery(buf, at, bo, cells, seq, sysid, compid):
     """BATTERY_STATUS of the reading bo (cells cells, the rest of the 10 unused: 65535; id 0,
     function all, type LiPo, temperature unknown, consumption unknown, fault flag over-current) at
     buf[at:], sequence seq; returns the end."""
+    # wire order: current_consumed, energy_consumed, temperature, voltages[10], current_battery,
+    # id, battery_function, type, battery_remaining, then the extensions: time_remaining,
+    # charge_state, voltages_ext[4], mode, fault_bitmask
     p = at + HEADER
-    put_u32(buf, p, -1)  # wire order: current_consumed, energy_consumed, temperature, voltages[10],
-    put_u32(buf, p + 4, -1)  # current_battery, id, battery_function, type, battery_remaining,
-    put_u16(buf, p + 8, 32767)  # then the extensions: time_remaining, charge_state, voltages_ext[4],
-    for k in range(10):  # mode, fault_bitmask
+    put_u32(buf, p, -1)
+    put_u32(buf, p + 4, -1)
+    put_u16(buf, p + 8, 32767)
+    for k in range(10):
         put_u16(buf, p + 10 + 2 * k, bo[BO_MV] if k < cells else 65535)
     put_u16(buf, p + 30, bo[BO_CA])
     put_u8(buf, p + 32, 0)
@@ -331,6 +339,7 @@ def pack_battery(buf, at, bo, cells, seq, sysid, compid):
         put_u8(buf, p + 36 + k, 0)
     put_u32(buf, p + 50, bo[BO_OC])
     return finish(buf, at, _BS_ID, _BS_EXTRA, _BS_LEN, seq & 0xFF, sysid, compid)
+
 
 # ---------------------------------------------------------------------- the on-disk cache
 # numba checks only this file's time stamp before reusing a cached compilation, but step() and

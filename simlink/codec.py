@@ -245,12 +245,17 @@ class _Refilled:
 
     __slots__ = ()
     LEAN: Lean
+    TYPE: str  # the message's name (from LEAN)
+
+    def __init_subclass__(cls, **kw) -> None:
+        super().__init_subclass__(**kw)
+        cls.TYPE = cls.LEAN.cls.msgname
 
     def __init__(self) -> None:
         self.fill(self.LEAN.struct.unpack(bytes(self.LEAN.struct.size)))
 
     def get_type(self) -> str:
-        return self.LEAN.cls.msgname
+        return self.TYPE
 
     def parser(self):
         """A ``split_datagram`` lean parser of the message that refills this object (after the
