@@ -9,8 +9,9 @@ bias + white noise; the noise is ``sigma * z`` with z the next standard normal o
 noise block (:class:`plant.sensors.NoiseSource`), consumed in a fixed order: accel x y z, gyro
 x y z (not while the gyro is stuck), mag x y z (when due), baro (when due and not frozen).
 The slower messages come due at 10 Hz (HIL_GPS: :func:`gps_sample`, :func:`pack_gps`;
-BATTERY_STATUS: :func:`battery_sample`, :func:`pack_battery`; they draw from the same block
-after the frame's, GPS first) and 50 Hz (RAW_RPM, :func:`pack_rpm`: no noise).
+BATTERY_STATUS: :func:`battery_sample`, :func:`pack_battery`; both by :func:`pack_due`; they
+draw from the same block after the frame's, GPS first) and 50 Hz (RAW_RPM, :func:`pack_rpm`:
+no noise).
 
 Array layouts are the ``*_I`` index names below; the functions are pure, on float64 arrays
 owned by :class:`plant.sim.Plant` (schedules and the noise cursor in int64), cached on disk.
@@ -59,7 +60,8 @@ SP_SIZE = 25
 SC_SIZE = 10
 # noise cursor ns[] (int64): next unread index of the block, end of the valid values, enabled flag
 NS_POS, NS_END, NS_ON = range(3)
-# the draws one step may make (accel 3, gyro 3, mag 3, baro 1); the block always holds more
+# the draws one step may make (accel 3, gyro 3, mag 3, baro 1), or the slower messages of a frame
+# after it (GPS 9, battery 2); the block always holds more
 NOISE_RESERVE = 16
 # step()'s result: bits of the slower messages that came due, and the noise block running low
 DUE_GPS, DUE_BATT, DUE_ESC, NOISE_LOW = 1, 2, 4, 8
@@ -261,11 +263,12 @@ def _round(v):
 
 
 @njit(cache=True)
-def gps_sample(go, s, sp, ge, t, nbuf, ns):
-    """A GPS fix at time t (µs) of the true state s into go (HIL_GPS's fields): position with a
-    slowly wandering error (first-order Gauss–Markov, its state ge: m NED) plus white noise,
-    velocity with white noise (cm/s NED), ground speed and course over ground; fix 3D, 12
-    satellites.  Draws 9 normals (fewer when a σ is 0)."""
+def gps_sample(go, arena, ge, t, nbuf, ns):
+    """A GPS fix at time t (µs) of the true state (in the arena) into go (HIL_GPS's fields):
+    position with a slowly wandering error (first-order Gauss–Markov, its state ge: m NED) plus
+    white noise, velocity with white noise (cm/s NED), ground speed and course over ground; fix
+    3D, 12 satellites.  Draws 9 normals (fewer when a σ is 0)."""
+    s, sp = arena[A_STATE:A_STATE + 13], arena[A_SP:A_SP + SP_SIZE]
     a = sp[SP_GPS_A]
     b = math.sqrt(1.0 - a * a)
     pos, white = sp[SP_GPS_POS], sp[SP_GPS_WHITE]
@@ -288,14 +291,16 @@ def gps_sample(go, s, sp, ge, t, nbuf, ns):
 
 
 @njit(cache=True)
-def battery_sample(bo, sp, volt, current, overcurrent, nbuf, ns):
-    """The battery's voltage and current sensor: terminal voltage volt (V) and current (A) with
-    white noise, not below 0, into bo (cell mV, cA, over-current flag).  Draws 2 normals."""
-    v = max(0.0, volt + normal(nbuf, ns, sp[SP_VOLT_NOISE]))
-    i = max(0.0, current + normal(nbuf, ns, sp[SP_CURR_NOISE]))
+def battery_sample(bo, arena, nbuf, ns):
+    """The battery's voltage and current sensor: the pack's terminal voltage (V) and current (A)
+    (its state in the arena) with white noise, not below 0, into bo (cell mV, cA, over-current
+    flag).  Draws 2 normals."""
+    sp = arena[A_SP:A_SP + SP_SIZE]
+    v = max(0.0, arena[A_BX + kernel.B_VOLT] + normal(nbuf, ns, sp[SP_VOLT_NOISE]))
+    i = max(0.0, arena[A_BX + kernel.B_CUR] + normal(nbuf, ns, sp[SP_CURR_NOISE]))
     bo[BO_MV] = min(65534, _round(v * 1000.0 / sp[SP_CELLS]))
     bo[BO_CA] = min(32767, _round(i * 100))
-    bo[BO_OC] = 1 if overcurrent else 0
+    bo[BO_OC] = 1 if arena[A_BX + kernel.B_OC] != 0.0 else 0
 
 
 @njit(cache=True)
@@ -339,6 +344,20 @@ def pack_battery(buf, at, bo, cells, seq, sysid, compid):
         put_u8(buf, p + 36 + k, 0)
     put_u32(buf, p + 50, bo[BO_OC])
     return finish(buf, at, _BS_ID, _BS_EXTRA, _BS_LEN, seq & 0xFF, sysid, compid)
+
+
+@njit(cache=True)
+def pack_due(buf, at, due, arena, ge, go, bo, t, cells, seq, sysid, compid, nbuf, ns):
+    """The frame's slower messages that came due (``due``: DUE_* bits), sampled in this order
+    and packed at buf[at:] numbered from seq: HIL_GPS, BATTERY_STATUS.  Returns the end."""
+    if due & DUE_GPS:
+        gps_sample(go, arena, ge, t, nbuf, ns)
+        at = pack_gps(buf, at, go, seq, sysid, compid)
+        seq += 1
+    if due & DUE_BATT:
+        battery_sample(bo, arena, nbuf, ns)
+        at = pack_battery(buf, at, bo, cells, seq, sysid, compid)
+    return at
 
 
 # ---------------------------------------------------------------------- the on-disk cache

@@ -42,10 +42,26 @@ _F, _I = np.zeros(1), np.zeros(1, dtype=np.int64)
 _step = entry(fr.step_arena, _F, np.zeros((1, 3)), 1, 0.001, 0.002, 0, _I, _F, _I)
 _pack = entry(fr.pack, np.zeros(1, dtype=np.uint8), _F, _F, _F, _F, 0, 0, 0, 0, 0)
 _pack_rpm = entry(fr.pack_rpm, np.zeros(1, dtype=np.uint8), 0, _F, 0, 0, 0)
-_gps_sample = entry(fr.gps_sample, _I, _F, _F, _F, 0, _F, _I)
-_battery_sample = entry(fr.battery_sample, _I, _F, 0.0, 0.0, False, _F, _I)
-_pack_gps = entry(fr.pack_gps, np.zeros(1, dtype=np.uint8), 0, _I, 0, 0, 0)
-_pack_battery = entry(fr.pack_battery, np.zeros(1, dtype=np.uint8), 0, _I, 0, 0, 0, 0)
+_pack_due = entry(fr.pack_due, np.zeros(1, dtype=np.uint8), 0, 0, _F, _F, _I, _I, 0, 0, 0, 0, 0, _F, _I)
+
+
+class _Later:
+    """The entry point of a kernel off the frame path, made (loaded from numba's cache) at its
+    first call rather than at import: a vehicle process starts without it."""
+
+    __slots__ = ("fn", "example", "call")
+
+    def __init__(self, fn, *example) -> None:
+        self.fn, self.example, self.call = fn, example, None
+
+    def __call__(self, *args):
+        if self.call is None:
+            self.call = entry(self.fn, *self.example)
+        return self.call(*args)
+
+
+_gps_sample = _Later(fr.gps_sample, _I, _F, _F, 0, _F, _I)
+_battery_sample = _Later(fr.battery_sample, _I, _F, _F, _I)
 
 
 def _into(arena: np.ndarray, at: int, owner, name: str) -> None:
@@ -274,15 +290,15 @@ class Plant:
         """A new GPS fix (draws its noise): HIL_GPS's fields in the constructor's order, int64
         (``plant.frame.gps_sample``; the array is reused by the next fix)."""
         n = self.noise
-        _gps_sample(self._go, self.state, self._sp, self._gps_err, self.time_us, n.buf, n.ns)
+        _gps_sample(self._go, self._a, self._gps_err, self.time_us, n.buf, n.ns)
         n.keep_reserve()
         return self._go
 
     def sample_battery(self) -> np.ndarray:
         """A new battery sensor reading (draws its noise): cell mV, cA, over-current flag, int64
         (``plant.frame.battery_sample``; the FC estimates the charge itself)."""
-        n, b = self.noise, self.battery
-        _battery_sample(self._bo, self._sp, b.voltage, b.current, b.overcurrent, n.buf, n.ns)
+        n = self.noise
+        _battery_sample(self._bo, self._a, n.buf, n.ns)
         n.keep_reserve()
         return self._bo
 
@@ -301,12 +317,10 @@ class Plant:
         """The frame's HIL_GPS and BATTERY_STATUS that came due (:meth:`due_messages` without the
         ESC telemetry, the same draws in the same order) sampled and packed into buf (a uint8
         numpy array) from ``at``, numbered from seq; returns the end."""
-        due = self.due
-        if due & fr.DUE_GPS:
-            at = _pack_gps(buf, at, self.sample_gps(), seq, sysid, compid)
-            seq += 1
-        if due & fr.DUE_BATT:
-            at = _pack_battery(buf, at, self.sample_battery(), self.af.battery.n_cells, seq, sysid, compid)
+        n = self.noise
+        at = _pack_due(buf, at, self.due, self._a, self._gps_err, self._go, self._bo, self.time_us,
+                       self.af.battery.n_cells, seq, sysid, compid, n.buf, n.ns)
+        n.keep_reserve()
         return at
 
     def hil_state_quaternion_fields(self) -> tuple:
