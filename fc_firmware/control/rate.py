@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
 from fc_firmware.compiled import copy_into, entry, jit, new_record, reset_record, struct
 from fc_firmware.control.mixer import sat_record
 from fc_firmware.control.pid import Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step

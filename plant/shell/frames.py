@@ -9,6 +9,7 @@ import struct
 import numpy as np
 
 from plant.frame import DUE_BATT, DUE_ESC, DUE_GPS
+from plant.sim import DUE_COUNT
 from simlink import mavlink
 from simlink.protocol import SIM_CLOCK
 
@@ -49,7 +50,7 @@ class Frames:
         if pl.due & (DUE_GPS | DUE_BATT):  # sampled and packed by compiled calls after the truth's frame
             end = pl.pack_due(self._fbuf_u8, n, mav.seq, mav.srcSystem, mav.srcComponent)
             parts.append(fb[n:end])
-            mav.seq = (mav.seq + bool(pl.due & DUE_GPS) + bool(pl.due & DUE_BATT)) & 0xFF
+            mav.seq = (mav.seq + DUE_COUNT[pl.due & (DUE_GPS | DUE_BATT)]) & 0xFF
         if pl.esc_due:  # RAW_RPM x 4, one compiled call
             at, end = end, pl.pack_rpm(self._fbuf_u8, end, mav.seq, mav.srcSystem, mav.srcComponent)
             parts.append(fb[at:end])
