@@ -35,6 +35,7 @@ import time
 from simlink import options
 from simlink.protocol import (API_BIND_BASE, API_PEER_BASE, DEFAULT_GCS, DEFAULT_HOME, GCS_BIND_BASE, LOOPBACK,
                               SIM_PORT_BASE)
+from simlink.runtime import log_line
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the directory that holds gcs_tools/
 
@@ -349,20 +350,18 @@ def _cmd_up(args: argparse.Namespace) -> int:
                 plant_argv.append("--hold")  # the recorder lets it run once its streams are set
         procs["plant"] = subprocess.Popen(base + ["plant"] + plant_argv, **kw)
         procs["fc"] = subprocess.Popen(base + ["fc"] + fc_argv, **kw)
-        print(f"quad-sitl up: plant pid {procs['plant'].pid}, fc pid {procs['fc'].pid}"
-              + (f", recorder pid {procs['recorder'].pid}" if "recorder" in procs else ""), file=sys.stderr, flush=True)
+        log_line(f"quad-sitl up: plant pid {procs['plant'].pid}, fc pid {procs['fc'].pid}"
+                 + (f", recorder pid {procs['recorder'].pid}" if "recorder" in procs else ""))
         while True:
             if stopping["why"]:
-                print(f"quad-sitl up: {stopping['why']}: stopping the plant and the flight controller",
-                      file=sys.stderr, flush=True)
+                log_line(f"quad-sitl up: {stopping['why']}: stopping the plant and the flight controller")
                 return 0
             for name, p in procs.items():
                 code = p.poll()
                 if code is None:
                     continue
                 if name == "plant" and code == 0 and args.duration is not None:
-                    print(f"quad-sitl up: --duration {args.duration:g} s reached; stopping", file=sys.stderr,
-                          flush=True)
+                    log_line(f"quad-sitl up: --duration {args.duration:g} s reached; stopping")
                     return 0
                 others = " and the ".join(n for n in procs if n != name)
                 how = f"signal {signal.Signals(-code).name}" if code < 0 else f"code {code}"
@@ -374,15 +373,13 @@ def _cmd_up(args: argparse.Namespace) -> int:
                     except subprocess.TimeoutExpired:
                         pass
                 if name == "fc" and procs["plant"].poll() is None and not args.realtime:
-                    print(f"quad-sitl up: the {what} process (pid {p.pid}) exited with {how}; the plant lets the "
-                          f"vehicle fall for up to {FC_DEATH_GRACE_S:g} s before it is stopped", file=sys.stderr,
-                          flush=True)
+                    log_line(f"quad-sitl up: the {what} process (pid {p.pid}) exited with {how}; the plant lets the "
+                             f"vehicle fall for up to {FC_DEATH_GRACE_S:g} s before it is stopped")
                     try:
                         procs["plant"].wait(FC_DEATH_GRACE_S)
                     except subprocess.TimeoutExpired:
                         pass
-                print(f"quad-sitl up: the {what} process (pid {p.pid}) exited with {how}; stopping the {others}",
-                      file=sys.stderr, flush=True)
+                log_line(f"quad-sitl up: the {what} process (pid {p.pid}) exited with {how}; stopping the {others}")
                 return code if code > 0 else 1
             time.sleep(0.05)
     finally:
@@ -454,7 +451,7 @@ def _start_recorder(args, base, kw, procs, stopping, timeout: float = 20.0) -> i
     why = f"exited with code {code}" if code is not None else f"did not report its port within {timeout:g} s"
     if stopping["why"]:
         why = stopping["why"]
-    print(f"quad-sitl up: the recorder (pid {p.pid}) {why}; not starting the vehicle", file=sys.stderr, flush=True)
+    log_line(f"quad-sitl up: the recorder (pid {p.pid}) {why}; not starting the vehicle")
     return None
 
 

@@ -1,5 +1,6 @@
 """The process runtime of both shells: CPU placement, real-time priority, heap freeze, resident
-memory, loop-period statistics, the statistics file, the busy-poll settings and stop signals.
+memory, loop-period statistics, the statistics file, the busy-poll settings, stop signals and
+the log line.
 
 Environment: QUAD_SITL_CPU (placement: auto, off, last, or a CPU number), QUAD_SITL_RT_PRIO
 (SCHED_FIFO priority in real time, default 10, 0 = off), QUAD_SITL_SPIN_US (busy-poll before
@@ -12,6 +13,7 @@ import json
 import math
 import os
 import signal
+import sys
 import time
 from typing import Any, Callable
 
@@ -207,6 +209,16 @@ def apply_placement(sim_port: int, realtime: bool, env: dict | None = None, pipe
         return cpu
     except (ValueError, OSError):
         return None
+
+
+def log_line(s: str) -> None:
+    """One line to stderr in one write: the processes of a vehicle share their stderr (``up``'s
+    log), and ``print`` writes the text and its newline apart, so lines could interleave."""
+    try:
+        sys.stderr.write(s + "\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):  # stderr closed (the parent gone): the line is lost, not the process
+        pass
 
 
 def rss_kb(pid: int | str = "self") -> int:

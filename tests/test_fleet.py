@@ -235,7 +235,8 @@ def _two_vehicle_flight(vs: list, log_path: Path) -> tuple[list, str]:
     finally:
         for v in vs:
             v.shutdown()
-    digest = re.search(r"world stopped at t = [\d.]+ s; state (\w+)", log_path.read_text())
+    # the whole line: the processes' log lines must not interleave in up's log (one write a line)
+    digest = re.search(r"^plant: world stopped at t = [\d.]+ s; state \w+$", log_path.read_text(), re.M)
     return sorted(rows), digest.group(0) if digest else ""
 
 
@@ -255,6 +256,26 @@ def test_same_seeds_same_commands_same_flights(tmp_path):
     assert a == b
     assert da and da == db
     assert max(r[8] for r in a if r[0] == 1) > max(r[8] for r in a if r[0] == 2) + 500  # 3 m vs 2 m up
+
+
+def test_processes_sharing_a_log_never_interleave_its_lines(tmp_path):
+    """simlink.runtime.log_line, as the shells and ``up`` log: two processes writing to one
+    stderr file at once leave every line whole (``print`` writes a line's text and its newline
+    apart, and the other process's line could come between)."""
+    code = ("import sys, time; from simlink.runtime import log_line\n"
+            "t0 = float(sys.argv[2])\n"
+            "while time.time() < t0: pass\n"  # both start writing at once
+            "i = 0\n"
+            "while time.time() < t0 + 0.5:\n    log_line(sys.argv[1] * 40 + f' {i}'); i += 1")
+    path = tmp_path / "shared.log"
+    with open(path, "w") as f:
+        t0 = f"{time.time() + 1.5:.3f}"  # after both have started
+        ps = [subprocess.Popen([sys.executable, "-c", code, tag, t0], stderr=f) for tag in "ab"]
+        for p in ps:
+            assert p.wait(60) == 0
+    lines = path.read_text().splitlines()
+    assert len(lines) > 1000
+    assert all(re.fullmatch(r"(a{40}|b{40}) \d+", ln) for ln in lines)
 
 
 def test_close_vehicles_are_one_collision_event_each_contact():

@@ -21,7 +21,6 @@ persist the same way in ``<state-dir>/plans-<I>.json``.
 from __future__ import annotations
 
 import select
-import sys
 import time
 
 from fc_firmware.firmware import Firmware
@@ -33,7 +32,7 @@ from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink
 from simlink.codec import BatteryReading, GpsFix, SensorFrame, encode, lean_hil_sensor, lean_raw_rpm, split_datagram
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
-from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, apply_placement, write_stats
+from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, PeriodStats, SPIN_S, Spin, apply_placement, log_line, write_stats
 from simlink.udp import LinkStats, poll_ready, udp_socket
 
 STALL_S = 2.0
@@ -122,7 +121,7 @@ class FcShell:
         self.fw = fw
         self.sysid = sysid
         self.realtime = realtime
-        self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.log = log or log_line
         self.store = store
         self.plan_store = plan_store
         self.sim_addr = sim_addr

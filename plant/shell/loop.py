@@ -44,7 +44,6 @@ import math
 import os
 import random
 import struct
-import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -54,7 +53,7 @@ from simlink import mavlink
 from simlink.codec import parse_actuators, split_datagram
 from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
 from simlink.protocol import PIPELINED, PLANT_COMPID, PLANT_SYSID, SIM_CLOCK, SIM_FAULT
-from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, write_stats
+from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, PeriodStats, SPIN_S, Spin, log_line, write_stats
 from simlink.udp import LinkStats, udp_socket
 
 if TYPE_CHECKING:
@@ -92,7 +91,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         self.resend_fixed = resend_s  # None: adaptive
         self.resend_s = resend_s if resend_s is not None else RESEND_MAX_S
         self.rtt_s = 0.0
-        self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.log = log or log_line
         self._bind_sim(udp_socket((bind, port)))
         self.pipeline = pipeline and not realtime
         self.spin = Spin(0.0 if realtime else (PIPE_SPIN_S if self.pipeline else SPIN_S))  # busy-poll for the FC

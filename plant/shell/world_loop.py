@@ -31,14 +31,13 @@ import hashlib
 import math
 import select
 import struct
-import sys
 import time
 
 from plant.shell.loop import FC_LOST_S, RESEND_MAX_S, RESEND_MIN_S, STALL_S, PlantShell
 from plant.world import World
 from simlink import mavlink
 from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
-from simlink.runtime import IDLE_POLL_S, PeriodStats, write_stats
+from simlink.runtime import IDLE_POLL_S, PeriodStats, log_line, write_stats
 
 STARTUP_WAIT_S = 60.0  # wall: wait this long for every FC's first hello before starting without it
 WAIT_STANDBY_S = 0.1  # wall: waiting this long for a slow FC, tell the others the clock stands
@@ -96,7 +95,7 @@ class WorldShell(ClockRules):
                  link_delay_ms: float = 0.0, link_reorder: bool = False, resend_s: float | None = None,
                  log=None) -> None:
         self.world = world
-        self.log = log or (lambda s: print(s, file=sys.stderr, flush=True))
+        self.log = log or log_line
         self.speed = speed
         self.realtime = realtime
         self.duration_us = None if duration is None else int(round(duration * 1e6))
