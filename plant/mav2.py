@@ -7,6 +7,9 @@ writers (little endian, as MAVLink), then :func:`finish`, which cuts the payload
 bytes (at least one kept), writes the header and the CRC-16/X.25 (over the header after the
 magic, the payload and the message's crc_extra) and returns the index after the frame.
 Message ids and crc_extra come from ``simlink.codec``'s Lean packers (the contract).
+
+Reading: :func:`read_actuators` takes the FC's every-frame answer (one HIL_ACTUATOR_CONTROLS)
+straight out of the receive buffer, the compiled counterpart of ``simlink.codec.parse_actuators``.
 """
 from __future__ import annotations
 
@@ -86,3 +89,49 @@ def finish(buf, at, msg_id, crc_extra, payload_len, seq, sysid, compid):
     end = p0 + n
     put_u16(buf, end, crc16_x25(buf, at + 1, end, crc_extra))
     return end + 2
+
+
+@njit(cache=True, inline="always")
+def _payload_byte(buf, ln, k):
+    """Byte k of the payload at buf[HEADER:HEADER + ln], zero past its end (MAVLink 2 cuts the
+    payload's trailing zeros)."""
+    return int(buf[HEADER + k]) if k < ln else 0
+
+
+@njit(cache=True, inline="always")
+def _payload_f32(buf, ln, k):
+    """The float32 at payload byte k (little endian), as a float64."""
+    u = np.uint32(_payload_byte(buf, ln, k) | (_payload_byte(buf, ln, k + 1) << 8)
+                  | (_payload_byte(buf, ln, k + 2) << 16) | (_payload_byte(buf, ln, k + 3) << 24))
+    return np.float64(u.view(np.float32))
+
+
+@njit(cache=True)
+def read_actuators(buf, n, msg_id, crc_extra, out):
+    """If buf[:n] is exactly one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS (id ``msg_id``) with a
+    good CRC: its time_usec (µs, ≥ 0), with out[0:16] = controls, out[16] = mode, out[17] = flags;
+    else -1 and out untouched.  Payload (wire order): time_usec u64, flags u64, controls float[16],
+    mode u8 (81 bytes; fewer on the wire when it ends in zeros)."""
+    if n < OVERHEAD or buf[0] != MAGIC_V2 or buf[2] != 0:
+        return -1
+    if (int(buf[7]) | (int(buf[8]) << 8) | (int(buf[9]) << 16)) != msg_id:
+        return -1
+    ln = int(buf[1])
+    if ln + OVERHEAD != n:
+        return -1
+    end = HEADER + ln
+    if crc16_x25(buf, 1, end, crc_extra) != (int(buf[end]) | (int(buf[end + 1]) << 8)):
+        return -1
+    if _payload_byte(buf, ln, 7) >= 0x80 or _payload_byte(buf, ln, 14) or _payload_byte(buf, ln, 15):
+        return -1  # a time past int64 or flags past float64's integers: the generic parser takes it
+    t = 0
+    flags = 0
+    for k in range(8):
+        t |= _payload_byte(buf, ln, k) << (8 * k)
+    for k in range(6):
+        flags |= _payload_byte(buf, ln, 8 + k) << (8 * k)
+    for c in range(16):
+        out[c] = _payload_f32(buf, ln, 16 + 4 * c)
+    out[16] = _payload_byte(buf, ln, 80)
+    out[17] = flags
+    return t

@@ -363,3 +363,33 @@ def test_a_repeated_frame_is_answered_without_ticking_and_an_older_one_is_refuse
     assert fw.tick(sensor) is out and fw.ticks == ticks and fw.bad_inputs == 1
     sensor.time_usec = t + 2000
     assert fw.tick(sensor) is not out and fw.ticks == ticks + 1
+
+
+def test_the_fc_connects_its_simulator_socket_once_the_plant_answers_from_its_address():
+    """The FC's simulator socket takes datagrams from anyone until the plant answers from the
+    address the FC sends to; then it is connected there: the plant's frames still come, another
+    sender's do not, and the answers still reach the plant."""
+    from fc_firmware.firmware import Firmware
+    from fc_firmware.shell.loop import FcShell
+    from simlink.codec import parse_actuators
+    from simlink.udp import udp_socket
+
+    plant, other = udp_socket(("127.0.0.1", 0)), udp_socket(("127.0.0.1", 0))
+    shell = FcShell(Firmware(), 1, plant.getsockname(), ("127.0.0.1", 0), ("127.0.0.1", 0), [], [],
+                    log=lambda s: None)
+    try:
+        fc = shell.sim.getsockname()
+        other.sendto(b"elsewhere", fc)
+        assert shell._read_sim() == b"elsewhere" and not shell._sim_connected
+        plant.sendto(b"plant", fc)
+        assert shell._read_sim() == b"plant" and shell._sim_connected
+        other.sendto(b"elsewhere", fc)  # dropped by the kernel now
+        plant.sendto(b"plant again", fc)
+        assert shell._read_sim() == b"plant again" and shell._read_sim() is None
+        out = shell.fw.tick_stale(2000)
+        shell._send_output(out)
+        act = parse_actuators(plant.recv(4096))
+        assert act is not None and act.time_usec == 2000 and shell.sim_stats.tx == 1
+    finally:
+        for s in (plant, other, shell.sim, shell.gcs.sock, shell.api.sock):
+            s.close()

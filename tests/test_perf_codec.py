@@ -65,6 +65,51 @@ def test_actuator_parse_matches_pymavlink():
     assert parse_actuators(hb) is None
 
 
+def test_the_plant_reads_the_answer_as_parse_actuators_does():
+    """The plant shell's compiled reader of the FC's answer (``plant.mav2.read_actuators``, via
+    ``_received`` on the receive buffer) against ``parse_actuators``: the same time, controls,
+    mode and flags for good frames (trailing zeros cut, NaN, big times), the same refusals for
+    damaged ones (each byte flipped, cut short, doubled), which go on to the generic parser."""
+    mav = mavlink.MAVLink(None, 1, 1)
+    pl = Plant(seed=1)
+    shell = PlantShell(pl, 0, log=lambda s: None)
+    taken = []
+    shell._datagram = lambda data, addr: taken.append(data)  # the generic path: what reaches it
+    rng = random.Random(4)
+
+    def fields(a):
+        return (a.time_usec, [x if not math.isnan(x) else "nan" for x in a.controls], a.mode, a.flags)
+
+    def received(data: bytes):
+        shell._rbuf[:len(data)] = data
+        taken.clear()
+        return shell._received(len(data), ("127.0.0.1", 1))
+    try:
+        msgs = [([0.1, 0.2, 0.3, 0.4] + [0.0] * 12, 129, 1_234_000, 1), ([0.0] * 16, 0, 0, 0),
+                ([1.0, math.nan, -0.5, 2.0] + [0.0] * 12, 1, 2 ** 40, 3), ([0.25] * 16, 255, 2 ** 62, 2 ** 47)]
+        msgs += [([rng.random() for _ in range(4)] + [0.0] * 12, 129, rng.randrange(2 ** 40), 1) for _ in range(50)]
+        for controls, mode, t, flags in msgs:
+            buf = mavlink.MAVLink_hil_actuator_controls_message(t, controls, mode, flags).pack(mav)
+            mav.seq = (mav.seq + 1) & 0xFF
+            a = received(buf)
+            assert a is not None and not taken and fields(a) == fields(parse_actuators(buf))
+            for i in range(len(buf)):
+                bad = bytearray(buf)
+                bad[i] ^= 1 << rng.randrange(8)
+                ref = parse_actuators(bytes(bad))
+                a = received(bytes(bad))
+                if ref is None:  # refused: handed to the generic parser as it came
+                    assert a is None and taken == [bytes(bad)], i
+                else:  # a flip the CRC does not see (sequence, system, component bytes)
+                    assert a is not None and fields(a) == fields(ref), i
+            for data in (buf[:-1], buf + buf, buf[:5]):
+                assert received(data) is None and taken == [data]
+        big = mavlink.MAVLink_hil_actuator_controls_message(2 ** 63 + 5, [0.5] * 16, 1, 2 ** 60).pack(mav)
+        assert received(big) is None and taken == [big]  # past int64: the generic parser's
+    finally:
+        shell.sock.close()
+
+
 def test_fc_sim_split_matches_pymavlink_split():
     from simlink.codec import RawFrame, split_datagram
     from fc_firmware.shell.loop import split_sim_datagram

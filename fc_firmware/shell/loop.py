@@ -2,7 +2,9 @@
 
 Links (instance I, all UDP on 127.0.0.1 unless asked):
   simulator link — the FC "connects" to the plant at 127.0.0.1:4560+I (a socket on an ephemeral
-    port; it says hello with HEARTBEAT + PARAM_VALUE SYS_LOOP_HZ until frames flow);
+    port; it says hello with HEARTBEAT + PARAM_VALUE SYS_LOOP_HZ until frames flow); once the
+    plant answers from that very address the socket is connected to it (it then takes datagrams
+    from the plant only, and sends without an address: a cheaper send per frame);
   GCS link — binds 127.0.0.1:18570+I, sends telemetry to every --gcs address (default
     127.0.0.1:14550) and to any peer that writes to it;
   API link — binds 127.0.0.1:14580+I, sends to every --api address (default 127.0.0.1:14540+I).
@@ -126,6 +128,7 @@ class FcShell:
         self.plan_store = plan_store
         self.sim_addr = sim_addr
         self.sim = udp_socket((sim_addr[0], 0))
+        self._sim_connected = False  # connected to sim_addr (after the plant answered from there)
         self.sim_mav = mavlink.MAVLink(None, sysid, 1)
         self.sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self._lean_sim = sim_lean_parsers()
@@ -209,9 +212,18 @@ class FcShell:
     def _read_sim(self) -> bytes | None:
         """One datagram from the simulator link (non-blocking; after select said it is readable)."""
         try:
-            return self.sim.recvfrom(4096)[0]
+            if self._sim_connected:
+                return self.sim.recv(4096)
+            data, addr = self.sim.recvfrom(4096)
         except OSError:  # nothing waiting (EAGAIN), interrupted, or the plant is not there (ICMP)
             return None
+        if addr == self.sim_addr:  # the plant answers from where it is sent to: connect there
+            try:
+                self.sim.connect(self.sim_addr)
+                self._sim_connected = True
+            except OSError:
+                pass
+        return data
 
     def _hello(self) -> None:
         hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0,
@@ -349,7 +361,10 @@ class FcShell:
     def _send_output(self, out) -> None:
         buf = self.encode_output(out)
         try:
-            self.sim.sendto(buf, self.sim_addr)
+            if self._sim_connected:
+                self.sim.send(buf)
+            else:
+                self.sim.sendto(buf, self.sim_addr)
             self.sim_stats.tx += 1
         except OSError:
             self.sim_stats.tx_errors += 1

@@ -1,16 +1,23 @@
 """The plant's end of the simulator link: one UDP socket, the FC's address, sending with the
 test-only link faults (``--link-loss P`` drops that fraction of sensor frames, seeded;
 ``--link-delay MS`` holds every frame back; ``--link-reorder`` lets the next frame overtake a
-few), and receiving (busy-polled briefly, then select)."""
+few), and receiving (busy-polled briefly, then select) into one reused buffer, the FC's
+every-frame answer read there by one compiled call (``plant.mav2.read_actuators``)."""
 from __future__ import annotations
 
 import select
 import time
 
-from simlink.codec import encode
+import numpy as np
+
+from plant.mav2 import read_actuators
+from simlink.codec import HIL_ACTUATOR_CONTROLS, Actuators, encode
+from simlink.jit import entry
 from simlink.udp import poll_ready
 
 REORDER_P = 0.05  # --link-reorder: the fraction of datagrams overtaken by the next one
+RX_BUF_BYTES = 4096  # a datagram longer than this is cut (and then fails its CRC): none of the FC's is
+_ACT_ID, _ACT_CRC = HIL_ACTUATOR_CONTROLS.id, HIL_ACTUATOR_CONTROLS.crc_extra[0]
 
 
 class SimLinkIO:
@@ -20,6 +27,10 @@ class SimLinkIO:
         """Use ``sock`` (a non-blocking UDP socket, bound) as the simulator link."""
         self.sock = sock
         self._ready = poll_ready(sock)
+        self._rbuf = bytearray(RX_BUF_BYTES)
+        self._rbuf_u8 = np.frombuffer(self._rbuf, dtype=np.uint8)
+        self._act = np.zeros(18)  # the answer read: controls[16], mode, flags
+        self._read_act = entry(read_actuators, self._rbuf_u8, 0, _ACT_ID, _ACT_CRC, self._act)
 
     def _pack(self, msg) -> bytes:
         """msg as one MAVLink 2 frame of this link (the next sequence number): pymavlink's bytes,
@@ -72,7 +83,7 @@ class SimLinkIO:
         if not idle:  # busy-poll briefly (simlink.runtime.Spin): a blocking wake-up costs ~35 µs each way
             got = self.spin.poll(self._try_recv, timeout)
             if got is not None:
-                return self._datagram(*got)
+                return self._received(*got)
         try:
             r, _, _ = select.select((sock,), (), (), max(0.0, timeout))
         except InterruptedError:
@@ -80,17 +91,29 @@ class SimLinkIO:
         if not r:
             return None
         got = self._read()
-        return None if got is None else self._datagram(*got)
+        return None if got is None else self._received(*got)
+
+    def _received(self, n: int, addr):
+        """The datagram of n bytes in the receive buffer, from addr: the FC's every-frame answer
+        read by the compiled reader, anything else by ``_datagram``; returns the
+        HIL_ACTUATOR_CONTROLS in it (an :class:`simlink.codec.Actuators`) or None."""
+        t = self._read_act(self._rbuf_u8, n, _ACT_ID, _ACT_CRC, self._act)
+        if t < 0:
+            return self._datagram(bytes(self._rbuf[:n]), addr)
+        self.stats.rx += 1
+        c = self._act.tolist()
+        return self._answer_from(Actuators(t, c[:16], int(c[16]), int(c[17])), addr)
 
     def _try_recv(self):
-        """(data, address) of one datagram if one is waiting, else None (asked with
-        ``simlink.udp.poll_ready`` first: for busy-polling)."""
+        """(n, address) of one datagram, its n bytes in the receive buffer, if one is waiting, else None
+        (asked with ``simlink.udp.poll_ready`` first: for busy-polling)."""
         return self._read() if self._ready(0) else None
 
     def _read(self):
-        """(data, address) of one datagram, or None (non-blocking: nothing there, or an ICMP error
-        from an earlier send); after select said the socket is readable."""
+        """(n, address) of one datagram, its n bytes received into the reused buffer, or None
+        (non-blocking: nothing there, or an ICMP error from an earlier send); after select said
+        the socket is readable."""
         try:
-            return self.sock.recvfrom(4096)
+            return self.sock.recvfrom_into(self._rbuf)
         except OSError:
             return None

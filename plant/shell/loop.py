@@ -124,13 +124,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         self.stats.rx += 1
         act = parse_actuators(data)
         if act is not None:  # the every-frame answer: nothing else in the datagram
-            if addr != self.fc_addr:
-                # another address is the FC only if it answers the frame in flight (a restarted FC)
-                if self.fc_addr is not None and int(act.time_usec) != self._frame_t:
-                    self.stats.rx_foreign += 1
-                    return None
-                self._fc_at(addr)
-            return act
+            return self._answer_from(act, addr)
         msgs = split_datagram(self.rx_mav, data)
         if msgs is None:
             self.stats.rx_bad += 1
@@ -157,6 +151,16 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
                 hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID,
                                                        0, PIPELINED if self.pipeline else 0, st, 3)
                 self._send(self._pack(hb), lossy=False)
+        return act
+
+    def _answer_from(self, act, addr):
+        """The every-frame answer act, from addr, if addr is the FC's; another address is the FC
+        only if it answers the frame in flight (a restarted FC); else counted, None."""
+        if addr != self.fc_addr:
+            if self.fc_addr is not None and int(act.time_usec) != self._frame_t:
+                self.stats.rx_foreign += 1
+                return None
+            self._fc_at(addr)
         return act
 
     def _fault_request(self, m) -> None:

@@ -249,12 +249,10 @@ class WorldShell(ClockRules):
             ln = self._by_sock[s]
             while True:
                 try:
-                    data, addr = s.recvfrom(4096)
-                except (BlockingIOError, InterruptedError):
+                    n, addr = s.recvfrom_into(ln._rbuf)
+                except OSError:  # nothing waiting (EAGAIN), interrupted, or an ICMP error
                     break
-                except OSError:
-                    break
-                act = ln._datagram(data, addr)
+                act = ln._received(n, addr)
                 if act is not None:
                     self._answer(ln, act)
 
