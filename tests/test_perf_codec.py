@@ -140,6 +140,48 @@ def test_fc_sim_split_matches_pymavlink_split():
         shell.sock.close()
 
 
+def test_the_fc_splits_the_every_frame_datagram_as_the_generic_split_does():
+    """split_sim_datagram's shortcut for the usual datagram (HIL_SENSOR then the undecoded truth)
+    against split_datagram with the same parsers: the same messages, or None alike, for good
+    datagrams of every kind (GPS, battery and ESC frames between), every single-bit flip of a
+    usual one, and every truncation."""
+    from simlink.codec import RawFrame, split_datagram
+    from fc_firmware.shell.loop import sim_lean_parsers, split_sim_datagram
+
+    pl = Plant(seed=7)
+    pl.place(z=-3.0, rpm=5000)
+    shell = PlantShell(pl, 0, log=lambda s: None)
+    rx = mavlink.MAVLink(None, 0, 0)
+    lean = sim_lean_parsers()
+    ids = frozenset((mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,))
+
+    def same(data: bytes) -> bool:
+        a = split_sim_datagram(rx, data, True, lean)
+        a = None if a is None else [(type(m), m.data if isinstance(m, RawFrame) else m.get_type()) for m in a]
+        b = split_datagram(rx, data, ids, lean)
+        b = None if b is None else [(type(m), m.data if isinstance(m, RawFrame) else m.get_type()) for m in b]
+        return a == b
+    try:
+        usual = None
+        for k in range(60):
+            pl.advance(0.002)
+            data = shell._build_frame()
+            assert same(data), k
+            if usual is None and len(split_datagram(rx, data, ids, lean)) == 2:
+                usual = data
+        assert usual is not None
+        rng = random.Random(3)
+        for i in range(len(usual)):
+            for _ in range(3):
+                bad = bytearray(usual)
+                bad[i] ^= 1 << rng.randrange(8)
+                assert same(bytes(bad)), i
+            assert same(usual[:i]), i
+        assert same(usual + usual[:20])
+    finally:
+        shell.sock.close()
+
+
 def test_the_fc_reads_hil_sensor_into_one_reused_frame():
     """The FC's lean parsers: one SensorFrame, one GpsFix and one BatteryReading refilled with
     exactly pymavlink's field values, and RAW_RPM samples with pymavlink's."""

@@ -32,7 +32,8 @@ from fc_firmware.navigator.plan import PlanSet
 from fc_firmware.shell.param_store import ParamStore
 from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink
-from simlink.codec import BatteryReading, GpsFix, SensorFrame, encode, lean_hil_sensor, lean_raw_rpm, split_datagram
+from simlink.codec import (BatteryReading, GpsFix, RawFrame, SensorFrame, encode, lean_hil_sensor, lean_raw_rpm,
+                           split_datagram)
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
 from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, PeriodStats, SPIN_S, Spin, apply_placement, log_line, write_stats
 from simlink.udp import LinkStats, poll_ready, udp_socket
@@ -43,7 +44,8 @@ GAP_GIVE_UP_S = 0.5  # pipelined: a missing frame not re-sent by then is skipped
 PLANT_RESTART_US = 500_000  # lockstep: a frame this much older than the last tick is a new world
 SIM_LOST_S = 0.3  # lockstep, clock running: no frame for this long (wall) means the plant is gone
 HELLO_PERIOD_S = 0.5
-_LAZY = frozenset((mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,))
+_SENSOR_ID, _TRUTH_ID = mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+_LAZY = frozenset((_TRUTH_ID,))
 _LEAN_SIM = {mavlink.MAVLINK_MSG_ID_HIL_SENSOR: lean_hil_sensor}
 
 
@@ -51,8 +53,25 @@ def split_sim_datagram(mav, data: bytes, truth_lazy: bool, lean: dict | None = N
     """``split_datagram`` for the simulator link: HIL_SENSOR parsed lean (CRC, struct; into a
     reused :class:`simlink.codec.SensorFrame` with ``lean={HIL_SENSOR id: frame.parser()}``)
     and, with truth_lazy, HIL_STATE_QUATERNION left undecoded; other frames through pymavlink.
-    Same result and the same rejections (bad magic, truncated, bad CRC, unknown id: None)."""
-    return split_datagram(mav, data, _LAZY if truth_lazy else frozenset(), lean or _LEAN_SIM)
+    Same result and the same rejections (bad magic, truncated, bad CRC, unknown id: None).
+    Nine frames in ten are HIL_SENSOR then the truth and nothing else: with truth_lazy those are
+    split without the generic loop (the same result)."""
+    lean = lean or _LEAN_SIM
+    if truth_lazy:
+        n = len(data)
+        # unsigned MAVLink 2 HIL_SENSOR at 0 (id 107, little endian in bytes 7..9) ...
+        if n > 24 and data[0] == 0xFD and not data[2] & 1 and data[7] == _SENSOR_ID and not data[8] and not data[9]:
+            i = 12 + data[1]
+            # ... then the truth (id 115), ending the datagram
+            if (i + 10 <= n and data[i] == 0xFD and data[i + 7] == _TRUTH_ID and not data[i + 8] and not data[i + 9]
+                    and i + 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0) == n
+                    and _TRUTH_ID not in lean and _SENSOR_ID in lean):
+                try:
+                    m = lean[_SENSOR_ID](data, 0, i)
+                except Exception:  # as split_datagram: never crash on input
+                    return None
+                return None if m is None else [m, RawFrame(_TRUTH_ID, data[i:], mav)]
+    return split_datagram(mav, data, _LAZY if truth_lazy else frozenset(), lean)
 
 
 def sim_lean_parsers() -> dict:
