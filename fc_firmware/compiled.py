@@ -110,6 +110,28 @@ def _accessor(dtype: np.dtype) -> type:
     return cls
 
 
+class StatusView:
+    """A block's status as Python reads it: named parts (a PID's status per axis, say) as
+    attributes, and every other attribute read from, and written to, the block's output record
+    (a :func:`struct` view): ``StatusView(rec, roll=pid_roll.status)``, ``view.roll.p``,
+    ``view.sat_count``."""
+
+    __slots__ = ("_parts", "_rec")
+
+    def __init__(self, rec, **parts) -> None:
+        object.__setattr__(self, "_rec", rec)
+        object.__setattr__(self, "_parts", parts)
+
+    def __getattr__(self, name: str):
+        part = self._parts.get(name)
+        return getattr(self._rec, name) if part is None else part
+
+    def __setattr__(self, name: str, value) -> None:
+        if name in self._parts:
+            raise AttributeError(f"{name} is a part of the status, not a field")
+        setattr(self._rec, name, value)
+
+
 def reset_record(arr: np.ndarray, cls: type) -> None:
     """Every field of every element back to its dataclass default, in place."""
     for f in fields(cls):

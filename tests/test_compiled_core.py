@@ -122,7 +122,7 @@ def run_control_sequence(seed: int = 5, n: int = 2500) -> list[list[float]]:
                 z = math.nan
             t = (alt.update(z_sp, z, vz, 0.01, tc, mx.status_array, 0.1 * vz) if k % 4
                  else alt.update_vz(z_sp / 5.0, vz, 0.01, tc, mx.status))
-            row += [t] + [float(getattr(alt.status, f)) for f in alt.status._out.dtype.names]
+            row += [t] + [float(getattr(alt.status, f)) for f in alt.status.dtype.names]
             row += [float(getattr(p.state, f)) for p in (alt.pid_vz, alt.pid_single) for f in p.state.dtype.names]
         rows.append(row)
     return rows

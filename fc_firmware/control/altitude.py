@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fc_firmware.compiled import copy_into, entry, jit, new_record, struct
+from fc_firmware.compiled import StatusView, copy_into, entry, jit, new_record, struct
 from fc_firmware.control.mixer import sat_record
 from fc_firmware.control.pid import (Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step,
                                      set_output_limits)
@@ -121,24 +121,6 @@ class AltitudeGains:
     thr_max: float = 0.0
     cos_min: float = 1.0  # max(cos(ALT_TILT_MAX), 1e-3)
     single_full_n: float = 1.0
-
-
-class AltitudeStatus:
-    """The PIDs' terms (``vz_pid``, ``single_pid``: PidStatus fields) and the AltitudeOut fields
-    (``mode`` ... ``nonfinite``, read and written by name)."""
-
-    __slots__ = ("vz_pid", "single_pid", "_out")
-
-    def __init__(self, vz_pid, single_pid, out) -> None:
-        object.__setattr__(self, "vz_pid", vz_pid)
-        object.__setattr__(self, "single_pid", single_pid)
-        object.__setattr__(self, "_out", out)
-
-    def __getattr__(self, name: str):
-        return getattr(self._out, name)
-
-    def __setattr__(self, name: str, value) -> None:
-        setattr(self._out, name, value)
 
 
 VZ, SINGLE = 0, 1  # the PIDs' rows in the records: climb rate, the report's single PID
@@ -281,7 +263,8 @@ class AltitudeController:
         S, ST, P, _, O = self._rec = _records()
         self.pid_vz, self.pid_single = (Pid(pp, (S[i:i + 1], ST[i:i + 1], P[i:i + 1]))
                                         for i, pp in ((VZ, params.vz), (SINGLE, params.single)))
-        self.status = AltitudeStatus(self.pid_vz.status, self.pid_single.status, struct(O))
+        # the PIDs' terms (vz_pid, single_pid: PidStatus fields) and the AltitudeOut fields by name
+        self.status = StatusView(struct(O), vz_pid=self.pid_vz.status, single_pid=self.pid_single.status)
         self.set_params(params)
         self.status.thrust = params.thr_hover
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fc_firmware.compiled import copy_into, entry, jit, new_record, reset_record, struct
+from fc_firmware.compiled import StatusView, copy_into, entry, jit, new_record, reset_record, struct
 from fc_firmware.control.mixer import sat_record
 from fc_firmware.control.pid import Pid, PidParams, PidState, PidStatus, pid_param_defs, pid_step
 from fc_firmware.params import ParamDef, ParamFields, RegistryParams
@@ -91,19 +91,6 @@ class RateGains:
     max_y: float = 0.0
 
 
-class RateStatus:
-    """PID terms per axis (``roll``, ``pitch``, ``yaw``: PidStatus fields) and the RateOut fields
-    (``sp_p`` ... ``nonfinite``)."""
-
-    __slots__ = ("roll", "pitch", "yaw", "_out")
-
-    def __init__(self, roll, pitch, yaw, out) -> None:
-        self.roll, self.pitch, self.yaw, self._out = roll, pitch, yaw, out
-
-    def __getattr__(self, name: str):
-        return getattr(self._out, name)
-
-
 @jit(inline="always")
 def _clip(x: float, lim: float) -> float:
     return lim if x > lim else (-lim if x < -lim else x)
@@ -156,7 +143,9 @@ class RateController:
         self.pid_roll, self.pid_pitch, self.pid_yaw = (
             Pid(pp, (self._S[i:i + 1], self._ST[i:i + 1], self._P[i:i + 1]))
             for i, pp in enumerate((pr.roll, pr.pitch, pr.yaw)))
-        self.status = RateStatus(self.pid_roll.status, self.pid_pitch.status, self.pid_yaw.status, struct(self._O))
+        # PID terms per axis (roll, pitch, yaw: PidStatus fields) and the RateOut fields by name
+        self.status = StatusView(struct(self._O), roll=self.pid_roll.status, pitch=self.pid_pitch.status,
+                                 yaw=self.pid_yaw.status)
         self.set_params(pr)
 
     def set_params(self, params: RateParams) -> None:
