@@ -262,7 +262,12 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
     kinds = {"strict": {}, "strict_rec": {"recorder": True}, "pipe": {"pipeline": True},
              "pipe_rec": {"recorder": True, "pipeline": True}}
     runs: dict = {k: [] for k in kinds}
+    # the ceiling's round trip is measured before each repeat and once at the end, and the best
+    # (least) taken, as the flights' figures are the best of theirs: one noisy moment would make
+    # every ratio of the run flatter (a round trip of 39 µs instead of 21 µs at the end of a run)
+    round_trips = []
     for _ in range(max(1, repeats)):
+        round_trips.append(same_core_round_trip_us())
         for k, kw in kinds.items():
             runs[k].append(lockstep_rtf(flight_s, **kw))
     ls, lr, lp, lpr = (max(runs[k], key=lambda r: r["rtf"]) for k in kinds)
@@ -295,7 +300,9 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
         for k, val in realtime_stats(realtime_s).items():
             out["realtime_" + k] = val
     out["placement"] = os.environ.get("QUAD_SITL_CPU", "auto")
-    add_ratios(out, same_core_round_trip_us())
+    round_trips.append(same_core_round_trip_us())
+    out["same_core_round_trip_us_all"] = [round(r, 2) for r in round_trips]
+    add_ratios(out, min(round_trips))
     return out
 
 
@@ -368,7 +375,8 @@ def main(args) -> int:
           f"pipelined {d.get('pipelined_rtf_all')}, with the recorder {d.get('pipelined_rtf_recorder_all')})")
     print(f"  a vehicle's start-up (heartbeats heard)  {f('startup_s', '8.2f')} s, stop {f('shutdown_s', '.2f')} s "
           "(warm cache, least of the launches)")
-    print(f"  the machine's ceiling: same-CPU round trip {f('same_core_round_trip_us', '.1f')} µs → "
+    print(f"  the machine's ceiling: same-CPU round trip {f('same_core_round_trip_us', '.1f')} µs "
+          f"(the least of {d.get('same_core_round_trip_us_all')}) → "
           f"{f('ceiling_rtf', '.0f')}× real time at zero compute; strict lockstep "
           f"{100 * d.get('lockstep_ceiling_frac', 0):.1f} %, pipelined {100 * d.get('pipelined_ceiling_frac', 0):.1f} %, "
           f"in-process {d.get('inproc_ceiling_ratio', 0):.2f}× of it")

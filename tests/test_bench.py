@@ -37,6 +37,9 @@ def test_bench_json_has_every_measurement(tmp_path):
     assert all(d[k] >= 0 for k in KEYS if k.endswith(("_misses", "_p50_ms"))), d
     # the ceiling is 2 ms over the same-CPU round trip, and each fraction is its factor over it
     assert d["ceiling_rtf"] == pytest.approx(2000.0 / d["same_core_round_trip_us"])
+    # the ceiling as the flights: the best of its measurements, one before each repeat and one at the end
+    assert len(d["same_core_round_trip_us_all"]) == d["lockstep_repeats"] + 1
+    assert d["same_core_round_trip_us"] == pytest.approx(min(d["same_core_round_trip_us_all"]), abs=0.01)
     for frac, rtf in (("lockstep_ceiling_frac", "lockstep_rtf"), ("pipelined_ceiling_frac", "pipelined_rtf"),
                       ("inproc_ceiling_ratio", "inproc_rtf_500hz")):
         assert d[frac] == pytest.approx(d[rtf] / d["ceiling_rtf"])
