@@ -255,8 +255,6 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
         "firmware_tick_us": firmware_tick_us(),
     }
     out.update(codec_us())
-    out["inproc_rtf_500hz"] = inproc_rtf(seconds, 500)
-    out["inproc_rtf_1000hz"] = inproc_rtf(seconds, 1000)
     # the four lockstep flights, interleaved `repeats` times; each figure is the best of its
     # repeats (on a shared VM a single pair differs by ±15 % from one run to the next)
     kinds = {"strict": {}, "strict_rec": {"recorder": True}, "pipe": {"pipeline": True},
@@ -266,10 +264,16 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
     # (least) taken, as the flights' figures are the best of theirs: one noisy moment would make
     # every ratio of the run flatter (a round trip of 39 µs instead of 21 µs at the end of a run)
     round_trips = []
+    inproc: dict = {500: [], 1000: []}  # the in-process loop, the best of as many runs
     for _ in range(max(1, repeats)):
         round_trips.append(same_core_round_trip_us())
+        for hz, got in inproc.items():
+            got.append(inproc_rtf(seconds, hz))
         for k, kw in kinds.items():
             runs[k].append(lockstep_rtf(flight_s, **kw))
+    for hz, got in inproc.items():
+        out[f"inproc_rtf_{hz}hz"] = max(got)
+    out["inproc_rtf_500hz_all"] = [round(x, 1) for x in inproc[500]]
     ls, lr, lp, lpr = (max(runs[k], key=lambda r: r["rtf"]) for k in kinds)
     out["lockstep_repeats"] = max(1, repeats)
     out["lockstep_rtf_all"] = [round(r["rtf"], 2) for r in runs["strict"]]
@@ -360,7 +364,7 @@ def main(args) -> int:
     print(f"  MAVLink encode+decode per frame          {f('codec_per_frame_us')} µs  (frame "
           f"{f('encode_frame_us', '.1f')} + {f('decode_frame_us', '.1f')}, actuators "
           f"{f('encode_actuators_us', '.1f')} + {f('decode_actuators_us', '.1f')})")
-    print(f"  in-process closed loop, 500 Hz loop      {f('inproc_rtf_500hz')} × real time")
+    print(f"  in-process closed loop, 500 Hz loop      {f('inproc_rtf_500hz')} × real time (the best of {d.get('inproc_rtf_500hz_all')})")
     print(f"  in-process closed loop, 1 kHz loop       {f('inproc_rtf_1000hz')} × real time")
     print(f"  two processes, lockstep, scripted flight {f('lockstep_rtf')} × real time "
           f"(plant while running {f('lockstep_plant_rtf_running', '.1f')}×)")

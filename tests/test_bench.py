@@ -40,6 +40,8 @@ def test_bench_json_has_every_measurement(tmp_path):
     # the ceiling as the flights: the best of its measurements, one before each repeat and one at the end
     assert len(d["same_core_round_trip_us_all"]) == d["lockstep_repeats"] + 1
     assert d["same_core_round_trip_us"] == pytest.approx(min(d["same_core_round_trip_us_all"]), abs=0.01)
+    assert len(d["inproc_rtf_500hz_all"]) == d["lockstep_repeats"]
+    assert d["inproc_rtf_500hz"] == pytest.approx(max(d["inproc_rtf_500hz_all"]), abs=0.05)
     for frac, rtf in (("lockstep_ceiling_frac", "lockstep_rtf"), ("pipelined_ceiling_frac", "pipelined_rtf"),
                       ("inproc_ceiling_ratio", "inproc_rtf_500hz")):
         assert d[frac] == pytest.approx(d[rtf] / d["ceiling_rtf"])
