@@ -248,8 +248,9 @@ def realtime_stats(seconds: float = 60.0) -> dict:
 def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0, repeats: int = 3) -> dict:
     """Every measurement of one run; real-time factors also as fractions of the machine's own
     ceiling (``gcs_tools.ceiling``), which is what carries from one machine to another.  The
-    lockstep flights (strict, pipelined, each with and without the recorder) are interleaved
-    ``repeats`` times and each figure is the best of its repeats."""
+    lockstep flights (strict, pipelined, each with and without the recorder), the in-process loop
+    and the ceiling's round trip are interleaved ``repeats`` times (the round trip once more at the
+    end) and each figure is the best of its repeats."""
     out = {
         "plant_step_us": plant_step_us(),
         "firmware_tick_us": firmware_tick_us(),
