@@ -115,14 +115,17 @@ def codec_us(n: int = 3000) -> dict:
             k[0] += 1
             fc.split_sim(frames[k[0] % 100])
 
-        acts = [fc.encode_output(out) for _ in range(100)]
-
         def enc_out():
             fc.encode_output(out)
 
+        # the plant reads the answer where recvfrom_into put it (its frame path: PlantShell._received)
+        act = fc.encode_output(out)
+        ps._rbuf[:len(act)] = act
+        if ps._received(len(act), addr) is None:
+            raise RuntimeError("bench: the plant did not take the FC's answer")
+
         def dec_out():
-            k[0] += 1
-            ps._datagram(acts[k[0] % 100], addr)
+            ps._received(len(act), addr)
 
         r = {"encode_frame_us": statistics.median(enc_frames(n) for _ in range(5)), "decode_frame_us": _median_us(dec_frame, n),
              "encode_actuators_us": _median_us(enc_out, n), "decode_actuators_us": _median_us(dec_out, n)}
