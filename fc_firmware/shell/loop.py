@@ -35,7 +35,7 @@ from simlink import mavlink
 from simlink.codec import (BatteryReading, GpsFix, RawFrame, SensorFrame, encode, lean_hil_sensor, lean_raw_rpm,
                            split_datagram)
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
-from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, PeriodStats, SPIN_S, Spin, apply_placement, log_line, write_stats
+from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, apply_placement, log_line, write_stats
 from simlink.udp import LinkStats, poll_ready, udp_socket
 
 STALL_S = 2.0

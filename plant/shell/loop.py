@@ -53,7 +53,7 @@ from simlink import mavlink
 from simlink.codec import parse_actuators, split_datagram
 from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
 from simlink.protocol import PIPELINED, PLANT_COMPID, PLANT_SYSID, SIM_CLOCK, SIM_FAULT
-from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, PeriodStats, SPIN_S, Spin, log_line, write_stats
+from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, log_line, write_stats
 from simlink.udp import LinkStats, udp_socket
 
 if TYPE_CHECKING:
