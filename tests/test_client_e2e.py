@@ -141,6 +141,18 @@ def test_pipelined_lockstep_flies_the_same_with_and_without_link_loss(vehicle_fa
     hashes = [re.findall(r"state ([0-9a-f]{16})", log) for log in logs]  # 16 digits: text may follow
     assert hashes[0] and hashes[0] == hashes[1], hashes
 
+def test_a_lost_frame_is_re_sent_after_20_mean_round_trips_within_1_to_50_ms():
+    """The README's re-send rule: 20 x the running mean of the clean round trips, at least 1 ms
+    and at most 50 ms; the first round trip sets the mean, later ones move it 1 %."""
+    from plant.shell.loop import next_resend
+    assert next_resend(0.0, 100e-6) == (pytest.approx(100e-6), pytest.approx(2e-3))
+    assert next_resend(0.0, 10e-6)[1] == pytest.approx(1e-3)  # the floor
+    assert next_resend(0.0, 0.01)[1] == pytest.approx(0.05)  # the ceiling
+    mean, resend = next_resend(100e-6, 200e-6)
+    assert mean == pytest.approx(101e-6) and resend == pytest.approx(2.02e-3)
+    assert next_resend(100e-6, 10.0)[0] == pytest.approx(0.99 * 100e-6 + 0.01 * 0.05)  # a stall counts as 50 ms
+
+
 def test_param_round_trip_and_rejection(vehicle):
     v = vehicle
     reg = make_registry()

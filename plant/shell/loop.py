@@ -9,7 +9,7 @@ Lockstep (default): one frame per FC tick.  A frame is ONE datagram holding HIL_
 HIL_GPS and BATTERY_STATUS when due, then HIL_STATE_QUATERNION (truth).  The plant waits for
 HIL_ACTUATOR_CONTROLS with the frame's time_usec, applies the commands, integrates the frame
 period (``Plant.advance``) and only then sends the next frame.  A frame that is not answered
-within the re-send time-out (wall: 20 x the running mean round trip, clamped to 5..50 ms)
+within the re-send time-out (wall: 20 x the running mean round trip, clamped to 1..50 ms)
 is re-sent byte for byte (the FC answers a repeated time_usec with
 its previous output, without ticking), so a lost datagram costs time, never determinism.
 ``--speed N`` sleeps to keep simulated time at N x wall time; ``max`` never sleeps.
@@ -63,10 +63,18 @@ STALL_S = 2.0
 FC_LOST_S = 1.0  # lockstep: no actuator command for this long (wall) means the FC is gone
 # lockstep: a frame not answered within 20 round trips (the mean of the clean ones) is re-sent, not
 # sooner than MIN nor later than MAX; a re-sent frame the FC already ticked is answered again
-RESEND_MIN_S, RESEND_MAX_S = 0.002, 0.05
+RESEND_MIN_S, RESEND_MAX_S = 0.001, 0.05
 # real time: sleep until this long before a frame is due, then busy-wait for it (env
 # QUAD_SITL_RT_SPIN_US; 0 = sleep all the way: select's wake-up lateness becomes period jitter)
 RT_SPIN_S = float(os.environ.get("QUAD_SITL_RT_SPIN_US", "0")) * 1e-6
+
+
+def next_resend(rtt_mean_s: float, rtt_s: float) -> tuple[float, float]:
+    """(running mean round trip, re-send time-out), both wall s, after a clean round trip of
+    ``rtt_s``: the mean moves 1 % towards it (the first sets it; one past 50 ms counts as 50 ms),
+    the time-out is 20 x the mean, clamped to RESEND_MIN_S..RESEND_MAX_S."""
+    mean = rtt_s if rtt_mean_s == 0.0 else 0.99 * rtt_mean_s + 0.01 * min(rtt_s, 0.05)
+    return mean, min(RESEND_MAX_S, max(RESEND_MIN_S, 20.0 * mean))
 
 
 class PlantShell(SimLinkIO, Frames, ClockRules):
@@ -333,9 +341,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
                 stall_reported = False
             # the exchange for this frame is complete
             if t_sent == t_wait0 and self.resend_fixed is None and act is not None:  # a clean round trip
-                rtt = now - t_sent
-                self.rtt_s = rtt if self.rtt_s == 0.0 else 0.99 * self.rtt_s + 0.01 * min(rtt, 0.05)
-                self.resend_s = min(RESEND_MAX_S, max(RESEND_MIN_S, 20.0 * self.rtt_s))
+                self.rtt_s, self.resend_s = next_resend(self.rtt_s, now - t_sent)
             if act is not None:
                 pl.set_commands(act.controls)
             pl.advance(self.frame_dt)

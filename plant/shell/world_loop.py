@@ -33,7 +33,7 @@ import select
 import struct
 import time
 
-from plant.shell.loop import FC_LOST_S, RESEND_MAX_S, RESEND_MIN_S, STALL_S, PlantShell
+from plant.shell.loop import FC_LOST_S, RESEND_MAX_S, STALL_S, PlantShell, next_resend
 from plant.world import World
 from simlink import mavlink
 from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
@@ -353,9 +353,7 @@ class WorldShell(ClockRules):
             return False
         now = time.perf_counter()
         if clean and self.resend_fixed is None:
-            rtt = now - t0
-            self.rtt_s = rtt if self.rtt_s == 0.0 else 0.99 * self.rtt_s + 0.01 * min(rtt, 0.05)
-            self.resend_s = min(RESEND_MAX_S, max(RESEND_MIN_S, 20.0 * self.rtt_s))
+            self.rtt_s, self.resend_s = next_resend(self.rtt_s, now - t0)
         for ln in told:
             if ln.told_standby:
                 ln.told_standby = False
