@@ -1,5 +1,7 @@
 import compileall
+import os
 import pathlib
+import subprocess
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -7,12 +9,22 @@ sys.path.insert(0, str(ROOT))
 
 
 def pytest_configure(config) -> None:
-    """Byte-compile the project's packages once, before the workers start: the tests run this
-    checkout (here and in every child process, which gets it first on PYTHONPATH), and where
-    PYTHONDONTWRITEBYTECODE is set (as on CI's machines) each of the suite's hundreds of child
-    processes would otherwise compile its ~70 modules from source again (~0.2 s of CPU each).
-    Only stale files are written."""
+    """Before the workers start (in the controller only): byte-compile the project's packages,
+    and load the FC's and the plant's compiled kernels once, so that numba's on-disk cache is
+    filled before the tests run.
+
+    The tests run this checkout (here and in every child process, which gets it first on
+    PYTHONPATH). Where PYTHONDONTWRITEBYTECODE is set (as on CI's machines) each of the suite's
+    hundreds of child processes would otherwise compile its ~70 modules from source again
+    (~0.2 s of CPU each); compileall writes only stale files. On a clean clone the kernels take
+    ~15 s each to compile; loaded by two processes side by side here, they are not compiled again
+    by every worker and vehicle that starts while the cache is still empty (~1 s when it is warm)."""
     if hasattr(config, "workerinput"):  # an xdist worker: the controller has done it
         return
     for pkg in ("simlink", "fc_firmware", "plant", "gcs_tools"):
         compileall.compile_dir(ROOT / pkg, quiet=1)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH")))))
+    procs = [subprocess.Popen([sys.executable, "-c", f"import {m}"], env=env, cwd=ROOT)
+             for m in ("fc_firmware.shell.main", "plant.shell.main")]
+    for p in procs:  # a failure shows again in the tests that import it
+        p.wait()
