@@ -15,6 +15,7 @@ import time
 
 import pytest
 
+from gcs_tools.client import launch
 from simlink import mavlink as M
 
 MISSION, FENCE, RALLY = 0, 1, 2
@@ -188,6 +189,34 @@ def mission_current(g, timeout: float = 5.0, after=None):
     m = g.recv(_is("MISSION_CURRENT"), timeout)
     assert m is not None, "no MISSION_CURRENT"
     return m
+
+
+@pytest.fixture(scope="module")
+def one_vehicle():
+    """One vehicle for the module (held at t = 0, speed max), torn down at the end."""
+    v = launch()
+    try:
+        yield v
+    finally:
+        v.shutdown()
+
+
+@pytest.fixture
+def vehicle(one_vehicle):
+    """The module's vehicle as a fresh one for each test: every store cleared (MISSION_CLEAR_ALL
+    of all types, acknowledged, and the MISSION_CURRENT it causes taken), what waits drained,
+    and the test's listeners gone after it."""
+    v = one_vehicle
+    v.pump(0.0)
+    v._send(M.MAVLink_mission_clear_all_message(1, 1, M.MAV_MISSION_TYPE_ALL))
+    ack = v.pump(5.0, until=_is("MISSION_ACK", M.MAV_MISSION_TYPE_ALL))
+    assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED, ack
+    v.pump(0.3, until=_is("MISSION_CURRENT"))  # said at once when a plan was cleared: not the test's
+    listeners = list(v._listeners)
+    try:
+        yield v
+    finally:
+        v._listeners[:] = listeners
 
 
 @pytest.fixture
