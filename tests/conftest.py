@@ -15,10 +15,11 @@ def pytest_configure(config) -> None:
 
     The tests run this checkout (here and in every child process, which gets it first on
     PYTHONPATH). Where PYTHONDONTWRITEBYTECODE is set (as on CI's machines) each of the suite's
-    hundreds of child processes would otherwise compile its ~70 modules from source again
-    (~0.2 s of CPU each); compileall writes only stale files. On a clean clone the kernels take
-    ~15 s each to compile; loaded by two processes side by side here, they are not compiled again
-    by every worker and vehicle that starts while the cache is still empty (~1 s when it is warm)."""
+    hundreds of child processes would otherwise compile the project modules it imports (the FC
+    60, the plant 26) from source again (~0.2 s of CPU each); compileall writes only stale files.
+    On a clean clone the kernels take ~15 s each to compile; loaded by two processes side by side
+    here, they are not compiled again by every worker and vehicle that starts while the cache is
+    still empty (~1 s when it is warm)."""
     if hasattr(config, "workerinput"):  # an xdist worker: the controller has done it
         return
     for pkg in ("simlink", "fc_firmware", "plant", "gcs_tools"):
