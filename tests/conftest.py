@@ -14,7 +14,7 @@ def pytest_configure(config) -> None:
     filled before the tests run.
 
     The tests run this checkout (here and in every child process, which gets it first on
-    PYTHONPATH). Where PYTHONDONTWRITEBYTECODE is set (as on CI's machines) each of the suite's
+    PYTHONPATH). Where PYTHONDONTWRITEBYTECODE is set (as on these VMs) each of the suite's
     hundreds of child processes would otherwise compile the project modules it imports (the FC
     60, the plant 26) from source again (~0.2 s of CPU each); compileall writes only stale files.
     On a clean clone the kernels take ~15 s each to compile; loaded by two processes side by side
