@@ -141,6 +141,7 @@ def test_pipelined_lockstep_flies_the_same_with_and_without_link_loss(vehicle_fa
     hashes = [re.findall(r"state ([0-9a-f]{16})", log) for log in logs]  # 16 digits: text may follow
     assert hashes[0] and hashes[0] == hashes[1], hashes
 
+
 def test_a_lost_frame_is_re_sent_after_20_mean_round_trips_within_1_to_50_ms():
     """The README's re-send rule: 20 x the running mean of the clean round trips, at least 1 ms
     and at most 50 ms; the first round trip sets the mean, later ones move it 1 %."""
