@@ -1,5 +1,4 @@
 import compileall
-import os
 import pathlib
 import subprocess
 import sys
@@ -24,8 +23,8 @@ def pytest_configure(config) -> None:
         return
     for pkg in ("simlink", "fc_firmware", "plant", "gcs_tools"):
         compileall.compile_dir(ROOT / pkg, quiet=1)
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, (str(ROOT), os.environ.get("PYTHONPATH")))))
-    procs = [subprocess.Popen([sys.executable, "-c", f"import {m}"], env=env, cwd=ROOT)
+    from gcs_tools.launcher import child_env  # this checkout first on PYTHONPATH, as every child gets it
+    procs = [subprocess.Popen([sys.executable, "-c", f"import {m}"], env=child_env(), cwd=ROOT)
              for m in ("fc_firmware.shell.main", "plant.shell.main")]
     for p in procs:  # a failure shows again in the tests that import it
         p.wait()
