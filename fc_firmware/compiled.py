@@ -18,6 +18,7 @@ block in another file (a helper it calls), touch the file of the entry point, or
 from __future__ import annotations
 
 import functools
+import operator
 import types
 from dataclasses import fields
 from typing import Any, Callable
@@ -110,26 +111,33 @@ def _accessor(dtype: np.dtype) -> type:
     return cls
 
 
-class StatusView:
+def StatusView(rec, **parts):  # noqa: N802 (made like a class, as it was one)
     """A block's status as Python reads it: named parts (a PID's status per axis, say) as
-    attributes, and every other attribute read from, and written to, the block's output record
-    (a :func:`struct` view): ``StatusView(rec, roll=pid_roll.status)``, ``view.roll.p``,
-    ``view.sat_count``."""
+    read-only attributes, and every other attribute read from, and written to, the block's output
+    record as on ``rec`` (a :func:`struct` view): ``StatusView(rec, roll=pid_roll.status)``,
+    ``view.roll.p``, ``view.sat_count``.  Its class is the record's accessor with the parts added
+    (one class per record type and part names): a part is read by a C-level getter and a field
+    by the record's own property, without a Python ``__getattr__`` (0.9 µs a read before)."""
+    base = type(rec)
+    names = tuple(parts)
+    for n in names:
+        if hasattr(base, n):
+            raise ValueError(f"{n}: a field of the record, not a part")
+    cls = _VIEWS.get((base, names))
+    if cls is None:
+        ns = {"__slots__": tuple("_part_" + n for n in names)}
+        for n in names:
+            ns[n] = property(operator.attrgetter("_part_" + n), doc=f"the status of part {n}")
+        cls = _VIEWS[(base, names)] = type("StatusView", (base,), ns)
+    view = object.__new__(cls)
+    for slot in ("_v", "_m", "dtype"):
+        object.__setattr__(view, slot, getattr(rec, slot))
+    for n, part in parts.items():
+        object.__setattr__(view, "_part_" + n, part)
+    return view
 
-    __slots__ = ("_parts", "_rec")
 
-    def __init__(self, rec, **parts) -> None:
-        object.__setattr__(self, "_rec", rec)
-        object.__setattr__(self, "_parts", parts)
-
-    def __getattr__(self, name: str):
-        part = self._parts.get(name)
-        return getattr(self._rec, name) if part is None else part
-
-    def __setattr__(self, name: str, value) -> None:
-        if name in self._parts:
-            raise AttributeError(f"{name} is a part of the status, not a field")
-        setattr(self._rec, name, value)
+_VIEWS: dict = {}
 
 
 def reset_record(arr: np.ndarray, cls: type) -> None:
