@@ -219,3 +219,29 @@ def test_the_interpreter_switch_really_interprets():
     assert out.stdout.strip() == "function"
     from fc_firmware.estimator import core
     assert type(core.tick).__name__ == "CPUDispatcher"
+
+
+def test_a_status_view_reads_its_parts_and_the_records_fields_and_refuses_to_overwrite_a_part():
+    """``StatusView``: the parts are what was given (read-only), a field read or written through
+    the view is the block's record itself, anything else is refused; no Python ``__getattr__`` on
+    the way (a read through one cost 0.9 µs, 0.2 without)."""
+    import pytest
+
+    from fc_firmware.control.altitude import AltitudeController
+    from fc_firmware.control.rate import RateController
+
+    rc = RateController()
+    v = rc.status
+    assert v.roll is rc.pid_roll.status and v.yaw is rc.pid_yaw.status
+    assert not hasattr(type(v), "__getattr__")
+    v.sp_p = 0.25
+    assert rc._O["sp_p"][0] == 0.25 and v.sp_p == 0.25
+    rc._O["sp_q"][0] = -1.5
+    assert v.sp_q == -1.5
+    with pytest.raises(AttributeError):
+        v.roll = rc.pid_pitch.status
+    with pytest.raises(AttributeError):
+        v.not_a_field = 1.0
+    alt = AltitudeController()
+    assert alt.status.vz_pid is alt.pid_vz.status and type(alt.status) is not type(v)
+    assert alt.status.dtype == alt._rec[4].dtype
