@@ -186,6 +186,7 @@ def step_arena(a, wind, n, h, dt, t, sc, nbuf, ns):
                 a[A_SN:A_SN + SN_SIZE], a[A_SP:A_SP + SP_SIZE], sc, nbuf, ns)
 
 
+
 @njit(cache=True, inline="always")
 def _i16(v):
     """v rounded half to even (as Python's round) and clamped to ±32767."""
@@ -389,8 +390,9 @@ def _flush_stale_cache() -> None:
                 return
     except OSError:
         pass
-    for fn in (normal, sample, step, truth, pack, pack_rpm):
-        fn._cache.flush()
+    for fn in list(globals().values()):  # every kernel of this file: each may inline the others' code
+        if hasattr(fn, "_cache"):
+            fn._cache.flush()
     try:
         os.makedirs(path, exist_ok=True)
         with open(stamp, "w") as f:
