@@ -187,6 +187,22 @@ def step_arena(a, wind, n, h, dt, t, sc, nbuf, ns):
 
 
 
+@njit(cache=True)
+def step_pack(a, wind, n, h, dt, t, sc, nbuf, ns, c0, c1, c2, c3, buf, tq, seq, sysid, compid, pack_ok):
+    """A usual frame in one call: the four motor commands c0..c3 (0..1, checked by the caller)
+    set, the frame integrated (:func:`step_arena`; t: its end, µs), and, with ``pack_ok`` and no
+    slower message come due, the next sensor frame packed into buf (:func:`pack`: HIL_SENSOR
+    numbered seq, HIL_STATE_QUATERNION seq + 1).  Returns the due bits | the bytes packed << 8
+    (0 bytes: not packed, the caller builds the frame)."""
+    cmd = a[A_CMD:A_CMD + 4]
+    cmd[0], cmd[1], cmd[2], cmd[3] = c0, c1, c2, c3
+    due = step_arena(a, wind, n, h, dt, t, sc, nbuf, ns)
+    if not pack_ok or due & (DUE_GPS | DUE_BATT | DUE_ESC):
+        return due
+    end = pack(buf, a[A_STATE:A_STATE + 13], a[A_SN:A_SN + SN_SIZE], a[A_SP:A_SP + SP_SIZE], tq, t, seq,
+               (seq + 1) & 0xFF, sysid, compid)
+    return due | (end << 8)
+
 @njit(cache=True, inline="always")
 def _i16(v):
     """v rounded half to even (as Python's round) and clamped to ±32767."""

@@ -6,7 +6,8 @@ message objects that travel to the flight controller (HIL_SENSOR, HIL_GPS, BATTE
 HIL_STATE_QUATERNION as ground truth); the same objects are passed in process and over UDP.
 Per frame the work is compiled (``plant.frame``): ``advance`` is one call (substeps, then the
 sensors with their noise), ``pack_frame`` another (HIL_SENSOR and HIL_STATE_QUATERNION written
-into the caller's buffer); HIL_GPS, BATTERY_STATUS and RAW_RPM (10–50 Hz) stay in Python.
+into the caller's buffer), and the lockstep shell's usual frame, commands to packed frame, is one
+(``advance_packed``); HIL_GPS, BATTERY_STATUS and RAW_RPM (10–50 Hz) are packed by further calls.
 
 Motor commands: 0..1 per motor (order 1..4 of airframe.md).  A NaN or non-finite command is
 taken as 0, an out-of-range one is clamped to 0..1; both are counted in ``bad_commands``.
@@ -37,12 +38,15 @@ ESC_PERIOD_US = 20_000  # ESC telemetry (RAW_RPM: rotor speeds) at 50 Hz
 DUE_COUNT = tuple(bool(d & fr.DUE_GPS) + bool(d & fr.DUE_BATT) + 4 * bool(d & fr.DUE_ESC) for d in range(8))
 
 
+_DUE_SLOW = fr.DUE_GPS | fr.DUE_BATT | fr.DUE_ESC  # a frame with one of these is not packed in one call
 _F, _I = np.zeros(1), np.zeros(1, dtype=np.int64)
 # the every-frame kernels' entry points (simlink.jit): a plain call, without numba's type dispatch
 _step = entry(fr.step_arena, _F, np.zeros((1, 3)), 1, 0.001, 0.002, 0, _I, _F, _I)
 _pack = entry(fr.pack, np.zeros(1, dtype=np.uint8), _F, _F, _F, _F, 0, 0, 0, 0, 0)
 _pack_rpm = entry(fr.pack_rpm, np.zeros(1, dtype=np.uint8), 0, _F, 0, 0, 0)
 _pack_due = entry(fr.pack_due, np.zeros(1, dtype=np.uint8), 0, 0, _F, _F, _I, _I, 0, 0, 0, 0, 0, _F, _I)
+_step_pack = entry(fr.step_pack, _F, np.zeros((1, 3)), 1, 0.001, 0.002, 0, _I, _F, _I, 0.5, 0.5, 0.5, 0.5,
+                   np.zeros(1, dtype=np.uint8), _F, 0, 0, 0, True)
 
 
 class _Later:
@@ -218,6 +222,34 @@ class Plant:
         self.due = due = _step(self._a, wind, n, h, float(dt), self.time_us, *self._step_tail)
         if due & fr.NOISE_LOW:
             self.noise.refill()
+
+    def advance_packed(self, cmds, dt: float, buf, seq: int, sysid: int, compid: int, pack: bool = True) -> int:
+        """:meth:`set_commands` (cmds), :meth:`advance` (dt), then, with ``pack``, the next frame
+        packed into buf as :meth:`pack_frame` does (sequence seq) if that is the whole frame (no
+        HIL_GPS, BATTERY_STATUS or RAW_RPM due): its length, else 0 (the caller builds it).  The
+        usual frame (four commands in 0..1, no wind, no fault scheduled) is one compiled call
+        (``plant.frame.step_pack``), any other takes those three methods; the same numbers either way."""
+        try:
+            a, b, d, e = cmds[0], cmds[1], cmds[2], cmds[3]
+            usual = (0.0 <= a <= 1.0 and 0.0 <= b <= 1.0 and 0.0 <= d <= 1.0 and 0.0 <= e <= 1.0
+                     and self.wind is None and not self.fault_schedule)
+        except (TypeError, ValueError, IndexError):
+            usual = False
+        if not usual:
+            self.set_commands(cmds)
+            self.advance(dt)
+            return self.pack_frame(buf, seq, sysid, compid) if pack and not self.due & _DUE_SLOW else 0
+        plan = self._plans.get(dt)
+        if plan is None:
+            plan = self._plans[dt] = self._plan(dt)
+        n, h, dt_us, wind = plan
+        self.time_us += dt_us
+        r = _step_pack(self._a, wind, n, h, float(dt), self.time_us, *self._step_tail, float(a), float(b), float(d),
+                       float(e), buf, self._tq, int(seq), int(sysid), int(compid), bool(pack))
+        self.due = due = r & 0xFF
+        if due & fr.NOISE_LOW:
+            self.noise.refill()
+        return r >> 8
 
     def _plan(self, dt: float) -> tuple:
         """How a frame of dt s is integrated: substeps (of at most physics_dt), their length (s),

@@ -222,3 +222,39 @@ def test_frame_path_reuses_its_buffers(dt):
         assert ids == [id(x) for x in (pl.state, pl._sn, pl._sp, pl._sc, pl._tq, pl.noise.buf, pl.noise.ns, sh._fbuf)]
     finally:
         sh.sock.close()
+
+
+def test_the_one_call_frame_equals_set_commands_advance_and_pack_bit_for_bit():
+    """``Plant.advance_packed`` (commands, integration and the next frame in one compiled call
+    where that is the whole frame) against ``set_commands`` + ``advance`` + ``pack_frame``: the same
+    state, the same bytes, the same frames left to the caller (GPS, battery or ESC telemetry due),
+    with commands out of range, NaN and not numbers (the checked path), and after a fault is
+    scheduled (the Python path)."""
+    from plant.frame import DUE_BATT, DUE_ESC, DUE_GPS
+
+    rng = random.Random(7)
+    a, b = Plant(seed=11), Plant(seed=11)
+    for pl in (a, b):
+        pl.place(z=-8.0, rpm=5547, v=(0.5, -0.3, 0.1))
+    buf_a, buf_b = np.zeros(512, dtype=np.uint8), np.zeros(512, dtype=np.uint8)
+    packed = fallback = 0
+    for k in range(3000):
+        cmds = [0.36 + 0.05 * rng.uniform(-1.0, 1.0) for _ in range(4)] + [0.0] * 12
+        if k % 97 == 5:
+            cmds[rng.randrange(4)] = rng.choice([float("nan"), 1.7, -0.2, "x"])
+        if k == 2000:
+            for pl in (a, b):
+                pl.schedule_fault(Fault(4.5, "motor", 2, 0.7))
+        seq = k & 0xFF
+        a.set_commands(cmds)
+        a.advance(0.002)
+        n_a = a.pack_frame(buf_a, seq, 1, 200) if not a.due & (DUE_GPS | DUE_BATT | DUE_ESC) else 0
+        n_b = b.advance_packed(cmds, 0.002, buf_b, seq, 1, 200)
+        assert n_b == n_a, k
+        assert bytes(buf_b[:n_b]) == bytes(buf_a[:n_a]), k
+        assert (a.time_us, a.due, a.bad_commands) == (b.time_us, b.due, b.bad_commands), k
+        assert a.state.tolist() == b.state.tolist() and a.rpm.tolist() == b.rpm.tolist(), k
+        packed += n_b > 0
+        fallback += n_b == 0
+    assert a.efficiency[1] == 0.7 and a.bad_commands > 20
+    assert packed > 2000 and fallback > 200, (packed, fallback)

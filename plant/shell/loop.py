@@ -120,6 +120,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         self.stop = False
         self.exit_code = 0
         self._frame: bytes | None = None
+        self._next_frame: bytes | None = None  # lockstep: the next frame, packed with the integration
         self._frame_t = -1
         self._pace_wall = 0.0
         self._pace_sim = 0
@@ -300,7 +301,8 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
                     self._stash = a
                 continue
             if self._frame is None:
-                self._frame = self._build_frame()
+                nxt, self._next_frame = self._next_frame, None
+                self._frame = nxt if nxt is not None else self._build_frame()
                 self._frame_t = pl.time_us
                 self._send(self._frame, lossy=True)
                 t_sent = t_wait0 = time.perf_counter()
@@ -343,8 +345,9 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
             if t_sent == t_wait0 and self.resend_fixed is None and act is not None:  # a clean round trip
                 self.rtt_s, self.resend_s = next_resend(self.rtt_s, now - t_sent)
             if act is not None:
-                pl.set_commands(act.controls)
-            pl.advance(self.frame_dt)
+                self._advance_with(act.controls, need if self.pipeline else self._frame_t)
+            else:
+                pl.advance(self.frame_dt)
             if self.pipeline:
                 if need is not None:
                     self.last_done_us = need
@@ -375,6 +378,21 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
                 elif ahead < -0.25:  # far behind (stall, slow machine): do not race to catch up
                     self._pace_wall = time.perf_counter()
                     self._pace_sim = pl.time_us
+
+    def _advance_with(self, cmds, done_us: int) -> None:
+        """Lockstep: the frame integrated with the FC's commands, and the next frame packed in the
+        same compiled call (``Plant.advance_packed``) when the loop goes straight on to send it
+        (frame done_us does not end the run or start a hold, no dropped-datagram count is to be
+        said) and nothing else is due in it; the loop then sends that one."""
+        mav = self.mav
+        go_on = (not self.hold_requested and self.stats.dropped == self._dropped_said
+                 and (self.duration_us is None or done_us < self.duration_us)
+                 and (self.run_until_us is None or done_us < self.run_until_us))
+        n = self.plant.advance_packed(cmds, self.frame_dt, self._fbuf_u8, mav.seq, mav.srcSystem, mav.srcComponent,
+                                      pack=go_on)
+        if n:
+            self._next_frame = self._fmv[:n].tobytes()
+            mav.seq = (mav.seq + 2) & 0xFF
 
     def _fall_without_fc(self, quiet_s: float) -> None:
         """The FC stopped answering: the ESCs lose their command (motors spin down), and the
