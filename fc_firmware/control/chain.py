@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fc_firmware.compiled import entry, jit, new_record
+from fc_firmware.compiled import INTERPRETED, entry, jit, new_record
 from fc_firmware.control.attitude import AttitudeGains, AttitudeStatus, attitude_step
 from fc_firmware.control.mixer import MixerGains, MixerStatus, mix_update
 from fc_firmware.control.pid import PidParams, PidState, PidStatus
@@ -26,13 +26,57 @@ X_TORQUE = 3  # 3..5: torque demands roll, pitch, yaw (normalised)
 X_MOTOR = 6  # 6..9: motor commands 1..4 (0..1)
 X_LEN = 10
 
+# the blocks' record arrays the chain works on, and X, as one argument (numba unboxes each array
+# argument in ~0.09 µs: eleven of them were ~1 µs of every tick, a bundle of them ~0.25 µs):
+# compiled, a numba StructRef (its fields typed from the arrays it is made with); interpreted
+# (NUMBA_DISABLE_JIT=1), a plain object with the same attributes
+CHAIN_FIELDS = ("est", "att_st", "att_g", "rate_s", "rate_st", "rate_p", "rate_g", "rate_o", "mix_st", "mix_g", "x")
+if INTERPRETED:
+    class ChainRecords:
+        """The chain's arrays by name (interpreted)."""
+
+        __slots__ = CHAIN_FIELDS
+
+        def __init__(self, *arrays) -> None:
+            for name, a in zip(CHAIN_FIELDS, arrays, strict=True):
+                setattr(self, name, a)
+else:
+    from numba.core import types as _nb_types
+    from numba.experimental import structref as _structref
+
+    @_structref.register
+    class ChainRecordsType(_nb_types.StructRef):
+        """numba's type of :class:`ChainRecords`."""
+
+        def preprocess_fields(self, fields):
+            return tuple((name, _nb_types.unliteral(t)) for name, t in fields)
+
+    class ChainRecords(_structref.StructRefProxy):
+        """The chain's arrays by name (``ChainRecords(*arrays)`` in ``CHAIN_FIELDS`` order), one
+        argument of :func:`chain_step`."""
+
+        __slots__ = ()
+
+    _structref.define_proxy(ChainRecords, ChainRecordsType, list(CHAIN_FIELDS))
+
+
+def chain_records(*arrays):
+    """The :class:`ChainRecords` of ``arrays`` (``CHAIN_FIELDS`` order): compiled, made by a cached
+    compiled function (the proxy's own constructor compiles in every process: 0.3 s)."""
+    return ChainRecords(*arrays) if INTERPRETED else _new_chain_records(*arrays)
+
 
 @jit
-def chain_step(EST, AST, AG, RS, RST, RP, RG, RO, MST, MG, X, att_due: bool, qw: float, qx: float, qy: float,
-               qz: float, armed: bool, landed: bool, blind_u: float, collective: float, thrust_scale: float,
-               dt: float) -> None:
-    """One tick of the chain on the blocks' record arrays (estimator status EST; attitude AST, AG;
-    rate RS, RST, RP, RG, RO; mixer MST, MG) and ``X`` (see the module docstring).
+def _new_chain_records(est, att_st, att_g, rate_s, rate_st, rate_p, rate_g, rate_o, mix_st, mix_g, x):
+    return ChainRecords(est, att_st, att_g, rate_s, rate_st, rate_p, rate_g, rate_o, mix_st, mix_g, x)
+
+
+@jit
+def chain_step(B, att_due: bool, qw: float, qx: float, qy: float, qz: float, armed: bool, landed: bool,
+               blind_u: float, collective: float, thrust_scale: float, dt: float) -> None:
+    """One tick of the chain on the blocks' record arrays in the bundle B (:class:`ChainRecords`:
+    estimator status EST; attitude AST, AG; rate RS, RST, RP, RG, RO; mixer MST, MG) and ``X``
+    (see the module docstring).
 
     ``att_due``: the attitude controller runs (its rate came due, and the setpoint is not
     body rates), towards the attitude setpoint (qw, qx, qy, qz), body to NED.  Disarmed, the
@@ -40,6 +84,9 @@ def chain_step(EST, AST, AG, RS, RST, RP, RG, RO, MST, MG, X, att_due: bool, qw:
     descent) is every motor's command; landed at idle collective (<= the mixer's t_idle) no
     torque is mixed.  ``collective`` is thrust space 0..1, ``thrust_scale`` the battery
     monitor's sag factor, dt in s."""
+    EST, AST, AG, X = B.est, B.att_st, B.att_g, B.x
+    RS, RST, RP, RG, RO = B.rate_s, B.rate_st, B.rate_p, B.rate_g, B.rate_o
+    MST, MG = B.mix_st, B.mix_g
     e = EST[0]
     if att_due:
         rp, rq, rr = attitude_step(AST, AG, (qw, qx, qy, qz), (e.qw, e.qx, e.qy, e.qz),
@@ -59,10 +106,12 @@ def chain_step(EST, AST, AG, RS, RST, RP, RG, RO, MST, MG, X, att_due: bool, qw:
     X[X_MOTOR], X[X_MOTOR + 1], X[X_MOTOR + 2], X[X_MOTOR + 3] = u1, u2, u3, u4
 
 
-_chain_step = entry(chain_step, new_record(EstimatorStatus), new_record(AttitudeStatus), new_record(AttitudeGains),
-                    new_record(PidState, n=3), new_record(PidStatus, n=3), new_record(PidParams, n=3),
-                    new_record(RateGains), new_record(RateOut), new_record(MixerStatus), new_record(MixerGains),
-                    np.zeros(X_LEN), True, 1.0, 0.0, 0.0, 0.0, True, False, -1.0, 0.5, 1.0, 0.002)
+_chain_step = entry(chain_step, chain_records(new_record(EstimatorStatus), new_record(AttitudeStatus),
+                                              new_record(AttitudeGains), new_record(PidState, n=3),
+                                              new_record(PidStatus, n=3), new_record(PidParams, n=3),
+                                              new_record(RateGains), new_record(RateOut), new_record(MixerStatus),
+                                              new_record(MixerGains), np.zeros(X_LEN)),
+                    True, 1.0, 0.0, 0.0, 0.0, True, False, -1.0, 0.5, 1.0, 0.002)
 
 
 class ControlChain:
@@ -73,12 +122,12 @@ class ControlChain:
 
     def __init__(self, est, att, rate, mixer) -> None:
         self.x = np.zeros(X_LEN)
-        self._rec = (est._ST, att._ST, att._G, rate._S, rate._ST, rate._P, rate._G, rate._O, mixer.status_array,
-                     mixer._G, self.x)
+        self._rec = chain_records(est._ST, att._ST, att._G, rate._S, rate._ST, rate._P, rate._G, rate._O,
+                                  mixer.status_array, mixer._G, self.x)
 
     def step(self, att_due: bool, q_sp, armed: bool, landed: bool, blind_u: float, collective: float,
              thrust_scale: float, dt: float) -> None:
         """q_sp: the attitude setpoint (w, x, y, z), used when ``att_due``; see :func:`chain_step`
         (numbers of any Python or numpy kind: the entry point converts them as floats and bools)."""
-        _chain_step(*self._rec, att_due, q_sp[0], q_sp[1], q_sp[2], q_sp[3], armed, landed, blind_u, collective,
+        _chain_step(self._rec, att_due, q_sp[0], q_sp[1], q_sp[2], q_sp[3], armed, landed, blind_u, collective,
                     thrust_scale, dt)
