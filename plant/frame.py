@@ -186,7 +186,6 @@ def step_arena(a, wind, n, h, dt, t, sc, nbuf, ns):
                 a[A_SN:A_SN + SN_SIZE], a[A_SP:A_SP + SP_SIZE], sc, nbuf, ns)
 
 
-
 @njit(cache=True)
 def step_pack(a, wind, n, h, dt, t, sc, nbuf, ns, c0, c1, c2, c3, buf, tq, seq, sysid, compid, pack_ok):
     """A usual frame in one call: the four motor commands c0..c3 (0..1, checked by the caller)
@@ -202,6 +201,7 @@ def step_pack(a, wind, n, h, dt, t, sc, nbuf, ns, c0, c1, c2, c3, buf, tq, seq, 
     end = pack(buf, a[A_STATE:A_STATE + 13], a[A_SN:A_SN + SN_SIZE], a[A_SP:A_SP + SP_SIZE], tq, t, seq,
                (seq + 1) & 0xFF, sysid, compid)
     return due | (end << 8)
+
 
 @njit(cache=True, inline="always")
 def _i16(v):
