@@ -65,6 +65,7 @@ NS_POS, NS_END, NS_ON = range(3)
 NOISE_RESERVE = 16
 # step()'s result: bits of the slower messages that came due, and the noise block running low
 DUE_GPS, DUE_BATT, DUE_ESC, NOISE_LOW = 1, 2, 4, 8
+DUE_SLOW = DUE_GPS | DUE_BATT | DUE_ESC  # a slower message came due: the frame holds more than the two
 # truth tq[]: HIL_STATE_QUATERNION's integer fields: lat, lon (degE7), alt (mm AMSL), vx vy vz
 # (cm/s, NED), xacc yacc zacc (mG, body FRD)
 TQ_LAT, TQ_LON, TQ_ALT, TQ_VX, TQ_VY, TQ_VZ, TQ_XACC, TQ_YACC, TQ_ZACC = range(9)
@@ -187,16 +188,13 @@ def step_arena(a, wind, n, h, dt, t, sc, nbuf, ns):
 
 
 @njit(cache=True)
-def step_pack(a, wind, n, h, dt, t, sc, nbuf, ns, c0, c1, c2, c3, buf, tq, seq, sysid, compid, pack_ok):
-    """A usual frame in one call: the four motor commands c0..c3 (0..1, checked by the caller)
-    set, the frame integrated (:func:`step_arena`; t: its end, µs), and, with ``pack_ok`` and no
-    slower message come due, the next sensor frame packed into buf (:func:`pack`: HIL_SENSOR
-    numbered seq, HIL_STATE_QUATERNION seq + 1).  Returns the due bits | the bytes packed << 8
-    (0 bytes: not packed, the caller builds the frame)."""
-    cmd = a[A_CMD:A_CMD + 4]
-    cmd[0], cmd[1], cmd[2], cmd[3] = c0, c1, c2, c3
+def step_pack(a, wind, n, h, dt, t, sc, nbuf, ns, buf, tq, seq, sysid, compid, pack_ok):
+    """:func:`step_arena` (the commands as set in the arena; t: the frame's end, µs), then, with
+    ``pack_ok`` and no slower message come due, the next sensor frame packed into buf
+    (:func:`pack`: HIL_SENSOR numbered seq, HIL_STATE_QUATERNION seq + 1), in one call.  Returns
+    the due bits | the bytes packed << 8 (0 bytes: not packed, the caller builds the frame)."""
     due = step_arena(a, wind, n, h, dt, t, sc, nbuf, ns)
-    if not pack_ok or due & (DUE_GPS | DUE_BATT | DUE_ESC):
+    if not pack_ok or due & DUE_SLOW:
         return due
     end = pack(buf, a[A_STATE:A_STATE + 13], a[A_SN:A_SN + SN_SIZE], a[A_SP:A_SP + SP_SIZE], tq, t, seq,
                (seq + 1) & 0xFF, sysid, compid)

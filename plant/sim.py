@@ -38,15 +38,14 @@ ESC_PERIOD_US = 20_000  # ESC telemetry (RAW_RPM: rotor speeds) at 50 Hz
 DUE_COUNT = tuple(bool(d & fr.DUE_GPS) + bool(d & fr.DUE_BATT) + 4 * bool(d & fr.DUE_ESC) for d in range(8))
 
 
-_DUE_SLOW = fr.DUE_GPS | fr.DUE_BATT | fr.DUE_ESC  # a frame with one of these is not packed in one call
 _F, _I = np.zeros(1), np.zeros(1, dtype=np.int64)
 # the every-frame kernels' entry points (simlink.jit): a plain call, without numba's type dispatch
 _step = entry(fr.step_arena, _F, np.zeros((1, 3)), 1, 0.001, 0.002, 0, _I, _F, _I)
 _pack = entry(fr.pack, np.zeros(1, dtype=np.uint8), _F, _F, _F, _F, 0, 0, 0, 0, 0)
 _pack_rpm = entry(fr.pack_rpm, np.zeros(1, dtype=np.uint8), 0, _F, 0, 0, 0)
 _pack_due = entry(fr.pack_due, np.zeros(1, dtype=np.uint8), 0, 0, _F, _F, _I, _I, 0, 0, 0, 0, 0, _F, _I)
-_step_pack = entry(fr.step_pack, _F, np.zeros((1, 3)), 1, 0.001, 0.002, 0, _I, _F, _I, 0.5, 0.5, 0.5, 0.5,
-                   np.zeros(1, dtype=np.uint8), _F, 0, 0, 0, True)
+_step_pack = entry(fr.step_pack, _F, np.zeros((1, 3)), 1, 0.001, 0.002, 0, _I, _F, _I, np.zeros(1, dtype=np.uint8),
+                   _F, 0, 0, 0, True)
 
 
 class _Later:
@@ -206,8 +205,11 @@ class Plant:
         while fs and fs[0].t_s * 1e6 <= self.time_us:
             fs.pop(0).apply(self)
 
-    def advance(self, dt: float) -> None:
-        """Integrate dt seconds (in substeps of at most physics_dt) with the commands held."""
+    def advance(self, dt: float, into: tuple | None = None) -> int:
+        """Integrate dt seconds (in substeps of at most physics_dt) with the commands held.  With
+        ``into`` = (buf, seq, sysid, compid, pack): in the same compiled call, if ``pack`` and the
+        frame is only HIL_SENSOR and the truth (no HIL_GPS, BATTERY_STATUS or RAW_RPM due), the next
+        frame packed into buf as :meth:`pack_frame` does; returns its length (0: not packed)."""
         if self.fault_schedule:
             self._apply_due_faults()
         plan = self._plans.get(dt)
@@ -219,37 +221,25 @@ class Plant:
             for i in range(n):
                 wind[i] = self.wind.velocity(t + i * h, h)
         self.time_us += dt_us
-        self.due = due = _step(self._a, wind, n, h, float(dt), self.time_us, *self._step_tail)
+        if into is None:
+            due, packed = _step(self._a, wind, n, h, float(dt), self.time_us, *self._step_tail), 0
+        else:
+            buf, seq, sysid, compid, pack = into
+            r = _step_pack(self._a, wind, n, h, float(dt), self.time_us, *self._step_tail, buf, self._tq, int(seq),
+                           int(sysid), int(compid), bool(pack))
+            due, packed = r & 0xFF, r >> 8
+        self.due = due
         if due & fr.NOISE_LOW:
             self.noise.refill()
+        return packed
 
     def advance_packed(self, cmds, dt: float, buf, seq: int, sysid: int, compid: int, pack: bool = True) -> int:
-        """:meth:`set_commands` (cmds), :meth:`advance` (dt), then, with ``pack``, the next frame
-        packed into buf as :meth:`pack_frame` does (sequence seq) if that is the whole frame (no
-        HIL_GPS, BATTERY_STATUS or RAW_RPM due): its length, else 0 (the caller builds it).  The
-        usual frame (four commands in 0..1, no wind, no fault scheduled) is one compiled call
-        (``plant.frame.step_pack``), any other takes those three methods; the same numbers either way."""
-        try:
-            a, b, d, e = cmds[0], cmds[1], cmds[2], cmds[3]
-            usual = (0.0 <= a <= 1.0 and 0.0 <= b <= 1.0 and 0.0 <= d <= 1.0 and 0.0 <= e <= 1.0
-                     and self.wind is None and not self.fault_schedule)
-        except (TypeError, ValueError, IndexError):
-            usual = False
-        if not usual:
-            self.set_commands(cmds)
-            self.advance(dt)
-            return self.pack_frame(buf, seq, sysid, compid) if pack and not self.due & _DUE_SLOW else 0
-        plan = self._plans.get(dt)
-        if plan is None:
-            plan = self._plans[dt] = self._plan(dt)
-        n, h, dt_us, wind = plan
-        self.time_us += dt_us
-        r = _step_pack(self._a, wind, n, h, float(dt), self.time_us, *self._step_tail, float(a), float(b), float(d),
-                       float(e), buf, self._tq, int(seq), int(sysid), int(compid), bool(pack))
-        self.due = due = r & 0xFF
-        if due & fr.NOISE_LOW:
-            self.noise.refill()
-        return r >> 8
+        """:meth:`set_commands` (cmds), then :meth:`advance` (dt) packing the next frame into buf
+        (sequence seq) when ``pack`` and that is the whole frame: its length, else 0 (the caller
+        builds it).  The lockstep shell's frame, commands to packed bytes: one compiled call
+        (``plant.frame.step_pack``) after the commands' checks."""
+        self.set_commands(cmds)
+        return self.advance(dt, (buf, seq, sysid, compid, pack))
 
     def _plan(self, dt: float) -> tuple:
         """How a frame of dt s is integrated: substeps (of at most physics_dt), their length (s),

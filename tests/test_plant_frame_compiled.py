@@ -228,9 +228,9 @@ def test_the_one_call_frame_equals_set_commands_advance_and_pack_bit_for_bit():
     """``Plant.advance_packed`` (commands, integration and the next frame in one compiled call
     where that is the whole frame) against ``set_commands`` + ``advance`` + ``pack_frame``: the same
     state, the same bytes, the same frames left to the caller (GPS, battery or ESC telemetry due),
-    with commands out of range, NaN and not numbers (the checked path), and after a fault is
-    scheduled (the Python path)."""
-    from plant.frame import DUE_BATT, DUE_ESC, DUE_GPS
+    with commands out of range, NaN and not numbers (set_commands' checks), and with a fault
+    scheduled."""
+    from plant.frame import DUE_SLOW
 
     rng = random.Random(7)
     a, b = Plant(seed=11), Plant(seed=11)
@@ -248,7 +248,7 @@ def test_the_one_call_frame_equals_set_commands_advance_and_pack_bit_for_bit():
         seq = k & 0xFF
         a.set_commands(cmds)
         a.advance(0.002)
-        n_a = a.pack_frame(buf_a, seq, 1, 200) if not a.due & (DUE_GPS | DUE_BATT | DUE_ESC) else 0
+        n_a = a.pack_frame(buf_a, seq, 1, 200) if not a.due & DUE_SLOW else 0
         n_b = b.advance_packed(cmds, 0.002, buf_b, seq, 1, 200)
         assert n_b == n_a, k
         assert bytes(buf_b[:n_b]) == bytes(buf_a[:n_a]), k

@@ -8,12 +8,11 @@ import struct
 
 import numpy as np
 
-from plant.frame import DUE_BATT, DUE_ESC, DUE_GPS
+from plant.frame import DUE_BATT, DUE_GPS, DUE_SLOW
 from plant.sim import DUE_COUNT
 from simlink import mavlink
 from simlink.protocol import SIM_CLOCK
 
-DUE_ANY = DUE_GPS | DUE_BATT | DUE_ESC
 FRAME_BUF_BYTES = 512  # HIL_SENSOR, HIL_STATE_QUATERNION, HIL_GPS, BATTERY_STATUS, 4 RAW_RPM: 2 x (12 + 65) + (12 + 39) +
 # (12 + 54) + 4 x (12 + 5) = 339 bytes at most
 
@@ -40,7 +39,7 @@ class Frames:
         fb = self._fmv
         n = pl.pack_frame(self._fbuf_u8, seq, mav.srcSystem, mav.srcComponent)
         dropped = self.stats.dropped
-        if not (pl.due & DUE_ANY) and dropped == self._dropped_said:
+        if not (pl.due & DUE_SLOW) and dropped == self._dropped_said:
             mav.seq = (seq + 2) & 0xFF
             return fb[:n].tobytes()
         n1 = 12 + self._fbuf[1]  # the end of HIL_SENSOR

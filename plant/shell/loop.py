@@ -296,13 +296,17 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         while not self.stop:
             if self.held:
                 t_prev = 0.0
+                self._next_frame = None  # packed before the hold: the world may change while held
                 a = self._recv(IDLE_POLL_S, idle=True)
                 if a is not None and self.pipeline:
                     self._stash = a
                 continue
             if self._frame is None:
-                nxt, self._next_frame = self._next_frame, None
-                self._frame = nxt if nxt is not None else self._build_frame()
+                if self._next_frame is None:
+                    self._frame = self._build_frame()
+                else:  # packed with the integration (_advance_with)
+                    self._frame, self._next_frame = self._next_frame, None
+                    self.mav.seq = (self.mav.seq + 2) & 0xFF
                 self._frame_t = pl.time_us
                 self._send(self._frame, lossy=True)
                 t_sent = t_wait0 = time.perf_counter()
@@ -345,7 +349,7 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
             if t_sent == t_wait0 and self.resend_fixed is None and act is not None:  # a clean round trip
                 self.rtt_s, self.resend_s = next_resend(self.rtt_s, now - t_sent)
             if act is not None:
-                self._advance_with(act.controls, need if self.pipeline else self._frame_t)
+                self._advance_with(act.controls)
             else:
                 pl.advance(self.frame_dt)
             if self.pipeline:
@@ -379,20 +383,16 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
                     self._pace_wall = time.perf_counter()
                     self._pace_sim = pl.time_us
 
-    def _advance_with(self, cmds, done_us: int) -> None:
+    def _advance_with(self, cmds) -> None:
         """Lockstep: the frame integrated with the FC's commands, and the next frame packed in the
-        same compiled call (``Plant.advance_packed``) when the loop goes straight on to send it
-        (frame done_us does not end the run or start a hold, no dropped-datagram count is to be
-        said) and nothing else is due in it; the loop then sends that one."""
+        same compiled call (``Plant.advance_packed``; numbered from the link's sequence, which the
+        loop advances when it sends it) unless something else is due in it or a dropped-datagram
+        count is to be said.  The loop sends that one next, or drops it if it holds first."""
         mav = self.mav
-        go_on = (not self.hold_requested and self.stats.dropped == self._dropped_said
-                 and (self.duration_us is None or done_us < self.duration_us)
-                 and (self.run_until_us is None or done_us < self.run_until_us))
         n = self.plant.advance_packed(cmds, self.frame_dt, self._fbuf_u8, mav.seq, mav.srcSystem, mav.srcComponent,
-                                      pack=go_on)
+                                      pack=self.stats.dropped == self._dropped_said)
         if n:
             self._next_frame = self._fmv[:n].tobytes()
-            mav.seq = (mav.seq + 2) & 0xFF
 
     def _fall_without_fc(self, quiet_s: float) -> None:
         """The FC stopped answering: the ESCs lose their command (motors spin down), and the
