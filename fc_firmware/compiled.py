@@ -130,7 +130,7 @@ def StatusView(rec, **parts):  # noqa: N802 (made like a class, as it was one)
             ns[n] = property(operator.attrgetter("_part_" + n), doc=f"the status of part {n}")
         cls = _VIEWS[(base, names)] = type("StatusView", (base,), ns)
     view = object.__new__(cls)
-    for slot in ("_v", "_m", "dtype"):
+    for slot in base.__slots__:  # the record's accessor: the same record
         object.__setattr__(view, slot, getattr(rec, slot))
     for n, part in parts.items():
         object.__setattr__(view, "_part_" + n, part)

@@ -60,15 +60,11 @@ else:
     _structref.define_proxy(ChainRecords, ChainRecordsType, list(CHAIN_FIELDS))
 
 
-def chain_records(*arrays):
-    """The :class:`ChainRecords` of ``arrays`` (``CHAIN_FIELDS`` order): compiled, made by a cached
-    compiled function (the proxy's own constructor compiles in every process: 0.3 s)."""
-    return ChainRecords(*arrays) if INTERPRETED else _new_chain_records(*arrays)
-
-
 @jit
-def _new_chain_records(est, att_st, att_g, rate_s, rate_st, rate_p, rate_g, rate_o, mix_st, mix_g, x):
-    return ChainRecords(est, att_st, att_g, rate_s, rate_st, rate_p, rate_g, rate_o, mix_st, mix_g, x)
+def chain_records(*arrays):
+    """The :class:`ChainRecords` of ``arrays`` (``CHAIN_FIELDS`` order), made by compiled code:
+    cached (the proxy's own constructor compiles in every process: 0.3 s)."""
+    return ChainRecords(*arrays)
 
 
 @jit
