@@ -107,7 +107,7 @@ class WebViewer:
     taken or the server does not come up within ``timeout_s`` wall seconds."""
 
     def __init__(self, port: int = DEFAULT_WEB_PORT, bind: str = LOOPBACK,
-                 memory_limit: str = DEFAULT_MEMORY_LIMIT, recording: str | None = None,
+                 memory_limit: str = DEFAULT_MEMORY_LIMIT,
                  timeout_s: float = 20.0) -> None:
         exe = rerun_executable()
         if not 0 <= port <= 65534:
@@ -128,8 +128,6 @@ class WebViewer:
                "--server-memory-limit", memory_limit]
         if bind not in (LOOPBACK, "::1", "localhost"):  # the page's origin is then not localhost
             cmd += ["--cors-allow-origin", f"http://*:{web}"]
-        if recording:
-            cmd.append(recording)
         self._log = tempfile.TemporaryFile()
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True, preexec_fn=_pdeathsig)
@@ -148,6 +146,10 @@ class WebViewer:
         lines = [ln.strip() for ln in self._log.read().decode(errors="replace").splitlines() if ln.strip()]
         errs = [ln for ln in lines if "rror" in ln or "in use" in ln] or lines[-1:]
         return f"exit code {self.proc.returncode}" + (f": {errs[-1][-300:]}" if errs else "")
+
+    def exited(self) -> str | None:
+        """None while the server runs; else how it ended (exit code, its last error line)."""
+        return None if self.proc.poll() is None else self._tail()
 
     def banner(self) -> str:
         """What to print: the URL, and the warning when the viewer is reachable from elsewhere."""

@@ -229,6 +229,10 @@ def run(args: argparse.Namespace) -> int:
         return _record(args, url, desc, rec, stop)
     finally:
         if web is not None:
+            gone = web.exited()
+            if gone:
+                print(f"{_PREFIX}: --rerun-web: the web viewer's server stopped before the recording ended "
+                      f"({gone})", file=sys.stderr, flush=True)
             web.close()
 
 

@@ -1,6 +1,10 @@
 """``quad-sitl view FILE.rrd [--web [PORT]] [--bind ADDR]``: open a recording in Rerun's native
 viewer, or serve it to a browser (the web viewer of :mod:`gcs_tools.live_view`, which prints the
-URL to open) until Ctrl-C."""
+URL to open) until Ctrl-C.
+
+For the browser the recording is sent to the web viewer's server once, as a logging SDK sends a
+live one (:func:`send_file`): given the file itself, ``rerun --serve-web FILE`` (0.47) keeps a CPU
+busy for as long as it serves, which on a small machine is the browser's and the flights' CPU."""
 from __future__ import annotations
 
 import argparse
@@ -27,6 +31,39 @@ def _native(exe: str, path: str, stop: dict) -> int:
     return p.wait() if not stop["why"] else 0
 
 
+def send_file(path: str, url: str) -> int:
+    """Send the recordings of the .rrd ``path`` to the Rerun gRPC server ``url``, each under its
+    own application and recording id, and its blueprints (the layouts it was saved with) as the
+    default blueprints of their applications.  Returns the number of chunks sent."""
+    import rerun as rr
+    import rerun.chunk as rc
+
+    reader = rc.RrdReader(path)
+    n = 0
+    streams = []
+    for store in reader.recordings():
+        rec = rr.RecordingStream(store.application_id, recording_id=store.recording_id, send_properties=False)
+        rec.connect_grpc(url)
+        chunks = list(reader.stream(store=store))
+        rec.send_chunks(chunks)
+        n += len(chunks)
+        streams.append(rec)
+    for store in reader.blueprints():
+        # a stored blueprint goes as rerun.blueprint.Blueprint.connect sends a new one: no public
+        # call takes its chunks
+        import rerun_bindings as bindings
+        bp = rr.RecordingStream._from_native(bindings.new_blueprint(application_id=store.application_id,
+                                                                    make_default=False, make_thread_default=False))
+        chunks = list(reader.stream(store=store))
+        bp.send_chunks(chunks)
+        bindings.connect_grpc_blueprint(url, True, True, bp.to_native())
+        n += len(chunks)
+        streams.append(bp)
+    for rec in streams:
+        rec.flush()
+    return n
+
+
 def run(args: argparse.Namespace) -> int:
     from gcs_tools.live_view import LiveViewError, WebViewer, rerun_executable
 
@@ -45,9 +82,15 @@ def run(args: argparse.Namespace) -> int:
             if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
                 raise LiveViewError("no display to open the Rerun viewer on (DISPLAY and WAYLAND_DISPLAY are unset)")
             return _native(rerun_executable(), args.file, stop)
-        web = WebViewer(args.web, args.bind, args.rerun_memory_limit, recording=args.file)
+        web = WebViewer(args.web, args.bind, args.rerun_memory_limit)
     except LiveViewError as e:
         print(f"{_PREFIX}: {e}" + ("; serve it to a browser with --web" if args.web is None else ""), file=sys.stderr)
+        return 2
+    try:
+        send_file(args.file, web.grpc_url)
+    except (OSError, ValueError, RuntimeError) as e:  # not a recording, or unreadable
+        web.close()
+        print(f"{_PREFIX}: {args.file}: not a Rerun recording ({e})", file=sys.stderr)
         return 2
     print(f"{_PREFIX}: {args.file}: {web.banner().replace('live view: ', '')}; Ctrl-C stops", file=sys.stderr,
           flush=True)

@@ -212,7 +212,12 @@ def viewer_recording(page, path: Path) -> dict:
             return {}
         raise
     path.write_bytes(raw)
-    return rrd_summary(path)
+    try:
+        return rrd_summary(path)
+    except ValueError as e:  # the layout came first: the recording is still on its way
+        if "No recording store" in str(e):
+            return {}
+        raise
 
 
 def wait_viewer(page, path: Path, done, timeout: float, every_s: float = 1.0) -> dict:
@@ -295,8 +300,11 @@ def test_up_rerun_web_a_browser_leaving_mid_flight_costs_nothing(tmp_path, artif
             page = browser.new_page(viewport={"width": 1024, "height": 640})
             streams = []
             page.on("request", lambda r: streams.append(r.url) if f":{grpc_port}/" in r.url else None)
-            page.goto(url)
-            page.wait_for_function("window._handle !== undefined", timeout=30000)
+            try:
+                page.goto(url)
+                page.wait_for_function("window._handle !== undefined", timeout=30000)
+            except Exception as e:  # the page did not load: what the flight's processes said
+                raise AssertionError(f"{e}\nquad-sitl up's output:\n{up.text[-4000:]}") from None
             # the viewer's own state (GetStateResponse): the flight's recording, its timeline sim
             deadline = time.monotonic() + 45
             rng = None
@@ -347,9 +355,37 @@ def test_view_web_serves_a_recording_to_the_browser(tmp_path, artifacts):
             page.screenshot(path=str(artifacts / "browser-view.png"))
             browser.close()
         assert abs(s["/altitude/true"][2] - 9.98) < 1e-6 and abs(s["/altitude/true"][3] - 4.99) < 1e-6, s
+        # serving a recording nobody watches takes no CPU (given the file, the server spins one)
+        c0 = _children_cpu_s(view.p.pid)
+        time.sleep(2.0)
+        used = _children_cpu_s(view.p.pid) - c0
+        assert used < 0.2, f"the web viewer's server used {used:.2f} s of CPU in 2 s, serving nobody"
     finally:
         view.stop()
     assert view.p.returncode == 0, view.text
+
+
+def _children_cpu_s(pid: int) -> float:
+    """CPU time (user + system, s) of the child processes of ``pid`` so far (Linux /proc)."""
+    total = 0
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{task}/children") as f:
+            for child in f.read().split():
+                try:
+                    with open(f"/proc/{child}/stat") as st:
+                        fields = st.read().rsplit(")", 1)[1].split()
+                    total += int(fields[11]) + int(fields[12])  # utime, stime (clock ticks)
+                except OSError:
+                    pass
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+def test_view_web_of_a_file_that_is_no_recording_is_a_clear_error(tmp_path):
+    bad = tmp_path / "notes.rrd"
+    bad.write_text("not a recording\n")
+    view = Proc(_cli("view", bad, "--web", 0))
+    assert view.wait(30) == 2, view.text
+    assert "notes.rrd: not a Rerun recording" in view.text, view.text
 
 
 # ====================================================================== native viewer under Xvfb
@@ -549,3 +585,29 @@ def test_up_bind_serves_the_live_view_on_that_address_with_the_warning(tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "live view: open http://127.0.0.2:" in r.stderr and "%2F%2F127.0.0.2%3A" in r.stderr, r.stderr[-3000:]
     assert "WARNING: the live view listens on 127.0.0.2: anyone who can reach ports" in r.stderr, r.stderr[-3000:]
+
+
+def test_record_says_when_the_web_viewers_server_stopped_during_the_recording():
+    import psutil
+
+    rec = Proc(_cli("record", "--listen", "udpin:127.0.0.1:0", "--rerun-web", 0, "--idle-timeout", 0,
+                    "--timeout", 60))
+    try:
+        rec.wait_line("live view: open http://127.0.0.1:", 30)
+        servers = [c for c in psutil.Process(rec.p.pid).children() if "--serve-web" in c.cmdline()]
+        assert len(servers) == 1, servers
+        deadline = time.monotonic() + 20
+        while not any(c.status == psutil.CONN_ESTABLISHED for c in servers[0].net_connections("tcp")):
+            assert time.monotonic() < deadline, "the recorder never connected to the web viewer's server"
+            time.sleep(0.05)  # killed once the recording streams to it (mid-flight, as it would go)
+        servers[0].kill()
+        deadline = time.monotonic() + 10
+        while servers[0].is_running() and servers[0].status() != psutil.STATUS_ZOMBIE:  # its parent reaps it
+            assert time.monotonic() < deadline, "the server outlived SIGKILL"
+            time.sleep(0.05)
+        rec.p.send_signal(signal.SIGINT)
+        rec.wait(30)
+    finally:
+        rec.stop()
+    assert "--rerun-web: the web viewer's server stopped before the recording ended (exit code -9" in rec.text, \
+        rec.text
