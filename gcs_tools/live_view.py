@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -28,6 +29,7 @@ DEFAULT_WEB_PORT = 9090
 DEFAULT_MEMORY_LIMIT = "1GiB"
 LOOPBACK = "127.0.0.1"
 INSTALL_HINT = "pip install rerun-sdk puts it next to python"
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")  # the colours of the server's log lines
 
 
 class LiveViewError(RuntimeError):
@@ -102,7 +104,7 @@ def url_host(bind: str) -> str:
 class WebViewer:
     """A ``rerun --serve-web`` child process: the web viewer's page and its gRPC proxy.
 
-    ``port`` 0 picks two free ports.  :attr:`url` is the page to open (it names the proxy),
+    ``port`` 0: two free ports (on loopback the server's own choice, read from its log).  :attr:`url` is the page to open (it names the proxy),
     :attr:`grpc_url` the proxy for a ``GrpcSink``.  Raises :class:`LiveViewError` when a port is
     taken or the server does not come up within ``timeout_s`` wall seconds."""
 
@@ -112,38 +114,60 @@ class WebViewer:
         exe = rerun_executable()
         if not 0 <= port <= 65534:
             raise LiveViewError(f"--rerun-web: port {port} is not in 0..65534")
-        if port == 0:
-            web, grpc = _free_port(bind), _free_port(bind)
-            while grpc == web:
-                grpc = _free_port(bind)
+        local = bind in (LOOPBACK, "::1", "localhost")
+        said = port == 0 and local  # the server binds free ports itself and says which: none can be
+        # taken by another program between the choice and the bind (elsewhere the page's port goes
+        # into the CORS origin, so it is chosen first)
+        if said:
+            web = grpc = 0
         else:
-            web, grpc = port, port + 1
-        _check_free(bind, web, "the web viewer's")
-        _check_free(bind, grpc, "the web viewer's gRPC")
-        self.bind, self.web_port, self.grpc_port, self.memory_limit = bind, web, grpc, memory_limit
-        host = url_host(bind)
-        self.grpc_url = f"rerun+http://{LOOPBACK if bind in ('0.0.0.0', '') else host}:{grpc}/proxy"
-        self.url = f"http://{host}:{web}/?url={quote(f'rerun+http://{host}:{grpc}/proxy', safe='')}"
+            if port == 0:
+                web, grpc = _free_port(bind), _free_port(bind)
+                while grpc == web:
+                    grpc = _free_port(bind)
+            else:
+                web, grpc = port, port + 1
+            _check_free(bind, web, "the web viewer's")
+            _check_free(bind, grpc, "the web viewer's gRPC")
         cmd = [exe, "--serve-web", "--bind", bind, "--port", str(grpc), "--web-viewer-port", str(web),
                "--server-memory-limit", memory_limit]
-        if bind not in (LOOPBACK, "::1", "localhost"):  # the page's origin is then not localhost
+        if not local:  # the page's origin is then not localhost
             cmd += ["--cors-allow-origin", f"http://*:{web}"]
         self._log = tempfile.TemporaryFile()
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True, preexec_fn=_pdeathsig)
         deadline = time.monotonic() + timeout_s
-        while not (_listening(bind, web) and _listening(bind, grpc)):
+        while True:
+            if said:
+                web, grpc = self._said_ports()
+            if web and grpc and _listening(bind, web) and _listening(bind, grpc) and self.proc.poll() is None:
+                break
             if self.proc.poll() is not None or time.monotonic() > deadline:
                 why = self._tail()
                 self.close()
                 raise LiveViewError(f"the web viewer server did not start: {why}")
             time.sleep(0.05)
+        self.bind, self.web_port, self.grpc_port, self.memory_limit = bind, web, grpc, memory_limit
+        host = url_host(bind)
+        self.grpc_url = f"rerun+http://{LOOPBACK if bind in ('0.0.0.0', '') else host}:{grpc}/proxy"
+        self.url = f"http://{host}:{web}/?url={quote(f'rerun+http://{host}:{grpc}/proxy', safe='')}"
+
+    def _log_text(self) -> str:
+        """The server's output so far (read without moving the offset it writes at)."""
+        return os.pread(self._log.fileno(), 1 << 20, 0).decode(errors="replace")
+
+    def _said_ports(self) -> tuple[int, int]:
+        """(page port, gRPC port) from the server's log lines "Hosting a web-viewer at
+        http://H:P" and "Listening for gRPC connections on H:P"; 0 for one not said yet."""
+        text = _ANSI.sub("", self._log_text())
+        web = re.search(r"Hosting a web-viewer at https?://\S*:(\d+)", text)
+        grpc = re.search(r"Listening for gRPC connections on \S*:(\d+)", text)
+        return (int(web.group(1)) if web else 0), (int(grpc.group(1)) if grpc else 0)
 
     def _tail(self) -> str:
         if self.proc.poll() is None:
             return "no answer on its ports"
-        self._log.seek(0)
-        lines = [ln.strip() for ln in self._log.read().decode(errors="replace").splitlines() if ln.strip()]
+        lines = [ln.strip() for ln in _ANSI.sub("", self._log_text()).splitlines() if ln.strip()]
         errs = [ln for ln in lines if "rror" in ln or "in use" in ln] or lines[-1:]
         return f"exit code {self.proc.returncode}" + (f": {errs[-1][-300:]}" if errs else "")
 

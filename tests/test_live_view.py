@@ -611,3 +611,25 @@ def test_record_says_when_the_web_viewers_server_stopped_during_the_recording():
         rec.stop()
     assert "--rerun-web: the web viewer's server stopped before the recording ended (exit code -9" in rec.text, \
         rec.text
+
+
+def test_free_ports_on_loopback_are_the_servers_own_choice(monkeypatch):
+    """Port 0 on loopback: no port is picked before the server binds (another program could take
+    it in between: then the page would be refused later), the server's own are read from its log."""
+    import psutil
+
+    from gcs_tools import live_view
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    real, first = live_view._free_port, [taken.getsockname()[1]]  # "free" a moment ago, taken since
+    monkeypatch.setattr(live_view, "_free_port", lambda addr: first.pop() if first else real(addr))
+    w = live_view.WebViewer(0)
+    try:
+        proc = psutil.Process(w.proc.pid)
+        listening = {c.laddr.port for c in proc.net_connections("tcp") if c.status == psutil.CONN_LISTEN}
+        assert listening == {w.web_port, w.grpc_port} and taken.getsockname()[1] not in listening, listening
+        assert f"127.0.0.1:{w.web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{w.grpc_port}%2Fproxy" in w.url
+    finally:
+        w.close()
+        taken.close()
