@@ -113,3 +113,19 @@ def test_the_recorder_logs_the_flight_array_as_the_standard_messages():
         np.testing.assert_allclose(pb, pa, rtol=0, atol=1e-9)
         np.testing.assert_allclose(qb, qa, rtol=0, atol=1e-6)  # ATTITUDE's Euler angles → quaternion either way
     assert lb.scalars["/motors/1/rpm"][1][-1] == f32(svc.rpm[0].frequency)
+
+
+def test_the_streamed_frame_is_what_pymavlink_packs_of_the_same_values():
+    s, svc = hovering(ticks=500)
+    ours, theirs = M.MAVLink(None, 1, 1), M.MAVLink(None, 1, 1)
+    for k in range(40):  # tick by tick: the state moves; each frame takes the next sequence number
+        s.step()
+        svc.on_tick(s.fw.time_us)
+        msg = svc.build(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)
+        theirs.seq = k  # (pymavlink's pack leaves it to send to advance)
+        assert svc.flight_array.frame(svc.t_us, svc.rpm, ours) == bytes(msg.pack(theirs)) and ours.seq == k + 1
+    svc.rpm[0] = None  # not known yet: NaN
+    s.fw.sp.x = 1e39  # beyond float32 (struct's packing raises OverflowError): inf
+    back = M.MAVLink(None, 0, 0).decode(bytearray(svc.flight_array.frame(svc.t_us, svc.rpm, ours)))
+    assert back.data[P.FA["x_sp"]] == math.inf and math.isnan(back.data[P.FA["rpm1"]])
+    assert back.data[P.FA["y_sp"]] == f32(s.fw.sp.y) and back.time_usec == svc.t_us

@@ -17,6 +17,7 @@ import time
 from typing import Callable
 
 from fc_firmware.mavlink.commands import CommandProtocol
+from fc_firmware.mavlink.flight_array import FlightArray
 from fc_firmware.mavlink.link import PEER_TIMEOUT_S, Link
 from fc_firmware.mavlink.link_loss import LinkLossWatch
 from fc_firmware.mavlink.mission_protocol import MISSION_CURRENT_PERIOD_US, MissionProtocol
@@ -28,6 +29,8 @@ from fc_firmware.navigator.plan import PlanSet
 from simlink import mavlink
 from simlink.codec import HIL_STATE_QUATERNION, RawFrame, encode_args, reframe
 from simlink.protocol import FC_COMPID, SIM_CLOCK, phase_us
+
+_FLIGHT_ID = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
 
 
 class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, Telemetry, LinkLossWatch):
@@ -60,6 +63,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self.log = log or (lambda s: None)
         self.truth = None  # the plant's last HIL_STATE_QUATERNION (decoded only when used)
         self.rpm = [None] * 4  # the plant's last RAW_RPM per motor (ESC telemetry; index, frequency), forwarded
+        self.flight_array = FlightArray(fw)  # DEBUG_FLOAT_ARRAY FLIGHT (fc_firmware.mavlink.flight_array)
         self._text_id = 0  # STATUSTEXT id of the last chunked text
         self.truth_raw: RawFrame | None = None
         self.t_us = 0
@@ -244,6 +248,9 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
             m = self.build(mid)
             if m is not None:
                 bufs.extend(ln.pack(one) for one in (m if isinstance(m, list) else (m,)))
+            return
+        if mid == _FLIGHT_ID:  # (50 Hz for a recorder: one compiled gathering, its bytes framed)
+            bufs.append(self.flight_array.frame(self.t_us, self.rpm, ln.mav))
             return
         if mid == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and self.truth is None and self.truth_raw is not None:
             buf = reframe(self.truth_raw, HIL_STATE_QUATERNION, ln.mav)

@@ -18,11 +18,8 @@ from fc_firmware.battery_monitor import BatteryLevel
 from fc_firmware.modes import Mode, px4_custom_mode
 from simlink import mavlink
 from simlink.geo import ned_to_latlon
-from simlink.protocol import FLIGHT_ARRAY_FIELDS, FLIGHT_ARRAY_ID, FLIGHT_ARRAY_NAME, PID_VECT_NAMES, PRODUCT_ID, VENDOR_ID
+from simlink.protocol import FLIGHT_ARRAY_ID, FLIGHT_ARRAY_NAME, PID_VECT_NAMES, PRODUCT_ID, VENDOR_ID
 
-# the flight array's layout: simlink.protocol; DEBUG_FLOAT_ARRAY's data is 58 floats, the used ones first
-_PAD = [0.0] * (58 - len(FLIGHT_ARRAY_FIELDS))
-_NAN = (math.nan,)  # a motor speed not known yet
 
 # as PX4 says it (PARAM_FLOAT and PARAM_ENCODE_BYTEWISE both: integers travel bytewise in param_value)
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -176,24 +173,7 @@ class Telemetry:
 
     def _flight_array(self) -> list:
         """The flight array's data (``simlink.protocol.FLIGHT_ARRAY_FIELDS``), padded to 58."""
-        fw = self.fw
-        e = fw.est.status
-        rs = fw.rate.status
-        a = fw.alt.status
-        vp = a.vz_pid
-        data = []
-        for ps in (rs.roll, rs.pitch, rs.yaw, vp):
-            data += (ps.p, ps.i, ps.d)
-        for m in self.rpm:
-            data += _NAN if m is None else (float(m.frequency),)
-        data += fw.motor.tolist()
-        q = fw.q_sp
-        r = fw.rate_sp
-        data += (1.0 if fw.mixer.status.saturated else 0.0, e.roll, e.pitch, e.yaw, e.p, e.q, e.r,
-                 e.x, e.y, e.z, e.vx, e.vy, e.vz, q[0], q[1], q[2], q[3], r[0], r[1], r[2],
-                 max(0.0, min(1.0, fw.collective)), fw.x_sp, fw.y_sp, -a.alt_sp, -a.climb_sp, fw.yaw_sp)
-        data += _PAD
-        return data
+        return self.flight_array.values(self.rpm)
 
     def _sys_status(self):
         fw = self.fw
