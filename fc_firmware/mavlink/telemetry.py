@@ -28,6 +28,9 @@ CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 
+_CHARGE_STATE = {0: mavlink.MAV_BATTERY_CHARGE_STATE_OK, 1: mavlink.MAV_BATTERY_CHARGE_STATE_LOW,  # by BatteryLevel
+                 2: mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL, 3: mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY}
+
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
             | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
@@ -130,7 +133,7 @@ class Telemetry:
             return self._battery_status()
         if mid == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW:
             m = fw.motor
-            pwm = [int(round(1000 + 1000 * max(0.0, min(1.0, u)))) for u in m]
+            pwm = [int(round(1000 + 1000 * max(0.0, min(1.0, u)))) for u in m.tolist()]  # (floats: numpy's are slow)
             return M.MAVLink_servo_output_raw_message, (self.t_us & 0xFFFFFFFF, 0, pwm[0], pwm[1], pwm[2], pwm[3],
                                                       0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
@@ -225,9 +228,7 @@ class Telemetry:
             volts = [cell] * min(n, 10) + [65535] * (10 - min(n, 10))
         else:
             volts = [65535] * 10
-        charge = {0: mavlink.MAV_BATTERY_CHARGE_STATE_OK, 1: mavlink.MAV_BATTERY_CHARGE_STATE_LOW,
-                  2: mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL,
-                  3: mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY}.get(int(b.level), 0)
+        charge = _CHARGE_STATE.get(int(b.level), 0)
         tr = int(b.time_remaining_s) if b.time_remaining_s >= 0 else 0
         return mavlink.MAVLink_battery_status_message, (
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts,
