@@ -104,9 +104,10 @@ def url_host(bind: str) -> str:
 class WebViewer:
     """A ``rerun --serve-web`` child process: the web viewer's page and its gRPC proxy.
 
-    ``port`` 0: two free ports (on loopback the server's own choice, read from its log).  :attr:`url` is the page to open (it names the proxy),
-    :attr:`grpc_url` the proxy for a ``GrpcSink``.  Raises :class:`LiveViewError` when a port is
-    taken or the server does not come up within ``timeout_s`` wall seconds."""
+    ``port`` 0: two free ports (on loopback the server's own choice, read from its log).
+    :attr:`url` is the page to open (it names the proxy), :attr:`grpc_url` the proxy for a
+    ``GrpcSink``.  Raises :class:`LiveViewError` when a port is taken or the server does not come
+    up within ``timeout_s`` wall seconds."""
 
     def __init__(self, port: int = DEFAULT_WEB_PORT, bind: str = LOOPBACK,
                  memory_limit: str = DEFAULT_MEMORY_LIMIT,
