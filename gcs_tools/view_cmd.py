@@ -31,22 +31,19 @@ def _native(exe: str, path: str, stop: dict) -> int:
     return p.wait() if not stop["why"] else 0
 
 
-def send_file(path: str, url: str) -> int:
+def send_file(path: str, url: str) -> None:
     """Send the recordings of the .rrd ``path`` to the Rerun gRPC server ``url``, each under its
     own application and recording id, and its blueprints (the layouts it was saved with) as the
-    default blueprints of their applications.  Returns the number of chunks sent."""
+    default blueprints of their applications (chunk by chunk as the file is read)."""
     import rerun as rr
     import rerun.chunk as rc
 
     reader = rc.RrdReader(path)
-    n = 0
     streams = []
     for store in reader.recordings():
         rec = rr.RecordingStream(store.application_id, recording_id=store.recording_id, send_properties=False)
         rec.connect_grpc(url)
-        chunks = list(reader.stream(store=store))
-        rec.send_chunks(chunks)
-        n += len(chunks)
+        rec.send_chunks(reader.stream(store=store))
         streams.append(rec)
     for store in reader.blueprints():
         # a stored blueprint goes as rerun.blueprint.Blueprint.connect sends a new one: no public
@@ -54,14 +51,11 @@ def send_file(path: str, url: str) -> int:
         import rerun_bindings as bindings
         bp = rr.RecordingStream._from_native(bindings.new_blueprint(application_id=store.application_id,
                                                                     make_default=False, make_thread_default=False))
-        chunks = list(reader.stream(store=store))
-        bp.send_chunks(chunks)
+        bp.send_chunks(reader.stream(store=store))
         bindings.connect_grpc_blueprint(url, True, True, bp.to_native())
-        n += len(chunks)
         streams.append(bp)
     for rec in streams:
         rec.flush()
-    return n
 
 
 def run(args: argparse.Namespace) -> int:

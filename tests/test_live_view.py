@@ -366,18 +366,9 @@ def test_view_web_serves_a_recording_to_the_browser(tmp_path, artifacts):
 
 
 def _children_cpu_s(pid: int) -> float:
-    """CPU time (user + system, s) of the child processes of ``pid`` so far (Linux /proc)."""
-    total = 0
-    for task in os.listdir(f"/proc/{pid}/task"):
-        with open(f"/proc/{pid}/task/{task}/children") as f:
-            for child in f.read().split():
-                try:
-                    with open(f"/proc/{child}/stat") as st:
-                        fields = st.read().rsplit(")", 1)[1].split()
-                    total += int(fields[11]) + int(fields[12])  # utime, stime (clock ticks)
-                except OSError:
-                    pass
-    return total / os.sysconf("SC_CLK_TCK")
+    """CPU time (user + system, s) of the child processes of ``pid`` so far."""
+    import psutil
+    return sum(sum(c.cpu_times()[:2]) for c in psutil.Process(pid).children())
 
 
 def test_view_web_of_a_file_that_is_no_recording_is_a_clear_error(tmp_path):

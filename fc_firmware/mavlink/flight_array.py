@@ -76,25 +76,21 @@ class FlightArray:
     """The flight array of one firmware: :meth:`values` (a list, for a message object) and
     :meth:`frame` (the MAVLink 2 frame), both from one compiled gathering into a reused array."""
 
-    __slots__ = ("fw", "out", "_f32", "_arrays")
+    __slots__ = ("fw", "out", "_f32")
 
     def __init__(self, fw) -> None:
         self.fw = fw
         self.out = np.zeros(N)  # the values, float64
         self._f32 = np.zeros(N, np.float32)  # as they travel
-        self._arrays = None
 
     def _fill(self, rpm) -> None:
         fw = self.fw
-        arrays = self._arrays
-        if arrays is None or arrays[0] is not fw.rate._ST:  # (a reboot made new blocks)
-            arrays = self._arrays = (fw.rate._ST, fw.alt._rec[1], fw.alt._rec[4], fw.est._ST,
-                                     fw.mixer.status_array, fw.chain.x)
+        _, alt_st, _, _, alt_out = fw.alt._rec  # (the blocks' arrays of now: a reboot makes new ones)
         r = [math.nan if m is None else float(m.frequency) for m in rpm]
         q = fw.q_sp
         sp = fw.sp
-        _gather(self.out, self._f32, *arrays, r[0], r[1], r[2], r[3], q[0], q[1], q[2], q[3], float(fw.collective),
-                sp.x, sp.y, sp.yaw)
+        _gather(self.out, self._f32, fw.rate._ST, alt_st, alt_out, fw.est._ST, fw.mixer.status_array, fw.chain.x,
+                r[0], r[1], r[2], r[3], q[0], q[1], q[2], q[3], float(fw.collective), sp.x, sp.y, sp.yaw)
 
     def values(self, rpm) -> list:
         """The N values as Python floats; ``rpm``: the four RAW_RPM (or None)."""

@@ -158,7 +158,7 @@ class Telemetry:
                     for name, ps in zip(PID_VECT_NAMES, (rs.roll, rs.pitch, rs.yaw, vp))]
         if mid == M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
             return M.MAVLink_debug_float_array_message, (self.t_us, FLIGHT_ARRAY_NAME, FLIGHT_ARRAY_ID,
-                                                         self._flight_array())
+                                                         self.flight_array.values(self.rpm))
         if mid == M.MAVLINK_MSG_ID_RAW_RPM:
             return [(M.MAVLink_raw_rpm_message, (m.index, m.frequency)) for m in self.rpm if m is not None] or None
         if mid == M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
@@ -173,10 +173,6 @@ class Telemetry:
                 CAPABILITIES, (1 << 24) | (15 << 16) | (0 << 8) | 255, 0, 0, 1, [0] * 8, [0] * 8, [0] * 8,
                 VENDOR_ID, PRODUCT_ID, (PRODUCT_ID << 16) + self.sysid)
         return None
-
-    def _flight_array(self) -> list:
-        """The flight array's data (``simlink.protocol.FLIGHT_ARRAY_FIELDS``), padded to 58."""
-        return self.flight_array.values(self.rpm)
 
     def _sys_status(self):
         fw = self.fw
