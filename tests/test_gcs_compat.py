@@ -291,6 +291,9 @@ class MavProxy:
     """MAVProxy as a user runs it, its command line fed through a pipe, its output read back."""
 
     PROMPT = re.compile(r"^(?:[A-Z0-9_.()]+> )+")
+    # the prompt is redrawn as output comes: it can also land after a line's text, before its newline
+    # ("SYS_LOOP_HZ      500MANUAL> ", seen once in CI)
+    TRAILING_PROMPT = re.compile(r"(?:[A-Z][A-Z0-9_.()]*> )+$")
 
     def __init__(self, master_port: int, tmp: str) -> None:
         args = [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{master_port}",
@@ -305,7 +308,7 @@ class MavProxy:
 
     def _read(self) -> None:
         for line in self.proc.stdout:
-            line = self.PROMPT.sub("", line.rstrip("\n"))
+            line = self.TRAILING_PROMPT.sub("", self.PROMPT.sub("", line.rstrip("\n")))
             self.lines.append(line)
 
     def send(self, cmd: str) -> int:
