@@ -218,6 +218,47 @@ def lockstep_rtf(seconds: float = 60.0, recorder: bool = False, pipeline: bool =
         return out
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU of process ``pid`` so far, s (/proc)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def startup_forked(n: int = 3) -> dict:
+    """A vehicle's start-up (``launch()``: ``up`` started → the FC's heartbeat heard) with its
+    plant and FC forked from fork servers (``gcs_tools.forkserver``, as the test suite and
+    ``--sitl-forkserver`` have them) and as new processes, ``n`` of each interleaved: the least
+    wall time of each, and the median CPU the plant and the FC used until then."""
+    from gcs_tools import forkserver
+    from gcs_tools.client import launch
+    from gcs_tools.client.fleet import fleet_pids
+    from gcs_tools.launcher import child_env
+    own = {k: v for k, v in os.environ.items() if k != forkserver.ENV}
+    got: dict = {True: [], False: []}
+    with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-fs-") as d:
+        servers = forkserver.start(d, {k: v for k, v in child_env().items() if k != forkserver.ENV})
+        try:
+            for _ in range(max(1, n)):
+                for forked in (False, True):
+                    t0 = time.perf_counter()
+                    v = launch(seed=1, env=dict(own, **({forkserver.ENV: d} if forked else {})), hold=True)
+                    wall = time.perf_counter() - t0
+                    try:
+                        pids = fleet_pids(v)
+                        cpu = _cpu_s(pids["plant"]) + _cpu_s(pids["fc0"])
+                    finally:
+                        v.shutdown()
+                    got[forked].append((wall, cpu))
+        finally:
+            servers.stop()
+    out = {}
+    for forked, key in ((False, "startup_new"), (True, "startup_forked")):
+        out[f"{key}_s"] = min(w for w, _ in got[forked])
+        out[f"{key}_cpu_s"] = statistics.median(c for _, c in got[forked])
+    return out
+
+
 def realtime_stats(seconds: float = 60.0) -> dict:
     """--realtime for `seconds` of wall time, hovering: the plant's and FC's wall-period statistics."""
     with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-") as d:
@@ -307,6 +348,7 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
     if realtime_s > 0:
         for k, val in realtime_stats(realtime_s).items():
             out["realtime_" + k] = val
+    out.update(startup_forked(repeats))
     out["placement"] = os.environ.get("QUAD_SITL_CPU", "auto")
     round_trips.append(same_core_round_trip_us())
     out["same_core_round_trip_us_all"] = [round(r, 2) for r in round_trips]
@@ -383,6 +425,9 @@ def main(args) -> int:
           f"pipelined {d.get('pipelined_rtf_all')}, with the recorder {d.get('pipelined_rtf_recorder_all')})")
     print(f"  a vehicle's start-up (heartbeats heard)  {f('startup_s', '8.2f')} s, stop {f('shutdown_s', '.2f')} s "
           "(warm cache, least of the launches)")
+    print(f"    forked from fork servers               {f('startup_forked_s', '8.2f')} s, the plant's and FC's CPU "
+          f"{f('startup_forked_cpu_s', '.2f')} s (new processes {f('startup_new_s', '.2f')} s, "
+          f"{f('startup_new_cpu_s', '.2f')} s of CPU)")
     print(f"  the machine's ceiling: same-CPU round trip {f('same_core_round_trip_us', '.1f')} µs "
           f"(the least of {d.get('same_core_round_trip_us_all')}) → "
           f"{f('ceiling_rtf', '.0f')}× real time at zero compute; strict lockstep "

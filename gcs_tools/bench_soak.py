@@ -9,30 +9,11 @@ import time
 from gcs_tools.bench import _launch
 
 
-def _children(pid: int) -> list[int]:
-    out = []
-    try:
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{tid}/children") as f:
-                out += [int(x) for x in f.read().split()]
-    except OSError:
-        pass
-    return out
-
-
 def _roles(v) -> dict[str, int]:
-    """{'plant': pid, 'fc': pid} of a launched vehicle (the children of its `up` process)."""
-    out = {}
-    for c in _children(v.process.pid):
-        try:
-            with open(f"/proc/{c}/cmdline", "rb") as f:
-                argv = f.read().split(b"\0")
-        except OSError:
-            continue
-        for role in ("plant", "fc"):
-            if role.encode() in argv:
-                out[role] = c
-    return out
+    """{'plant': pid, 'fc': pid} of a launched vehicle (as its `up` process reported them)."""
+    from gcs_tools.client.fleet import fleet_pids
+    pids = fleet_pids(v)
+    return {"plant": pids["plant"], "fc": pids["fc0"]}
 
 
 def soak(minutes: float = 30.0, sample_s: float = 60.0, setpoint_hz: float = 50.0,

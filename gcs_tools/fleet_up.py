@@ -27,6 +27,7 @@ import time
 from simlink import options
 from simlink.protocol import (DEFAULT_GCS, LOOPBACK, api_bind_port, gcs_bind_port, sim_port, system_id)
 
+from gcs_tools import forkserver
 from gcs_tools import launcher as L
 
 FLEET_ONLY = ("sim_port", "airframe", "fault")  # plant options given in their per-vehicle form
@@ -184,9 +185,9 @@ def cmd_up_fleet(args: argparse.Namespace) -> int:
             recorder = _start_recorder(args, plan, kw, stopping)
             if recorder is None:
                 return 1
-        plant = subprocess.Popen(base + ["plant"] + plan.plant, **kw)
+        plant = forkserver.popen(base + ["plant"] + plan.plant, "plant", **kw)
         for a in plan.fcs:
-            fcs.append(subprocess.Popen(base + ["fc"] + a, **kw))
+            fcs.append(forkserver.popen(base + ["fc"] + a, "fc", **kw))
         say(f"a world of {n} vehicles: plant pid {plant.pid}, fc pids {', '.join(str(p.pid) for p in fcs)} "
             f"(systems {', '.join(map(str, plan.sysids))}); GCS telemetry of all to "
             f"{', '.join(args.gcs or [DEFAULT_GCS])}" + (f"; recorder pid {recorder.pid}" if recorder else ""))

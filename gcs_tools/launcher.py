@@ -32,6 +32,7 @@ import subprocess
 import sys
 import time
 
+from gcs_tools import forkserver
 from simlink import options
 from simlink.protocol import (API_BIND_BASE, API_PEER_BASE, DEFAULT_GCS, DEFAULT_HOME, GCS_BIND_BASE, LOOPBACK,
                               SIM_PORT_BASE)
@@ -348,8 +349,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
             fc_argv += ["--gcs", f"{LOOPBACK}:{port}"]
             if not args.hold and not args.realtime:
                 plant_argv.append("--hold")  # the recorder lets it run once its streams are set
-        procs["plant"] = subprocess.Popen(base + ["plant"] + plant_argv, **kw)
-        procs["fc"] = subprocess.Popen(base + ["fc"] + fc_argv, **kw)
+        procs["plant"] = forkserver.popen(base + ["plant"] + plant_argv, "plant", **kw)
+        procs["fc"] = forkserver.popen(base + ["fc"] + fc_argv, "fc", **kw)
         log_line(f"quad-sitl up: plant pid {procs['plant'].pid}, fc pid {procs['fc'].pid}"
                  + (f", recorder pid {procs['recorder'].pid}" if "recorder" in procs else ""))
         while True:

@@ -21,6 +21,10 @@ Fixtures
 Options and marker
   ``--sitl-seed N``    default seed (0); ``--sitl-speed`` (max); ``--sitl-timeout`` startup hang
                        guard in wall seconds (60).
+  ``--sitl-forkserver`` the vehicles' plants and FCs forked from two pre-imported processes
+                       (:mod:`gcs_tools.forkserver`): a vehicle starts in ~0.35 s instead of
+                       ~1.6 s, with ~0.3 s of CPU instead of ~2.7 s; the servers are started
+                       once per run (before xdist's workers) and stopped at its end.
   ``@pytest.mark.sitl(seed=3, params={"BAT_ARM_V": 3.5}, args=["--home", "47,8,500"])``
                        per-test options for ``vehicle`` and defaults for ``vehicle_factory``.
 ``QUAD_SITL_LOCKSTEP=pipelined`` in the environment: every one-vehicle launch is pipelined
@@ -28,6 +32,11 @@ Options and marker
 On a failure the tail of each vehicle's ``up`` log is added to the report.
 """
 from __future__ import annotations
+
+import os
+import shutil
+import sys
+import tempfile
 
 import pytest
 
@@ -41,11 +50,45 @@ def pytest_addoption(parser) -> None:
     g.addoption("--sitl-seed", type=int, default=None, help="seed for the quad-sitl vehicle fixtures (default 0)")
     g.addoption("--sitl-speed", default=None, help="--speed for quad-sitl up (default max)")
     g.addoption("--sitl-timeout", type=float, default=None, help="startup hang guard, wall s (default 60)")
+    g.addoption("--sitl-forkserver", action="store_true", default=False,
+                help="fork the vehicles' plants and FCs from pre-imported processes (faster start-up)")
 
 
 def pytest_configure(config) -> None:
     config.addinivalue_line("markers", "sitl(seed=None, params=None, args=(), **launch_kw): options for the "
                                        "quad-sitl vehicle / vehicle_factory fixtures")
+    if _opt(config, "sitl_forkserver", False):
+        start_forkservers(config)
+
+
+def start_forkservers(config) -> None:
+    """In the controlling process (not in an xdist worker, which inherits them): start the fork
+    servers and name them in ``$QUAD_SITL_FORKSERVER`` for every ``up`` started from here on;
+    none where a run around this one serves already.  On a failure, say so: the vehicles then
+    start as new processes."""
+    from gcs_tools import forkserver
+    from gcs_tools.launcher import child_env
+    if hasattr(config, "workerinput") or getattr(config, "_sitl_forkservers", None) is not None \
+            or forkserver.serving(os.environ.get(forkserver.ENV)):
+        return
+    directory = tempfile.mkdtemp(prefix="quad-sitl-forkserver-")
+    env = child_env()
+    env.pop(forkserver.ENV, None)
+    try:
+        config._sitl_forkservers = forkserver.start(directory, env)
+    except RuntimeError as e:
+        print(f"quad-sitl: {e}: vehicles start as new processes", file=sys.stderr)
+        shutil.rmtree(directory, ignore_errors=True)
+        return
+    os.environ[forkserver.ENV] = directory
+
+
+def pytest_unconfigure(config) -> None:
+    servers = getattr(config, "_sitl_forkservers", None)
+    if servers is not None:
+        servers.stop()
+        shutil.rmtree(servers.directory, ignore_errors=True)
+        config._sitl_forkservers = None
 
 
 def _opt(config, name: str, default):

@@ -17,6 +17,7 @@ KEYS = ("plant_step_us", "firmware_tick_us", "codec_per_frame_us", "encode_frame
         "encode_actuators_us", "decode_actuators_us", "inproc_rtf_500hz", "inproc_rtf_1000hz", "lockstep_rtf",
         "lockstep_rtf_recorder", "recorder_cost_pct", "pipelined_rtf", "pipelined_rtf_recorder",
         "recorder_write_s", "gcs_cpu_ms_per_sim_s", "gcs_cpu_ms_per_sim_s_recorder", "startup_s", "shutdown_s",
+        "startup_forked_s", "startup_forked_cpu_s", "startup_new_s", "startup_new_cpu_s",
         "realtime_plant_err_p50_ms", "realtime_plant_err_p99_ms",
         "realtime_plant_err_max_ms", "realtime_plant_deadline_misses", "realtime_fc_err_p99_ms",
         "realtime_fc_deadline_misses", "realtime_fc_out_err_p99_ms", "same_core_round_trip_us", "ceiling_rtf", "lockstep_ceiling_frac",
@@ -54,6 +55,9 @@ def test_bench_json_has_every_measurement(tmp_path):
     assert d["realtime_plant_err_p50_ms"] <= d["realtime_plant_err_p99_ms"] <= d["realtime_plant_err_max_ms"]
     assert d["realtime_fc_err_p99_ms"] <= d["realtime_fc_err_max_ms"]
     assert d["realtime_fc_out_err_p99_ms"] <= d["realtime_fc_out_err_max_ms"]
+    # a forked vehicle's plant and FC did not import their code: a tenth of the new ones' CPU here
+    # (0.27 against 2.67 s); CPU, not wall time, and by far more than the noise of a busy machine
+    assert d["startup_forked_cpu_s"] < 0.5 * d["startup_new_cpu_s"], d
     # the costs are what the rates say
     assert d["recorder_cost_pct"] == pytest.approx(100 * (1 - d["lockstep_rtf_recorder"] / d["lockstep_rtf"]))
     assert d["pipelined_recorder_cost_pct"] == pytest.approx(

@@ -221,8 +221,11 @@ import pytest
 
 
 def _record(vehicle, name):
+    from gcs_tools.client.fleet import fleet_pids
+    with open(f"/proc/{fleet_pids(vehicle)['fc0']}/stat") as f:
+        fc_parent = f.read().rsplit(")", 1)[1].split()[1]
     with open(os.path.join(os.environ["OUT_DIR"], name), "w") as f:
-        f.write(str(vehicle.process.pid) + "\\n" + open(vehicle.process.log_path).read())
+        f.write(str(vehicle.process.pid) + "\\n" + open(vehicle.process.log_path).read() + f"fc parent {fc_parent}\\n")
 
 
 def test_fixture_works_outside_the_project(vehicle):
@@ -268,7 +271,11 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_fixtures_work_from_a_test_file_outside_tests(tmp_path):
+@pytest.mark.parametrize("forkserver", [False, True])
+def test_fixtures_work_from_a_test_file_outside_tests(tmp_path, forkserver):
+    """The plugin's fixtures in a project of the user's; ``--sitl-forkserver``: the vehicles'
+    plants and FCs are forked by the run's own fork servers, not started by ``up``."""
+    from gcs_tools.forkserver import ENV
     d = tmp_path / "elsewhere"
     d.mkdir()
     out = tmp_path / "out"
@@ -276,9 +283,11 @@ def test_fixtures_work_from_a_test_file_outside_tests(tmp_path):
     (d / "pytest.ini").write_text("[pytest]\n")
     (d / "test_outside.py").write_text(textwrap.dedent(OUTSIDE_TESTS))
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rfE", str(d)]
+    if forkserver:
+        cmd.append("--sitl-forkserver")
     if not _entry_point_installed():
         cmd[3:3] = ["-p", "gcs_tools.pytest_plugin"]
-    env = dict(os.environ)
+    env = {k: v for k, v in os.environ.items() if k != ENV}  # not this suite's servers
     if not _entry_point_installed():
         env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env["OUT_DIR"] = str(out)
@@ -289,8 +298,11 @@ def test_fixtures_work_from_a_test_file_outside_tests(tmp_path):
     assert "quad-sitl vehicle 0" in report  # the up log is attached to the failure
     for name in "abc":
         assert (out / name).exists(), report
-        for pid in _pids_from(out / name):
+        pids = _pids_from(out / name)
+        for pid in pids:
             assert not _alive(pid), f"process {pid} of test {name} still running"
+        fc_parent = int((out / name).read_text().rsplit("fc parent ", 1)[1])
+        assert (fc_parent != pids[0]) if forkserver else (fc_parent == pids[0]), (name, fc_parent, pids)
 
 
 def test_launch_starts_again_when_a_port_is_taken_before_the_process_binds_it(monkeypatch, tmp_path):
@@ -387,8 +399,8 @@ def test_temporary_directories_are_removed_at_shutdown(tmp_path, monkeypatch):
 
 _OWNER_SCRIPT = """
 import os, signal, sys, threading
-import psutil
 from gcs_tools.client import launch
+from gcs_tools.client.fleet import fleet_pids
 how = sys.argv[1]
 if how == "thread":  # launched from a thread: stopped at exit (atexit), PDEATHSIG cannot tie it
     box = []
@@ -398,8 +410,8 @@ if how == "thread":  # launched from a thread: stopped at exit (atexit), PDEATHS
 else:
     v = launch(seed=0)
 v.run_for(0.5)
-up = psutil.Process(v.process.pid)
-print(" ".join(str(p.pid) for p in [up] + up.children()), flush=True)
+pids = fleet_pids(v)
+print(v.process.pid, pids["plant"], pids["fc0"], flush=True)
 if how == "kill":
     os.kill(os.getpid(), signal.SIGKILL)
 raise RuntimeError("the script fails without shutdown()")

@@ -24,7 +24,7 @@ from gcs_tools.client.processes import (SitlProcess, _PortTaken, free_udp_ports,
                                         up_options, wait_started)
 from gcs_tools.client.vehicle import Vehicle
 
-PIDS_RE = re.compile(r"plant pid (\d+), fc pids ([\d, ]+)")
+PIDS_RE = re.compile(r"plant pid (\d+), fc pids? ([\d, ]+)")  # `up --count N`, or `up`
 READY = "flight controllers connected"  # the world's line once every FC said hello
 
 
@@ -114,7 +114,7 @@ def shutdown_fleet(vehicles: list[Vehicle], timeout: float = 5.0) -> int | None:
 
 
 def fleet_pids(vehicle_or_process) -> dict[str, int]:
-    """The pids ``up --count N`` reported: {"plant": pid, "fc0": pid, "fc1": pid, ...}."""
+    """The pids ``up --count N`` (or ``up``) reported: {"plant": pid, "fc0": pid, "fc1": pid, ...}."""
     sp = getattr(vehicle_or_process, "process", vehicle_or_process)
     with open(sp.log_path, errors="replace") as f:
         m = PIDS_RE.search(f.read())

@@ -1,0 +1,142 @@
+"""The fork servers (gcs_tools.forkserver) the suite's vehicles are forked from: a forked plant
+and FC fly as new processes do, bit for bit, go with their ``up``, and report their exit codes;
+a vehicle whose environment differs at import is started as new processes.
+
+The suite's servers are started by tests/conftest.py; these tests also start their own.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import time
+
+import pytest
+
+from gcs_tools import forkserver
+from gcs_tools.client import launch
+from gcs_tools.client.fleet import fleet_pids
+from gcs_tools.launcher import child_env
+
+
+def _ppid(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[1])
+
+
+def _gone(pid: int, within_s: float) -> bool:
+    end = time.monotonic() + within_s
+    while time.monotonic() < end:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X"):
+                    return True
+        except OSError:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture
+def servers(tmp_path):
+    d = tmp_path / "fs"
+    d.mkdir()
+    env = child_env()
+    env.pop(forkserver.ENV, None)
+    s = forkserver.start(str(d), env)
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+def _flight(v) -> list:
+    rows: list = []
+    v.add_listener(lambda m: rows.append((m.time_usec, tuple(m.attitude_quaternion), m.alt, m.vz))
+                   if m.get_type() == "HIL_STATE_QUATERNION" else None)
+    v.set_message_interval(115, 50.0)  # HIL_STATE_QUATERNION
+    v.run_until(1.0)
+    v.arm_when_ready(sim_timeout_s=10.0, step_s=0.25)
+    v.takeoff(5.0)
+    v.run_until(6.0)
+    v.pump(0.05)
+    return rows
+
+
+def test_a_forked_vehicle_flies_as_new_processes_do_bit_for_bit(servers, tmp_path):
+    flights, parents = [], []
+    for i, d in enumerate((servers.directory, None)):
+        env = {k: v for k, v in os.environ.items() if k != forkserver.ENV}
+        if d:
+            env[forkserver.ENV] = d
+        v = launch(seed=3, env=env, state_dir=str(tmp_path / f"s{i}"), log_path=str(tmp_path / f"up{i}.log"))
+        try:
+            pids = fleet_pids(v)
+            parents.append([_ppid(pids["plant"]) == v.process.pid, _ppid(pids["fc0"]) == v.process.pid])
+            flights.append(_flight(v))
+        finally:
+            v.shutdown()
+        assert "fork server not used" not in (tmp_path / f"up{i}.log").read_text()
+    assert parents == [[False, False], [True, True]], "forked: the servers' children; else up's"
+    forked, new = flights
+    assert len(forked) == 301 and forked[-1][0] == 6_000_000 and max(r[2] for r in forked) > forked[0][2] + 3000
+    assert forked == new
+
+
+def test_up_killed_takes_its_forked_plant_and_fc_and_exit_codes_are_reported(servers, tmp_path):
+    env = dict(os.environ, **{forkserver.ENV: servers.directory})
+    v = launch(seed=0, env=env, state_dir=str(tmp_path / "s"), log_path=str(tmp_path / "up.log"))
+    try:
+        pids = fleet_pids(v)
+        assert _ppid(pids["fc0"]) != v.process.pid
+        v.run_for(0.5)
+        os.kill(v.process.pid, signal.SIGKILL)  # no chance to stop them: their pipe to up closes
+        assert _gone(pids["fc0"], 10.0) and _gone(pids["plant"], 10.0)
+    finally:
+        v.shutdown()
+    # a forked FC's exit code, as up reports it: SIGKILL, and a code of its own
+    v = launch(seed=0, env=env, state_dir=str(tmp_path / "s2"), log_path=str(tmp_path / "up2.log"))
+    try:
+        os.kill(fleet_pids(v)["fc0"], signal.SIGKILL)
+        assert v.process.proc.wait(30) != 0
+    finally:
+        v.shutdown()
+    assert "flight controller (fc) process" in (tmp_path / "up2.log").read_text()
+    assert "exited with signal SIGKILL" in (tmp_path / "up2.log").read_text()
+    # and a code 0: the plant ends at --duration by itself
+    v = launch(seed=0, env=env, hold=False, extra_args=["--duration", "1"], state_dir=str(tmp_path / "s3"),
+               log_path=str(tmp_path / "up3.log"))
+    try:
+        assert v.process.proc.wait(60) == 0
+    finally:
+        v.shutdown()
+    assert "--duration 1 s reached" in (tmp_path / "up3.log").read_text()
+
+
+def test_a_child_with_another_import_environment_is_a_new_process(servers, tmp_path):
+    env = dict(os.environ, **{forkserver.ENV: servers.directory, "NUMBA_OPT": "1"})
+    v = launch(seed=0, env=env, state_dir=str(tmp_path / "s"), log_path=str(tmp_path / "up.log"))
+    try:
+        pids = fleet_pids(v)
+        assert _ppid(pids["fc0"]) == v.process.pid and _ppid(pids["plant"]) == v.process.pid
+        v.run_for(0.2)
+    finally:
+        v.shutdown()
+    text = (tmp_path / "up.log").read_text()
+    assert re.search(r"fc: fork server not used \(environment differs: NUMBA_OPT\)", text), text
+
+
+def test_environment_difference_is_the_import_time_variables():
+    base = {"PATH": "/bin", "PYTHONPATH": "/a:/b", "NUMBA_DISABLE_JIT": "0", "HOME": "/root"}
+    assert forkserver.env_difference(base, dict(base, PATH="/usr/bin", HOME="/x", COLUMNS="80",
+                                                 PYTHONPATH="/a:/a:/b", PYTHONUNBUFFERED="1")) == []
+    assert forkserver.env_difference(base, dict(base, NUMBA_DISABLE_JIT="1", TMPDIR="/t")) == \
+        ["NUMBA_DISABLE_JIT", "TMPDIR"]
+    assert forkserver.env_difference(base, {k: v for k, v in base.items() if k != "PYTHONPATH"}) == ["PYTHONPATH"]
+
+
+def test_no_server_or_a_dead_one_is_a_new_process(tmp_path):
+    child, why = forkserver.fork("fc", ["--help"], {forkserver.ENV: str(tmp_path)})
+    assert child is None and "fc.sock" in why
+    child, why = forkserver.fork("fc", ["--help"], {})
+    assert child is None and why == "no fork server"
