@@ -19,9 +19,11 @@ import argparse
 import math
 import os
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 from simlink import options
@@ -174,7 +176,7 @@ def cmd_up_fleet(args: argparse.Namespace) -> int:
     kw = dict(env=L.child_env(), preexec_fn=L._pdeathsig if sys.platform.startswith("linux") else None,
               start_new_session=True)
     n = plan.count
-    plant = recorder = None
+    plant = recorder = fc_server = None
     fcs: list[subprocess.Popen] = []
 
     def say(text: str) -> None:
@@ -186,8 +188,9 @@ def cmd_up_fleet(args: argparse.Namespace) -> int:
             if recorder is None:
                 return 1
         plant = forkserver.popen(base + ["plant"] + plan.plant, "plant", **kw)
+        fc_kw, fc_server = _fc_server(kw, n, say)
         for a in plan.fcs:
-            fcs.append(forkserver.popen(base + ["fc"] + a, "fc", **kw))
+            fcs.append(forkserver.popen(base + ["fc"] + a, "fc", **fc_kw))
         say(f"a world of {n} vehicles: plant pid {plant.pid}, fc pids {', '.join(str(p.pid) for p in fcs)} "
             f"(systems {', '.join(map(str, plan.sysids))}); GCS telemetry of all to "
             f"{', '.join(args.gcs or [DEFAULT_GCS])}" + (f"; recorder pid {recorder.pid}" if recorder else ""))
@@ -225,8 +228,30 @@ def cmd_up_fleet(args: argparse.Namespace) -> int:
             time.sleep(0.05)
     finally:
         L.stop_processes([p for p in [plant] + fcs if p is not None], L.STOP_GRACE_S)
+        if fc_server is not None:
+            fc_server.stop()
+            shutil.rmtree(fc_server.directory, ignore_errors=True)
         if recorder is not None:  # last: it drains what the FCs sent and writes its files
             L.stop_processes([recorder], L.RECORDER_STOP_GRACE_S)
+
+
+def _fc_server(kw: dict, n: int, say) -> tuple[dict, forkserver.Servers | None]:
+    """N flight controllers from one import of the FC's code: a fork server of this world's
+    own (``gcs_tools.forkserver``), unless one serves already (a test suite's).  The keyword
+    arguments for the FCs' ``forkserver.popen`` and the server to stop (or None: each FC a
+    new process, as for one vehicle)."""
+    env = kw["env"]
+    if n < 2 or forkserver.serving(env.get(forkserver.ENV), ("fc",)):
+        return kw, None
+    d = tempfile.mkdtemp(prefix="quad-sitl-fleet-")
+    server_env = {k: v for k, v in env.items() if k != forkserver.ENV}
+    try:
+        server = forkserver.start(d, server_env, roles=("fc",))
+    except RuntimeError as e:
+        say(f"{e}: each flight controller starts as a new process")
+        shutil.rmtree(d, ignore_errors=True)
+        return kw, None
+    return dict(kw, env=dict(env, **{forkserver.ENV: d})), server
 
 
 def _how(code: int) -> str:

@@ -176,11 +176,12 @@ def fork(role: str, argv: list[str], env: dict, directory: str | None = None,
     return ForkedProcess(int(reply["pid"]), status_r, live_w, [role] + list(argv)), ""
 
 
-def serving(directory: str | None) -> bool:
-    """Whether ``directory`` holds a socket of a server of each role that accepts a connection."""
+def serving(directory: str | None, roles=tuple(ROLES)) -> bool:
+    """Whether ``directory`` holds a socket of a server of each of ``roles`` that accepts a
+    connection."""
     if not directory:
         return False
-    for role in ROLES:
+    for role in roles:
         with socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET) as s:
             try:
                 s.connect(os.path.join(directory, f"{role}.sock"))
@@ -393,19 +394,20 @@ class Servers:
                 p.wait()
 
 
-def start(directory: str, env: dict | None = None, timeout: float = 120.0) -> Servers:
-    """Start a server per role in ``directory`` with environment ``env`` (default the one
-    ``up`` gives its children), and wait until each listens (RuntimeError if one does not)."""
+def start(directory: str, env: dict | None = None, timeout: float = 120.0, roles=tuple(ROLES)) -> Servers:
+    """Start a server per role of ``roles`` in ``directory`` with environment ``env`` (default
+    the one ``up`` gives its children), and wait until each listens (RuntimeError if one does
+    not)."""
     from gcs_tools.launcher import child_env
     env = child_env() if env is None else env
     owner_r, owner_w = os.pipe()
     procs = [subprocess.Popen([sys.executable, "-m", "gcs_tools.forkserver", role, directory,
                                "--owner-fd", str(owner_r)], env=env, pass_fds=(owner_r,),
-                              stdin=subprocess.DEVNULL, start_new_session=True) for role in ROLES]
+                              stdin=subprocess.DEVNULL, start_new_session=True) for role in roles]
     os.close(owner_r)
     servers = Servers(directory, procs, owner_w)
     deadline = time.monotonic() + timeout
-    for role, p in zip(ROLES, procs):
+    for role, p in zip(roles, procs):
         while not os.path.exists(os.path.join(directory, f"{role}.sock")):
             if p.poll() is not None or time.monotonic() > deadline:
                 servers.stop()

@@ -140,3 +140,24 @@ def test_no_server_or_a_dead_one_is_a_new_process(tmp_path):
     assert child is None and "fc.sock" in why
     child, why = forkserver.fork("fc", ["--help"], {})
     assert child is None and why == "no fork server"
+
+
+def test_a_world_forks_its_flight_controllers_from_a_server_of_its_own(tmp_path):
+    """``up --count N`` without a fork server around: the N FCs are forked from one server the
+    world starts (one import of the FC's code), which goes with the world."""
+    from gcs_tools.client.fleet import launch_fleet, shutdown_fleet
+    env = {k: v for k, v in os.environ.items() if k != forkserver.ENV}
+    vs = launch_fleet(3, seed=0, env=env, state_dir=str(tmp_path / "s"), log_path=str(tmp_path / "up.log"))
+    try:
+        pids, up = fleet_pids(vs[0]), vs[0].process.pid
+        assert _ppid(pids["plant"]) == up  # one plant: a new process
+        parents = {_ppid(pids[f"fc{i}"]) for i in range(3)}
+        assert len(parents) == 1 and up not in parents, (parents, up)
+        server = parents.pop()
+        assert _ppid(server) == up
+        vs[0].run_for(1.0)
+        assert [round(v.sim_time_s, 3) for v in vs] == [1.0, 1.0, 1.0]
+    finally:
+        shutdown_fleet(vs)
+    assert _gone(server, 10.0)
+    assert "fork server not used" not in (tmp_path / "up.log").read_text()
