@@ -340,6 +340,7 @@ def serve(role: str, directory: str, owner_fd: int | None = None) -> int:
             conn, _ = lsock.accept()
             fds: list[int] = []
             try:
+                conn.settimeout(5.0)  # a requester that connects and sends nothing does not hold the others up
                 msg, fds, _, _ = socket.recv_fds(conn, MAX_REQUEST, N_FDS)
                 req = json.loads(msg)
                 differ = env_difference(base_env, req["env"])
@@ -351,14 +352,15 @@ def serve(role: str, directory: str, owner_fd: int | None = None) -> int:
                 sys.stderr.flush()
                 pid = os.fork()
                 if pid == 0:
-                    _child(req, fds, [lsock.fileno(), conn.fileno(), wake_r, wake_w, *status.values()]
-                           + ([owner_fd] if owner_fd is not None else []))
+                    lsock.close()
+                    conn.close()
+                    _child(req, fds, [wake_r, wake_w, *status.values()] + ([owner_fd] if owner_fd is not None else []))
                 status[pid] = fds[4]
                 fds = fds[:4]
                 conn.send(json.dumps({"pid": pid}).encode())
-            except (OSError, ValueError, KeyError, TypeError) as e:
+            except Exception as e:  # a bad request is refused; the server serves on
                 try:
-                    conn.send(json.dumps({"error": str(e)}).encode())
+                    conn.send(json.dumps({"error": f"{type(e).__name__}: {e}"}).encode())
                 except OSError:
                     pass
             finally:

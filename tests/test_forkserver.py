@@ -6,9 +6,11 @@ The suite's servers are started by tests/conftest.py; these tests also start the
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
+import socket
 import time
 
 import pytest
@@ -133,6 +135,21 @@ def test_environment_difference_is_the_import_time_variables():
     assert forkserver.env_difference(base, dict(base, NUMBA_DISABLE_JIT="1", TMPDIR="/t")) == \
         ["NUMBA_DISABLE_JIT", "TMPDIR"]
     assert forkserver.env_difference(base, {k: v for k, v in base.items() if k != "PYTHONPATH"}) == ["PYTHONPATH"]
+
+
+def test_a_bad_request_is_refused_and_the_server_serves_on(servers):
+    path = os.path.join(servers.directory, "fc.sock")
+    for msg in (b"not json", b'{"argv": ["fc"]}', b'{"argv": ["fc"], "env": [], "cwd": "/"}', b"[1]", b""):
+        with socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET) as s:
+            s.settimeout(10.0)
+            s.connect(path)
+            s.send(msg)
+            reply = json.loads(s.recv(4096))
+        assert "pid" not in reply and reply["error"], (msg, reply)
+    child, why = forkserver.fork("fc", ["--help"], dict(os.environ, **{forkserver.ENV: servers.directory}))
+    assert child is not None, why
+    assert child.wait(30) == 0  # `quad-sitl fc --help`, forked, exits 0
+    assert all(p.poll() is None for p in servers.procs)
 
 
 def test_no_server_or_a_dead_one_is_a_new_process(tmp_path):
