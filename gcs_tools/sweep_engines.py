@@ -8,11 +8,14 @@ wall time and, when the run raised, the error).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
+import os
 import shutil
 import signal
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -69,29 +72,64 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, on_sigint)
 
 
+@contextlib.contextmanager
+def _fork_servers(vehicles: bool):
+    """With ``vehicles`` (runs on the two-process vehicle): fork servers for the sweep's vehicles
+    (``gcs_tools.forkserver``: each run's plant and FC forked, not ~1 s of imports each), named
+    in this process's environment, which the pool's workers inherit; none where one serves
+    already, or if they do not start (then each vehicle is new processes, as without them)."""
+    from gcs_tools import forkserver
+    from gcs_tools.launcher import child_env
+    if not vehicles or forkserver.serving(os.environ.get(forkserver.ENV)):
+        yield
+        return
+    d = tempfile.mkdtemp(prefix="quad-sitl-sweep-fs-")
+    try:
+        servers = forkserver.start(d, {k: v for k, v in child_env().items() if k != forkserver.ENV})
+    except RuntimeError as e:
+        print(f"sweep: {e}: each vehicle starts as new processes", file=sys.stderr)
+        shutil.rmtree(d, ignore_errors=True)
+        yield
+        return
+    print(f"sweep: each run's plant and FC forked from fork servers of the sweep's own ({d})", file=sys.stderr)
+    before = os.environ.get(forkserver.ENV)
+    os.environ[forkserver.ENV] = d
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(forkserver.ENV, None)
+        else:
+            os.environ[forkserver.ENV] = before
+        servers.stop()
+        shutil.rmtree(d, ignore_errors=True)
+
+
 def run_local(specs: list[dict], runs_dir: Path, jobs: int, on_done: Callable[[dict], None]) -> None:
-    """Run ``specs`` in a pool of ``jobs`` processes; ``on_done(record)`` as each finishes."""
+    """Run ``specs`` in a pool of ``jobs`` processes; ``on_done(record)`` as each finishes.  Runs
+    on the two-process vehicle fork their plants and FCs from fork servers (:func:`_fork_servers`)."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    ex = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
-    try:
-        pending = {ex.submit(execute, s, str(runs_dir / s["run_id"])): s for s in specs}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                s = pending.pop(f)
-                try:
-                    rec = f.result()
-                except KeyboardInterrupt:
-                    raise
-                except Exception as e:  # the worker itself died: still a row
-                    rec = _error_record(s, e, runs_dir)
-                on_done(rec)
-    except KeyboardInterrupt:
-        ex.shutdown(wait=True, cancel_futures=True)
-        raise
-    ex.shutdown(wait=True)
+    with _fork_servers(any(s.get("transport") == "mavlink" for s in specs)):
+        ex = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+        try:
+            pending = {ex.submit(execute, s, str(runs_dir / s["run_id"])): s for s in specs}
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    s = pending.pop(f)
+                    try:
+                        rec = f.result()
+                    except KeyboardInterrupt:
+                        raise
+                    except Exception as e:  # the worker itself died: still a row
+                        rec = _error_record(s, e, runs_dir)
+                    on_done(rec)
+        except KeyboardInterrupt:
+            ex.shutdown(wait=True, cancel_futures=True)
+            raise
+        ex.shutdown(wait=True)
 
 
 def _error_record(spec: dict, e: BaseException, runs_dir: Path) -> dict:

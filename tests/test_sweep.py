@@ -6,6 +6,7 @@ against the same run in process."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -24,9 +25,9 @@ NOT_COMPARED = {"wall_s", "telemetry_received"}
 SEEDS = (1, 2, 3, 4)
 
 
-def sweep(*args, timeout=240):
+def sweep(*args, timeout=240, env=None):
     return subprocess.run([sys.executable, "-m", "gcs_tools.cli", "sweep", SCENARIO, *args], capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=timeout, env=env)
 
 
 def rows(d):
@@ -201,13 +202,18 @@ def test_ray_gives_the_same_rows_as_local(local_sweep, tmp_path):
     assert len({x["final_altitude_m"] for x in xs}) == len(SEEDS)  # the seeds fly different flights
 
 
-def test_mavlink_transport_flies_the_same_metrics_as_in_process(local_sweep, tmp_path):
+@pytest.mark.parametrize("servers", ["the suite's", "the sweep's own"])
+def test_mavlink_transport_flies_the_same_metrics_as_in_process(local_sweep, tmp_path, servers):
     """hover-short seed 2 on the two-process vehicle: every metric of the in-process row (the two
-    differ in which messages are heard while the clock is held, not in the flight)."""
+    differ in which messages are heard while the clock is held, not in the flight); its plant and
+    FC forked from the suite's fork servers, or, without them, from the sweep's own."""
+    from gcs_tools.forkserver import ENV
     d, _, _ = local_sweep
+    env = None if servers == "the suite's" else {k: v for k, v in os.environ.items() if k != ENV}
     r = sweep("--seeds", "2", "--param", f"{PARAM}={VALUES[0]:g}", "--transport", "mavlink", "--jobs", "1",
-              "--out", str(tmp_path))
+              "--out", str(tmp_path), env=env)
     assert r.returncode == 0, r.stderr
+    assert ("fork servers of the sweep's own" in r.stderr) == (env is not None), r.stderr
     [x] = rows(tmp_path)
     assert x["transport"] == "mavlink" and "(mavlink)" in r.stderr
     [y] = [y for y in rows(d) if (y["seed"], y[PARAM]) == (2, VALUES[0])]
