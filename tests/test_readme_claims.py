@@ -540,9 +540,13 @@ def test_instance_sets_ports_and_system_id(tmp_path):
 
 def test_the_suite_starts_with_the_project_byte_compiled_and_its_kernels_cached():
     """The README's set-up: before the tests, tests/conftest.py byte-compiles every module of the
-    four packages (also those no test has imported yet) and has the FC's and the plant's
-    kernels in numba's on-disk cache."""
+    four packages (also those no test has imported yet), has the FC's and the plant's kernels in
+    numba's on-disk cache, and starts the two fork servers the vehicles are forked from."""
     import importlib.util
+    import os
+
+    from gcs_tools import forkserver
+    assert forkserver.serving(os.environ.get(forkserver.ENV)), os.environ.get(forkserver.ENV)
     for pkg in ("simlink", "fc_firmware", "plant", "gcs_tools"):
         for py in (ROOT / pkg).rglob("*.py"):
             assert Path(importlib.util.cache_from_source(str(py))).exists(), py
