@@ -233,25 +233,23 @@ def startup_forked(n: int = 3) -> dict:
     from gcs_tools import forkserver
     from gcs_tools.client import launch
     from gcs_tools.client.fleet import fleet_pids
-    from gcs_tools.launcher import child_env
     own = {k: v for k, v in os.environ.items() if k != forkserver.ENV}
     got: dict = {True: [], False: []}
-    with tempfile.TemporaryDirectory(prefix="quad-sitl-bench-fs-") as d:
-        servers = forkserver.start(d, {k: v for k, v in child_env().items() if k != forkserver.ENV})
-        try:
-            for _ in range(max(1, n)):
-                for forked in (False, True):
-                    t0 = time.perf_counter()
-                    v = launch(seed=1, env=dict(own, **({forkserver.ENV: d} if forked else {})), hold=True)
-                    wall = time.perf_counter() - t0
-                    try:
-                        pids = fleet_pids(v)
-                        cpu = _cpu_s(pids["plant"]) + _cpu_s(pids["fc0"])
-                    finally:
-                        v.shutdown()
-                    got[forked].append((wall, cpu))
-        finally:
-            servers.stop()
+    servers = forkserver.start()
+    try:
+        for _ in range(max(1, n)):
+            for forked in (False, True):
+                t0 = time.perf_counter()
+                v = launch(seed=1, env=dict(own, **({forkserver.ENV: servers.directory} if forked else {})), hold=True)
+                wall = time.perf_counter() - t0
+                try:
+                    pids = fleet_pids(v)
+                    cpu = _cpu_s(pids["plant"]) + _cpu_s(pids["fc0"])
+                finally:
+                    v.shutdown()
+                got[forked].append((wall, cpu))
+    finally:
+        servers.stop()
     out = {}
     for forked, key in ((False, "startup_new"), (True, "startup_forked")):
         out[f"{key}_s"] = min(w for w, _ in got[forked])

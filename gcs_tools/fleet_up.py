@@ -19,11 +19,9 @@ import argparse
 import math
 import os
 import shlex
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 
 from simlink import options
@@ -230,7 +228,6 @@ def cmd_up_fleet(args: argparse.Namespace) -> int:
         L.stop_processes([p for p in [plant] + fcs if p is not None], L.STOP_GRACE_S)
         if fc_server is not None:
             fc_server.stop()
-            shutil.rmtree(fc_server.directory, ignore_errors=True)
         if recorder is not None:  # last: it drains what the FCs sent and writes its files
             L.stop_processes([recorder], L.RECORDER_STOP_GRACE_S)
 
@@ -243,15 +240,12 @@ def _fc_server(kw: dict, n: int, say) -> tuple[dict, forkserver.Servers | None]:
     env = kw["env"]
     if n < 2 or forkserver.serving(env.get(forkserver.ENV), ("fc",)):
         return kw, None
-    d = tempfile.mkdtemp(prefix="quad-sitl-fleet-")
-    server_env = {k: v for k, v in env.items() if k != forkserver.ENV}
     try:
-        server = forkserver.start(d, server_env, roles=("fc",))
+        server = forkserver.start(env={k: v for k, v in env.items() if k != forkserver.ENV}, roles=("fc",))
     except RuntimeError as e:
         say(f"{e}: each flight controller starts as a new process")
-        shutil.rmtree(d, ignore_errors=True)
         return kw, None
-    return dict(kw, env=dict(env, **{forkserver.ENV: d})), server
+    return dict(kw, env=dict(env, **{forkserver.ENV: server.directory})), server
 
 
 def _how(code: int) -> str:

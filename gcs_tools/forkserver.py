@@ -25,10 +25,12 @@ import io
 import json
 import os
 import select
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -264,7 +266,9 @@ def _child(req: dict, fds: list[int], keep_closed: list[int]) -> None:
         sys.argv = [cli.__file__] + req["argv"]
         try:
             code = cli.main(req["argv"])
-        except SystemExit as e:
+        except SystemExit as e:  # as the interpreter ends on it: a message is said, code 1
+            if e.code is not None and not isinstance(e.code, int):
+                print(e.code, file=sys.stderr)
             code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
         except KeyboardInterrupt:
             code = -signal.SIGINT
@@ -378,11 +382,11 @@ def serve(role: str, directory: str, owner_fd: int | None = None) -> int:
 
 
 class Servers:
-    """The fork servers of both roles, started by :func:`start`; :meth:`stop` ends them (so
-    does this process's exit: each watches a pipe it holds)."""
+    """Fork servers started by :func:`start`; :meth:`stop` ends them (so does this process's
+    exit: each watches a pipe it holds) and removes their directory if it was made for them."""
 
-    def __init__(self, directory: str, procs: list[subprocess.Popen], owner_w: int) -> None:
-        self.directory, self.procs, self._owner_w = directory, procs, owner_w
+    def __init__(self, directory: str, procs: list[subprocess.Popen], owner_w: int, own_dir: bool = False) -> None:
+        self.directory, self.procs, self._owner_w, self._own_dir = directory, procs, owner_w, own_dir
 
     def stop(self) -> None:
         if self._owner_w is not None:
@@ -394,20 +398,27 @@ class Servers:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        if self._own_dir:
+            shutil.rmtree(self.directory, ignore_errors=True)
 
 
-def start(directory: str, env: dict | None = None, timeout: float = 120.0, roles=tuple(ROLES)) -> Servers:
-    """Start a server per role of ``roles`` in ``directory`` with environment ``env`` (default
-    the one ``up`` gives its children), and wait until each listens (RuntimeError if one does
-    not)."""
+def start(directory: str | None = None, env: dict | None = None, timeout: float = 120.0,
+          roles=tuple(ROLES)) -> Servers:
+    """Start a server per role of ``roles`` in ``directory`` (default: a new temporary one, which
+    :meth:`Servers.stop` removes) with environment ``env`` (default the one ``up`` gives its
+    children, without ``$QUAD_SITL_FORKSERVER``), and wait until each listens (RuntimeError if
+    one does not)."""
     from gcs_tools.launcher import child_env
-    env = child_env() if env is None else env
+    own_dir = directory is None
+    if own_dir:
+        directory = tempfile.mkdtemp(prefix="quad-sitl-forkserver-")
+    env = {k: v for k, v in child_env().items() if k != ENV} if env is None else env
     owner_r, owner_w = os.pipe()
     procs = [subprocess.Popen([sys.executable, "-m", "gcs_tools.forkserver", role, directory,
                                "--owner-fd", str(owner_r)], env=env, pass_fds=(owner_r,),
                               stdin=subprocess.DEVNULL, start_new_session=True) for role in roles]
     os.close(owner_r)
-    servers = Servers(directory, procs, owner_w)
+    servers = Servers(directory, procs, owner_w, own_dir)
     deadline = time.monotonic() + timeout
     for role, p in zip(roles, procs):
         while not os.path.exists(os.path.join(directory, f"{role}.sock")):

@@ -34,9 +34,7 @@ On a failure the tail of each vehicle's ``up`` log is added to the report.
 from __future__ import annotations
 
 import os
-import shutil
 import sys
-import tempfile
 
 import pytest
 
@@ -67,27 +65,21 @@ def start_forkservers(config) -> None:
     none where a run around this one serves already.  On a failure, say so: the vehicles then
     start as new processes."""
     from gcs_tools import forkserver
-    from gcs_tools.launcher import child_env
     if hasattr(config, "workerinput") or getattr(config, "_sitl_forkservers", None) is not None \
             or forkserver.serving(os.environ.get(forkserver.ENV)):
         return
-    directory = tempfile.mkdtemp(prefix="quad-sitl-forkserver-")
-    env = child_env()
-    env.pop(forkserver.ENV, None)
     try:
-        config._sitl_forkservers = forkserver.start(directory, env)
+        config._sitl_forkservers = forkserver.start()
     except RuntimeError as e:
         print(f"quad-sitl: {e}: vehicles start as new processes", file=sys.stderr)
-        shutil.rmtree(directory, ignore_errors=True)
         return
-    os.environ[forkserver.ENV] = directory
+    os.environ[forkserver.ENV] = config._sitl_forkservers.directory
 
 
 def pytest_unconfigure(config) -> None:
     servers = getattr(config, "_sitl_forkservers", None)
     if servers is not None:
         servers.stop()
-        shutil.rmtree(servers.directory, ignore_errors=True)
         config._sitl_forkservers = None
 
 

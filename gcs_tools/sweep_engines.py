@@ -79,21 +79,19 @@ def _fork_servers(vehicles: bool):
     in this process's environment, which the pool's workers inherit; none where one serves
     already, or if they do not start (then each vehicle is new processes, as without them)."""
     from gcs_tools import forkserver
-    from gcs_tools.launcher import child_env
     if not vehicles or forkserver.serving(os.environ.get(forkserver.ENV)):
         yield
         return
-    d = tempfile.mkdtemp(prefix="quad-sitl-sweep-fs-")
     try:
-        servers = forkserver.start(d, {k: v for k, v in child_env().items() if k != forkserver.ENV})
+        servers = forkserver.start()
     except RuntimeError as e:
         print(f"sweep: {e}: each vehicle starts as new processes", file=sys.stderr)
-        shutil.rmtree(d, ignore_errors=True)
         yield
         return
-    print(f"sweep: each run's plant and FC forked from fork servers of the sweep's own ({d})", file=sys.stderr)
+    print(f"sweep: each run's plant and FC forked from fork servers of the sweep's own ({servers.directory})",
+          file=sys.stderr)
     before = os.environ.get(forkserver.ENV)
-    os.environ[forkserver.ENV] = d
+    os.environ[forkserver.ENV] = servers.directory
     try:
         yield
     finally:
@@ -102,7 +100,6 @@ def _fork_servers(vehicles: bool):
         else:
             os.environ[forkserver.ENV] = before
         servers.stop()
-        shutil.rmtree(d, ignore_errors=True)
 
 
 def run_local(specs: list[dict], runs_dir: Path, jobs: int, on_done: Callable[[dict], None]) -> None:

@@ -18,7 +18,6 @@ import pytest
 from gcs_tools import forkserver
 from gcs_tools.client import launch
 from gcs_tools.client.fleet import fleet_pids
-from gcs_tools.launcher import child_env
 
 
 def _ppid(pid: int) -> int:
@@ -40,16 +39,13 @@ def _gone(pid: int, within_s: float) -> bool:
 
 
 @pytest.fixture
-def servers(tmp_path):
-    d = tmp_path / "fs"
-    d.mkdir()
-    env = child_env()
-    env.pop(forkserver.ENV, None)
-    s = forkserver.start(str(d), env)
+def servers():
+    s = forkserver.start()
     try:
         yield s
     finally:
         s.stop()
+    assert not os.path.exists(s.directory)  # made for them, gone with them
 
 
 def _flight(v) -> list:
