@@ -18,6 +18,7 @@ import pytest
 from gcs_tools import forkserver
 from gcs_tools.client import launch
 from gcs_tools.client.fleet import fleet_pids
+from gcs_tools.launcher import child_env
 
 
 def _ppid(pid: int) -> int:
@@ -142,7 +143,8 @@ def test_a_bad_request_is_refused_and_the_server_serves_on(servers):
             s.send(msg)
             reply = json.loads(s.recv(4096))
         assert "pid" not in reply and reply["error"], (msg, reply)
-    child, why = forkserver.fork("fc", ["--help"], dict(os.environ, **{forkserver.ENV: servers.directory}))
+    # the environment up gives its children (this checkout first on PYTHONPATH), as the server's
+    child, why = forkserver.fork("fc", ["--help"], dict(child_env(), **{forkserver.ENV: servers.directory}))
     assert child is not None, why
     assert child.wait(30) == 0  # `quad-sitl fc --help`, forked, exits 0
     assert all(p.poll() is None for p in servers.procs)
