@@ -220,8 +220,8 @@ def lockstep_rtf(seconds: float = 60.0, recorder: bool = False, pipeline: bool =
 
 def _cpu_s(pid: int) -> float:
     """User + system CPU of process ``pid`` so far, s (/proc)."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
+    from gcs_tools.forkserver import proc_stat
+    fields = proc_stat(pid)
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 

@@ -237,13 +237,9 @@ def _fc_server(kw: dict, n: int, say) -> tuple[dict, forkserver.Servers | None]:
     own (``gcs_tools.forkserver``), unless one serves already (a test suite's).  The keyword
     arguments for the FCs' ``forkserver.popen`` and the server to stop (or None: each FC a
     new process, as for one vehicle)."""
-    env = kw["env"]
-    if n < 2 or forkserver.serving(env.get(forkserver.ENV), ("fc",)):
-        return kw, None
-    try:
-        server = forkserver.start(env={k: v for k, v in env.items() if k != forkserver.ENV}, roles=("fc",))
-    except RuntimeError as e:
-        say(f"{e}: each flight controller starts as a new process")
+    env = kw["env"]  # up's children's: the server's too
+    server = forkserver.start_unless_serving(env.get(forkserver.ENV), say, ("fc",)) if n > 1 else None
+    if server is None:
         return kw, None
     return dict(kw, env=dict(env, **{forkserver.ENV: server.directory})), server
 

@@ -71,6 +71,13 @@ def env_difference(server: dict, child: dict) -> list[str]:
     return sorted(out)
 
 
+def proc_stat(pid: int) -> list[str]:
+    """The fields of /proc/PID/stat after the command name: state, ppid, ... (``man 5 proc``,
+    from its third field on; utime and stime are [11] and [12], in clock ticks)."""
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()
+
+
 # ---------------------------------------------------------------------- the requester's side
 class ForkedProcess:
     """A child forked by a server, as much of ``subprocess.Popen`` as ``up`` uses."""
@@ -82,8 +89,7 @@ class ForkedProcess:
     def _gone(self) -> bool:
         """After the server went (no status to come): is the child gone (or a zombie)?"""
         try:
-            with open(f"/proc/{self.pid}/stat", "rb") as f:
-                return f.read().rsplit(b")", 1)[1].split()[0] in (b"Z", b"X")
+            return proc_stat(self.pid)[0] in ("Z", "X")
         except (OSError, IndexError):
             return True
 
@@ -142,11 +148,11 @@ class ForkedProcess:
         self.send_signal(signal.SIGKILL)
 
 
-def fork(role: str, argv: list[str], env: dict, directory: str | None = None,
-         timeout: float = 5.0) -> tuple[ForkedProcess | None, str]:
-    """``quad-sitl ROLE ARGV...`` forked by the server in ``directory`` (default ``$QUAD_SITL_FORKSERVER``),
-    and "", or None and why not (none is set, it refuses the environment, it cannot be reached)."""
-    directory = directory or env.get(ENV)
+def fork(role: str, argv: list[str], env: dict, timeout: float = 5.0) -> tuple[ForkedProcess | None, str]:
+    """``quad-sitl ROLE ARGV...`` with environment ``env``, forked by the server that ``env``'s
+    ``$QUAD_SITL_FORKSERVER`` names, and "", or None and why not (none is named, it refuses the
+    environment, it cannot be reached)."""
+    directory = env.get(ENV)
     if not directory or role not in ROLES:
         return None, "no fork server"
     path = os.path.join(directory, f"{role}.sock")
@@ -427,6 +433,20 @@ def start(directory: str | None = None, env: dict | None = None, timeout: float 
                 raise RuntimeError(f"the {role} fork server did not start (exit code {p.poll()})")
             time.sleep(0.02)
     return servers
+
+
+def start_unless_serving(current: str | None, say, roles=tuple(ROLES)) -> Servers | None:
+    """:func:`start` (a temporary directory of their own, the environment ``up`` gives its
+    children) unless ``current`` (a ``$QUAD_SITL_FORKSERVER`` value) serves ``roles`` already;
+    None then, and where they do not start, which ``say(text)`` is told: the children are then
+    new processes."""
+    if serving(current, roles):
+        return None
+    try:
+        return start(roles=roles)
+    except RuntimeError as e:
+        say(f"{e}: new processes instead")
+        return None
 
 
 def main(argv: list[str] | None = None) -> int:

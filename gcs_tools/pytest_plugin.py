@@ -65,15 +65,13 @@ def start_forkservers(config) -> None:
     none where a run around this one serves already.  On a failure, say so: the vehicles then
     start as new processes."""
     from gcs_tools import forkserver
-    if hasattr(config, "workerinput") or getattr(config, "_sitl_forkservers", None) is not None \
-            or forkserver.serving(os.environ.get(forkserver.ENV)):
+    if hasattr(config, "workerinput") or getattr(config, "_sitl_forkservers", None) is not None:
         return
-    try:
-        config._sitl_forkservers = forkserver.start()
-    except RuntimeError as e:
-        print(f"quad-sitl: {e}: vehicles start as new processes", file=sys.stderr)
-        return
-    os.environ[forkserver.ENV] = config._sitl_forkservers.directory
+    servers = forkserver.start_unless_serving(os.environ.get(forkserver.ENV),
+                                              lambda text: print(f"quad-sitl: {text}", file=sys.stderr))
+    if servers is not None:
+        config._sitl_forkservers = servers
+        os.environ[forkserver.ENV] = servers.directory
 
 
 def pytest_unconfigure(config) -> None:

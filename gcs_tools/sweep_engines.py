@@ -79,13 +79,11 @@ def _fork_servers(vehicles: bool):
     in this process's environment, which the pool's workers inherit; none where one serves
     already, or if they do not start (then each vehicle is new processes, as without them)."""
     from gcs_tools import forkserver
-    if not vehicles or forkserver.serving(os.environ.get(forkserver.ENV)):
-        yield
-        return
-    try:
-        servers = forkserver.start()
-    except RuntimeError as e:
-        print(f"sweep: {e}: each vehicle starts as new processes", file=sys.stderr)
+    servers = None
+    if vehicles:
+        servers = forkserver.start_unless_serving(os.environ.get(forkserver.ENV),
+                                                  lambda text: print(f"sweep: {text}", file=sys.stderr))
+    if servers is None:
         yield
         return
     print(f"sweep: each run's plant and FC forked from fork servers of the sweep's own ({servers.directory})",

@@ -221,9 +221,9 @@ import pytest
 
 
 def _record(vehicle, name):
+    import psutil
     from gcs_tools.client.fleet import fleet_pids
-    with open(f"/proc/{fleet_pids(vehicle)['fc0']}/stat") as f:
-        fc_parent = f.read().rsplit(")", 1)[1].split()[1]
+    fc_parent = psutil.Process(fleet_pids(vehicle)["fc0"]).ppid()
     with open(os.path.join(os.environ["OUT_DIR"], name), "w") as f:
         f.write(str(vehicle.process.pid) + "\\n" + open(vehicle.process.log_path).read() + f"fc parent {fc_parent}\\n")
 

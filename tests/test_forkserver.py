@@ -13,6 +13,7 @@ import signal
 import socket
 import time
 
+import psutil
 import pytest
 
 from gcs_tools import forkserver
@@ -22,18 +23,17 @@ from gcs_tools.launcher import child_env
 
 
 def _ppid(pid: int) -> int:
-    with open(f"/proc/{pid}/stat") as f:
-        return int(f.read().rsplit(")", 1)[1].split()[1])
+    return psutil.Process(pid).ppid()
 
 
 def _gone(pid: int, within_s: float) -> bool:
+    """Gone (or a zombie: not ours to reap) within ``within_s`` wall s."""
     end = time.monotonic() + within_s
     while time.monotonic() < end:
         try:
-            with open(f"/proc/{pid}/stat") as f:
-                if f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X"):
-                    return True
-        except OSError:
+            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
+                return True
+        except psutil.NoSuchProcess:
             return True
         time.sleep(0.05)
     return False
@@ -176,3 +176,14 @@ def test_a_world_forks_its_flight_controllers_from_a_server_of_its_own(tmp_path)
         shutdown_fleet(vs)
     assert _gone(server, 10.0)
     assert "fork server not used" not in (tmp_path / "up.log").read_text()
+
+
+def test_servers_are_started_unless_some_serve_and_a_failure_to_start_is_said(servers, monkeypatch):
+    said = []
+    assert forkserver.start_unless_serving(servers.directory, said.append) is None and not said  # those serve
+
+    def fails(**kw):
+        raise RuntimeError("the fc fork server did not start (exit code 1)")
+    monkeypatch.setattr(forkserver, "start", fails)
+    assert forkserver.start_unless_serving(None, said.append, ("fc",)) is None
+    assert said == ["the fc fork server did not start (exit code 1): new processes instead"]
