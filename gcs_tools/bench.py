@@ -212,10 +212,33 @@ def lockstep_rtf(seconds: float = 60.0, recorder: bool = False, pipeline: bool =
             t_down = time.perf_counter()
             v.shutdown()
             out["shutdown_s"] = time.perf_counter() - t_down  # SIGTERM → every process gone
-        st = _read_stats(d).get("plant", {})
+        stats = _read_stats(d)
+        st = stats.get("plant", {})
         if st.get("run_wall_s"):
             out["plant_rtf_running"] = st["sim_s"] / st["run_wall_s"]
+        split = frame_split(st, stats.get("fc", {}))
+        if split:
+            out["frame_split_us"] = split
         return out
+
+
+def frame_split(plant: dict, fc: dict) -> dict:
+    """Where a lockstep frame's wall time went (mean µs per frame, from the two sides'
+    statistics): the frame (the plant's running wall time per frame), the plant's part (the FC's
+    answer read → the next frame packed, and its send) and the FC's (the frame read → the tick,
+    the tick, the output's send; and its work after the send, which in strict lockstep overlaps
+    the plant's), and what is left: the datagrams' way between the sides, both reads and the
+    busy-polls' latency.  {} without both sides' figures."""
+    p, f = plant.get("frame_split_us"), fc.get("frame_split_us")
+    if not p or not f or not plant.get("frames") or not plant.get("run_wall_s"):
+        return {}
+    out = {"frame": 1e6 * plant["run_wall_s"] / plant["frames"],
+           "plant_rx_to_send": p["rx_to_send"], "plant_send": p["send"],
+           "fc_rx_to_tick": f["rx_to_tick"], "fc_tick": f["tick"], "fc_send": f["send"],
+           "fc_after_send": f["after_send"]}
+    busy = sum(out[k] for k in ("plant_rx_to_send", "plant_send", "fc_rx_to_tick", "fc_tick", "fc_send"))
+    out["transit"] = out["frame"] - busy
+    return {k: round(v, 2) for k, v in out.items()}
 
 
 def _cpu_s(pid: int) -> float:
@@ -324,6 +347,7 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
     out["pipelined_rtf_all"] = [round(r["rtf"], 2) for r in runs["pipe"]]
     out["pipelined_rtf_recorder_all"] = [round(r["rtf"], 2) for r in runs["pipe_rec"]]
     out["lockstep_rtf"] = ls["rtf"]
+    out["lockstep_frame_split_us"] = ls.get("frame_split_us", {})  # the best strict flight's frame, in parts
     out["lockstep_plant_rtf_running"] = ls.get("plant_rtf_running")
     out["lockstep_rtf_recorder"] = lr["rtf"]
     out["recorder_cost_pct"] = 100.0 * (1.0 - lr["rtf"] / ls["rtf"])
@@ -414,6 +438,11 @@ def main(args) -> int:
           f"(plant while running {f('lockstep_plant_rtf_running', '.1f')}×)")
     print(f"    with the Rerun recorder                {f('lockstep_rtf_recorder')} × real time "
           f"(cost {f('recorder_cost_pct', '.1f')} %, write {f('recorder_write_s', '.2f')} s)")
+    sp = d.get("lockstep_frame_split_us") or {}
+    if sp:
+        print(f"    its frame, {sp['frame']:.1f} µs: plant {sp['plant_rx_to_send']:.1f} + send {sp['plant_send']:.1f}, "
+              f"FC frame read → tick {sp['fc_rx_to_tick']:.1f} + tick {sp['fc_tick']:.1f} + send {sp['fc_send']:.1f} "
+              f"(then {sp['fc_after_send']:.1f} after the send), between the sides {sp['transit']:.1f} µs")
     print(f"    the GCS peer's CPU per simulated second {f('gcs_cpu_ms_per_sim_s', '.2f')} ms, with the recorder "
           f"{f('gcs_cpu_ms_per_sim_s_recorder', '.2f')} ms (the recorder's own {f('recorder_cpu_ms_per_sim_s', '.2f')} ms)")
     print(f"  two processes, pipelined lockstep        {f('pipelined_rtf')} × real time "

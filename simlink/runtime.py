@@ -34,6 +34,28 @@ PIPE_SPIN_S = float(os.environ.get(SPIN_ENV, "300")) * 1e-6
 IDLE_POLL_S = 0.05
 
 
+class FrameSplit:
+    """Where a lockstep frame's wall time goes on one side: the sums of named parts (s) over
+    ``n`` frames, as mean µs per frame (``summary``).  Kept only when statistics are written
+    (``$QUAD_SITL_STATS_DIR``, which ``quad-sitl bench`` sets): ``FrameSplit.wanted()``."""
+
+    __slots__ = ("names", "sums", "n")
+
+    def __init__(self, *names: str) -> None:
+        self.names = names
+        self.sums = [0.0] * len(names)
+        self.n = 0
+
+    @staticmethod
+    def wanted() -> bool:
+        return bool(os.environ.get(STATS_DIR_ENV))
+
+    def summary(self) -> dict:
+        """{part: mean µs per frame} and ``n``."""
+        n = self.n or 1
+        return dict({k: round(1e6 * v / n, 3) for k, v in zip(self.names, self.sums)}, n=self.n)
+
+
 class PeriodStats:
     """Wall-clock period statistics of a loop in O(1) memory: |period - nominal| in a 10-µs
     histogram (0..50 ms, then an overflow bin), the maximum, and deadline misses (a period

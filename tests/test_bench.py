@@ -58,6 +58,13 @@ def test_bench_json_has_every_measurement(tmp_path):
     # a forked vehicle's plant and FC did not import their code: a tenth of the new ones' CPU here
     # (0.27 against 2.67 s); CPU, not wall time, and by far more than the noise of a busy machine
     assert d["startup_forked_cpu_s"] < 0.5 * d["startup_new_cpu_s"], d
+    # where the strict frame's time went: every part measured, and they add up to the plant's
+    # running wall time per frame with something left for the way between the two sides
+    sp = d["lockstep_frame_split_us"]
+    parts = ("plant_rx_to_send", "plant_send", "fc_rx_to_tick", "fc_tick", "fc_send")
+    assert all(sp[k] > 0 for k in parts + ("fc_after_send", "transit")), sp
+    assert sp["frame"] == pytest.approx(2000.0 / d["lockstep_plant_rtf_running"], rel=1e-3)
+    assert sp["transit"] == pytest.approx(sp["frame"] - sum(sp[k] for k in parts), abs=0.05)
     # the costs are what the rates say
     assert d["recorder_cost_pct"] == pytest.approx(100 * (1 - d["lockstep_rtf_recorder"] / d["lockstep_rtf"]))
     assert d["pipelined_recorder_cost_pct"] == pytest.approx(

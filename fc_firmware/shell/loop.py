@@ -35,7 +35,8 @@ from simlink import mavlink
 from simlink.codec import (BatteryReading, GpsFix, RawFrame, SensorFrame, encode, lean_hil_sensor, lean_raw_rpm,
                            split_datagram)
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
-from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, apply_placement, log_line, write_stats
+from simlink.runtime import (IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, FrameSplit, PeriodStats, Spin, apply_placement, log_line,
+                             write_stats)
 from simlink.udp import LinkStats, poll_ready, udp_socket
 
 STALL_S = 2.0
@@ -185,6 +186,9 @@ class FcShell:
         self.tick_max_s = 0.0  # real time: longest frame-in to output-out
         self.tick_late = 0  # real time: ticks that took longer than a frame period
         self._t_rx = 0.0
+        # lockstep, statistics wanted: the frame's time from the datagram read to the output sent, µs
+        self.split = FrameSplit("rx_to_tick", "tick", "send", "after_send") if FrameSplit.wanted() and not realtime \
+            else None
 
     # ------------------------------------------------------------------ plumbing
     def _persist(self, name: str, value: float) -> None:
@@ -314,8 +318,20 @@ class FcShell:
                 self.log(f"fc: sensor frames from the plant at {self.sim_addr[0]}:{self.sim_addr[1]}")
             if self.pipelined:
                 self._prev_out = (fw.last_tick_us, fw.last_output)
-            out = fw.tick(sensor)
-            self._send_output(out)
+            split = self.split
+            if split is None:
+                self._send_output(fw.tick(sensor))
+            else:  # where the frame's time goes (quad-sitl bench): parse, tick, send, after the send
+                t1 = time.perf_counter()
+                out = fw.tick(sensor)
+                t2 = time.perf_counter()
+                self._send_output(out)
+                t3 = time.perf_counter()
+                sums = split.sums
+                sums[0] += t1 - self._t_rx
+                sums[1] += t2 - t1
+                sums[2] += t3 - t2
+                split.n += 1
             self.frames += 1
             self.last_frame_wall = time.monotonic()
             if self.realtime:
@@ -333,6 +349,8 @@ class FcShell:
                 self._stall_reported = False
                 self.log("fc: sensor frames flowing again")
             self.svc.on_tick(fw.time_us)
+            if split is not None:
+                split.sums[3] += time.perf_counter() - t3
             return
         for m in msgs:
             if m.get_type() == "COMMAND_ACK" and m.command == SIM_CLOCK:
@@ -491,6 +509,8 @@ class FcShell:
             d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
                  "resent": self.resent, "sim_s": fw.time_us * 1e-6, "spin_backoffs": self.spin.backoffs,
                  "spin_waits": self.spin.waits, "spin_hits": self.spin.hits}
+            if self.split is not None:
+                d["frame_split_us"] = self.split.summary()
             if self.realtime:
                 d["period"] = self.period.summary()
                 d["out_period"] = self.out_period.summary()

@@ -53,7 +53,7 @@ from simlink import mavlink
 from simlink.codec import parse_actuators, split_datagram
 from simlink.clock import ACK_NOW, DENY, HELD_NOW, RUN, ClockRules
 from simlink.protocol import PIPELINED, PLANT_COMPID, PLANT_SYSID, SIM_CLOCK, SIM_FAULT
-from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, PeriodStats, Spin, log_line, write_stats
+from simlink.runtime import IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, FrameSplit, PeriodStats, Spin, log_line, write_stats
 from simlink.udp import LinkStats, udp_socket
 
 if TYPE_CHECKING:
@@ -127,6 +127,9 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
         self.period = PeriodStats()  # real time: wall period of the sent frames
         self.frames = 0  # frames completed (lockstep) or sent (real time)
         self.run_wall_s = 0.0  # lockstep: wall time with the clock running
+        # lockstep at --speed max, statistics wanted: the FC's answer read → the next frame sent, µs
+        self.split = FrameSplit("rx_to_send", "send") if FrameSplit.wanted() and not self.realtime \
+            and math.isinf(self.speed) else None
 
     def _datagram(self, data: bytes, addr):
         """Act on one datagram from the FC; returns the HIL_ACTUATOR_CONTROLS in it (or None)."""
@@ -270,6 +273,8 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
             d["period"] = self.period.summary()
         else:
             d["run_wall_s"] = self.run_wall_s
+            if self.split is not None:
+                d["frame_split_us"] = self.split.summary()
         return d
 
     def _wait_fc(self) -> bool:
@@ -308,8 +313,17 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
                     self._frame, self._next_frame = self._next_frame, None
                     self.mav.seq = (self.mav.seq + 2) & 0xFF
                 self._frame_t = pl.time_us
-                self._send(self._frame, lossy=True)
-                t_sent = t_wait0 = time.perf_counter()
+                if self.split is not None and t_prev:  # the answer read → this frame packed, then sent
+                    t1 = time.perf_counter()
+                    self._send(self._frame, lossy=True)
+                    t_sent = t_wait0 = time.perf_counter()
+                    sums = self.split.sums
+                    sums[0] += t1 - t_prev  # t_prev: the last answer read (at --speed max)
+                    sums[1] += t_sent - t1
+                    self.split.n += 1
+                else:
+                    self._send(self._frame, lossy=True)
+                    t_sent = t_wait0 = time.perf_counter()
             # the answer needed now: to this frame, or (pipelined) to the one before it
             need = self._prev_t if self.pipeline else self._frame_t
             st = self._stash
