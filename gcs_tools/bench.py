@@ -96,7 +96,7 @@ def codec_us(n: int = 3000) -> dict:
         for _ in range(100):
             pl.advance(0.002)
             frames.append(ps._build_frame())
-        out = Firmware()._output(1000)
+        out = fc.fw._output(1000)  # the FC's own newest output: what its compiled writer takes
         addr = ("127.0.0.1", 9)
         ps.fc_addr = addr
         k = [0]
@@ -119,7 +119,7 @@ def codec_us(n: int = 3000) -> dict:
             fc.encode_output(out)
 
         # the plant reads the answer where recvfrom_into put it (its frame path: PlantShell._received)
-        act = fc.encode_output(out)
+        act = bytes(fc.encode_output(out))
         ps._rbuf[:len(act)] = act
         if ps._received(len(act), addr) is None:
             raise RuntimeError("bench: the plant did not take the FC's answer")

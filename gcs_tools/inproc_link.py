@@ -5,7 +5,8 @@ Bytes all the way, as between the two processes: the client's MAVLink 2 datagram
 own ground-link code (``fc_firmware.shell.loop.ground_datagram`` → ``Services``), and what the
 services send comes back as the datagrams the FC would send.  The plant's sensor frame is built by
 the plant shell's packer (``plant.shell.frames``) and taken apart by the FC shell's
-(``split_sim_datagram``, ``frame_messages``); HIL_ACTUATOR_CONTROLS goes back through the codec.
+(``split_sim_datagram``, ``frame_messages``); HIL_ACTUATOR_CONTROLS goes back written by the FC shell's
+compiled writer (``fc_firmware.shell.output_writer``).
 
 Simulated time advances only while the client waits: :meth:`InProcessLink.recv_datagram` with
 nothing queued steps the world one frame (the FC ticks on the plant's frame, then the plant
@@ -32,6 +33,7 @@ from fc_firmware.firmware import Firmware, make_registry
 from fc_firmware.mavlink.link import Link
 from fc_firmware.mavlink.services import Services
 from fc_firmware.shell.loop import frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram
+from fc_firmware.shell.output_writer import OutputWriter
 from plant.shell.frames import Frames
 from simlink import mavlink
 from simlink.codec import encode, parse_actuators
@@ -120,6 +122,7 @@ class InProcessLink(ClockRules):
                             offboard_loss_s=offboard_loss_s, log=self.log, wall=self.keepalive_clock)
         self._frames = _PlantFrames(self.plant)
         self._sim_mav = mavlink.MAVLink(None, self.sysid, 1)  # the FC's end of the simulator link
+        self._writer = OutputWriter(self.fw, self._sim_mav)  # the FC shell's own
         self._sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self._lean = sim_lean_parsers()  # the FC shell's own
         self.mav = mavlink.MAVLink(self, source_system, source_component)  # the client's encoder
@@ -211,7 +214,7 @@ class InProcessLink(ClockRules):
         msgs = split_sim_datagram(self._sim_rx_mav, self._frames.frame(), not fw.est.params.use_truth, self._lean)
         frame_messages(fw, svc, msgs)
         out = fw.tick(msgs[0])  # HIL_SENSOR comes first in a frame
-        act = parse_actuators(encode(out, self._sim_mav))
+        act = parse_actuators(bytes(self._writer.frame(out)))
         svc.on_tick(fw.time_us)
         pl.set_commands(act.controls)
         pl.advance(frame_us * 1e-6)

@@ -26,7 +26,7 @@ from numba import njit
 
 from plant import kernel
 from plant.aero import isa_pressure_pa
-from plant.mav2 import HEADER, finish, put_f32, put_u16, put_u32, put_u64, put_u8
+from simlink.mav2 import HEADER, finish, put_f32, put_u16, put_u32, put_u64, put_u8
 from simlink.codec import BATTERY_STATUS, HIL_GPS, HIL_SENSOR, HIL_STATE_QUATERNION, RAW_RPM
 from simlink.frames import dcm
 from simlink.geo import ned_to_latlon
@@ -379,7 +379,7 @@ def pack_due(buf, at, due, arena, ge, go, bo, t, cells, seq, sysid, compid, nbuf
 # numba checks only this file's time stamp before reusing a cached compilation, but step() and
 # pack() compile in code from other files: when one of those changes, this file's cached
 # entries are flushed so that the next call recompiles them.
-_DEPS = ("plant/frame.py", "plant/kernel.py", "plant/mav2.py", "plant/aero.py", "simlink/frames.py",
+_DEPS = ("plant/frame.py", "plant/kernel.py", "plant/aero.py", "simlink/frames.py", "simlink/mav2.py",
          "simlink/geo.py", "simlink/protocol.py", "simlink/codec.py")
 
 

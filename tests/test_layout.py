@@ -1,9 +1,11 @@
 """The layout's rules, checked on the source: imports go one way (fc_firmware and plant import
 simlink, never each other or gcs_tools, lazy imports inside functions included; simlink imports
-only the standard library and pymavlink), and no module of the four packages is over 600 lines."""
+only the standard library and pymavlink, but for the compiled wire code both sides share,
+simlink.mav2, which imports numpy and numba), and no module of the four packages is over 600 lines."""
 from __future__ import annotations
 
 import ast
+import re
 import sys
 from pathlib import Path
 
@@ -17,6 +19,7 @@ FORBIDDEN = {
     "simlink": {"fc_firmware", "plant", "gcs_tools"},
 }
 SIMLINK_MAY_IMPORT = set(sys.stdlib_module_names) | {"pymavlink", "fastcrc", "simlink"}
+SIMLINK_COMPILED = {"mav2.py": {"numpy", "numba"}}  # the compiled wire code of both sides, and only it
 MAX_LINES = 600
 
 
@@ -47,8 +50,14 @@ def test_imports_go_one_way(pkg):
 
 def test_simlink_needs_only_the_standard_library_and_pymavlink():
     bad = [f"{p.relative_to(ROOT)}:{line} imports {mod}" for p in _sources("simlink")
-           for mod, line in _imported_roots(p) if mod not in SIMLINK_MAY_IMPORT]
+           for mod, line in _imported_roots(p)
+           if mod not in SIMLINK_MAY_IMPORT | SIMLINK_COMPILED.get(p.relative_to(ROOT / "simlink").as_posix(), set())]
     assert not bad, "\n".join(bad)
+    # nothing else in simlink imports the compiled wire code: `import simlink` stays light
+    users = [f"{p.relative_to(ROOT)}" for p in _sources("simlink") if p.name not in SIMLINK_COMPILED
+             and re.search(r"import\s+simlink\.mav2|from\s+simlink\.mav2\s|from\s+simlink\s+import\s.*\bmav2\b|"
+                           r"from\s+\.\s*import\s.*\bmav2\b|from\s+\.mav2\s", p.read_text(encoding="utf-8"))]
+    assert not users, users
 
 
 def test_the_import_walk_sees_lazy_imports(tmp_path):

@@ -66,7 +66,7 @@ def test_actuator_parse_matches_pymavlink():
 
 
 def test_the_plant_reads_the_answer_as_parse_actuators_does():
-    """The plant shell's compiled reader of the FC's answer (``plant.mav2.read_actuators``, via
+    """The plant shell's compiled reader of the FC's answer (``simlink.mav2.read_actuators``, via
     ``_received`` on the receive buffer) against ``parse_actuators``: the same time, controls,
     mode and flags for good frames (trailing zeros cut, NaN, big times), the same refusals for
     damaged ones (each byte flipped, cut short, doubled), which go on to the generic parser."""
@@ -250,3 +250,31 @@ def test_generic_encoder_bytes_equal_pymavlink():
         a.seq = (a.seq + 1) & 0xFF
         assert encode(m, b) == ref, m.get_type()
         assert a.seq == b.seq
+
+
+def test_the_fc_writes_its_answer_as_the_codec_encodes_it():
+    """The FC's compiled writer of its tick's HIL_ACTUATOR_CONTROLS (``fc_firmware.shell.
+    output_writer``) against ``simlink.codec.encode`` of the same message: the same bytes for
+    motor commands of every kind (zeros cut from the payload, float32 rounding, NaN), armed and
+    disarmed, times up to past int64; any other message (an older output) goes through encode."""
+    from fc_firmware.firmware import Firmware
+    from fc_firmware.shell.output_writer import OutputWriter
+    from simlink.codec import encode
+
+    fw = Firmware()
+    mine, ref = mavlink.MAVLink(None, 7, 1), mavlink.MAVLink(None, 7, 1)
+    writer = OutputWriter(fw, mine)
+    rng = random.Random(9)
+    values = (0.0, 1.0, 0.5, 1e-40, -0.0, math.nan, 0.1234567891234, 3.4e38)
+    times = (0, 1, 2_000, 2 ** 32 + 7, 2 ** 53 + 1, 2 ** 63 - 1, 2 ** 63, 2 ** 64 - 1)
+    older = None
+    for k in range(3000):
+        fw.motor[:] = [rng.choice(values) if rng.random() < 0.3 else rng.random() for _ in range(4)]
+        fw.armed = rng.random() < 0.5
+        out = fw._output(rng.choice(times) if k % 7 == 0 else rng.randrange(2 ** 40))
+        got = bytes(writer.frame(out))
+        assert got == encode(out, ref), k
+        assert mine.seq == ref.seq
+        if older is not None:  # not the newest output: the codec's bytes as they are
+            assert bytes(writer.frame(older)) == encode(older, ref)
+        older = out if k % 2 else None

@@ -1,4 +1,4 @@
-"""The plant's compiled frame (plant.frame, plant.mav2): compiled == interpreted (the same source
+"""The plant's compiled frame (plant.frame, simlink.mav2): compiled == interpreted (the same source
 under NUMBA_DISABLE_JIT=1) bit for bit, the noise consumed in the order of the Python sensor
 models it replaced (a reference written here, drawing from its own Generator), and the packer
 byte for byte the codec's MAVLink 2 frame."""
@@ -185,9 +185,9 @@ def test_noise_is_consumed_in_the_python_models_order():
 
 
 def test_packer_matches_the_codec_frame():
-    """plant.mav2's frame (header, trailing-zero cut, CRC-16/X.25 with crc_extra) against
+    """simlink.mav2's frame (header, trailing-zero cut, CRC-16/X.25 with crc_extra) against
     simlink.codec.mav2_frame on random payloads, zeros at the end included."""
-    from plant.mav2 import HEADER, crc16_x25, finish
+    from simlink.mav2 import HEADER, crc16_x25, finish
     from simlink.codec import crc16, mav2_frame
 
     rng = random.Random(4)

@@ -29,10 +29,11 @@ from fc_firmware.firmware import Firmware
 from fc_firmware.mavlink.link import COALESCE_S, Link
 from fc_firmware.mavlink.services import Services
 from fc_firmware.navigator.plan import PlanSet
+from fc_firmware.shell.output_writer import OutputWriter
 from fc_firmware.shell.param_store import ParamStore
 from fc_firmware.shell.plan_store import PlanStore
 from simlink import mavlink
-from simlink.codec import (BatteryReading, GpsFix, RawFrame, SensorFrame, encode, lean_hil_sensor, lean_raw_rpm,
+from simlink.codec import (BatteryReading, GpsFix, RawFrame, SensorFrame, lean_hil_sensor, lean_raw_rpm,
                            split_datagram)
 from simlink.protocol import DEFAULT_HOME, PIPELINED, SIM_CLOCK
 from simlink.runtime import (IDLE_POLL_S, PIPE_SPIN_S, SPIN_S, FrameSplit, PeriodStats, Spin, apply_placement, log_line,
@@ -152,6 +153,7 @@ class FcShell:
         self.sim_mav = mavlink.MAVLink(None, sysid, 1)
         self.sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self._lean_sim = sim_lean_parsers()
+        self.writer = OutputWriter(fw, self.sim_mav)
         self.sim_stats = LinkStats()
         self.gcs = Link("GCS", udp_socket(gcs_bind), sysid, gcs_peers)
         self.api = Link("API", udp_socket(api_bind), sysid, api_peers)
@@ -391,9 +393,10 @@ class FcShell:
         uses it: a HIL_STATE_QUATERNION stream decodes the newest one when it is due)."""
         return split_sim_datagram(self.sim_rx_mav, data, not self.fw.est.params.use_truth, self._lean_sim)
 
-    def encode_output(self, out) -> bytes:
-        """HIL_ACTUATOR_CONTROLS → one MAVLink 2 frame (the next sequence number)."""
-        return encode(out, self.sim_mav)
+    def encode_output(self, out):
+        """HIL_ACTUATOR_CONTROLS → one MAVLink 2 frame (the next sequence number): the tick's own
+        output by the compiled writer (a view of its buffer), any other through the codec."""
+        return self.writer.frame(out)
 
     def _send_output(self, out) -> None:
         buf = self.encode_output(out)

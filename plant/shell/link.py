@@ -2,7 +2,7 @@
 test-only link faults (``--link-loss P`` drops that fraction of sensor frames, seeded;
 ``--link-delay MS`` holds every frame back; ``--link-reorder`` lets the next frame overtake a
 few), and receiving (busy-polled briefly, then select) into one reused buffer, the FC's
-every-frame answer read there by one compiled call (``plant.mav2.read_actuators``)."""
+every-frame answer read there by one compiled call (``simlink.mav2.read_actuators``)."""
 from __future__ import annotations
 
 import select
@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from plant.mav2 import read_actuators
+from simlink.mav2 import read_actuators
 from simlink.codec import HIL_ACTUATOR_CONTROLS, Actuators, encode
 from simlink.jit import entry
 from simlink.udp import poll_ready

@@ -1,12 +1,15 @@
-"""MAVLink 2 frames written straight into a uint8 buffer (numba): the compiled counterpart of
-``simlink.codec.mav2_frame`` for the plant's every-frame messages, byte for byte the same
-(tests/test_perf_codec.py and tests/test_plant_frame_compiled.py compare them).
+"""MAVLink 2 frames written straight into a uint8 buffer and read straight out of one (numba): the
+compiled counterpart of ``simlink.codec``'s lean codec for both sides' every-frame messages, byte
+for byte the same (tests/test_perf_codec.py and tests/test_plant_frame_compiled.py compare them).
+The one module of simlink that imports numba: nothing else in simlink imports it.
 
 A message is written in two steps: its payload fields at ``at + HEADER`` with the ``put_*``
 writers (little endian, as MAVLink), then :func:`finish`, which cuts the payload's trailing zero
 bytes (at least one kept), writes the header and the CRC-16/X.25 (over the header after the
 magic, the payload and the message's crc_extra) and returns the index after the frame.
 Message ids and crc_extra come from ``simlink.codec``'s Lean packers (the contract).
+
+The FC's every-frame answer, HIL_ACTUATOR_CONTROLS, is written whole by :func:`write_actuators`.
 
 Reading: :func:`read_actuators` takes the FC's every-frame answer (one HIL_ACTUATOR_CONTROLS)
 straight out of the receive buffer, the compiled counterpart of ``simlink.codec.parse_actuators``.
@@ -15,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+from simlink.codec import HIL_ACTUATOR_CONTROLS
 
 HEADER = 10  # magic, len, incompat flags, compat flags, seq, sysid, compid, msgid (3 bytes)
 OVERHEAD = HEADER + 2  # header + CRC
@@ -135,3 +140,24 @@ def read_actuators(buf, n, msg_id, crc_extra, out):
     out[16] = _payload_byte(buf, ln, 80)
     out[17] = flags
     return t
+
+
+_ACT_ID, _ACT_CRC = HIL_ACTUATOR_CONTROLS.id, HIL_ACTUATOR_CONTROLS.crc_extra[0]  # constants to numba
+
+
+@njit(cache=True)
+def write_actuators(buf, t, m1, m2, m3, m4, mode, flags, seq, sysid, compid):
+    """HIL_ACTUATOR_CONTROLS at buf[0:]: time_usec t (µs, ≥ 0), flags, controls m1..m4 (the
+    motors) then twelve zeros, mode; returns its length.  Byte for byte ``simlink.codec.encode``
+    of that message (sequence ``seq``, unsigned).  Payload (wire order): time_usec u64, flags u64,
+    controls float[16], mode u8."""
+    put_u64(buf, HEADER, t)
+    put_u64(buf, HEADER + 8, flags)
+    put_f32(buf, HEADER + 16, m1)
+    put_f32(buf, HEADER + 20, m2)
+    put_f32(buf, HEADER + 24, m3)
+    put_f32(buf, HEADER + 28, m4)
+    for k in range(HEADER + 32, HEADER + 80):
+        buf[k] = 0
+    put_u8(buf, HEADER + 80, mode)
+    return finish(buf, 0, _ACT_ID, _ACT_CRC, 81, seq, sysid, compid)
