@@ -75,27 +75,29 @@ class Scheduler:
         self.loop_dt = loop_dt
         timer = self.timer
         for t in self.tasks:
-            if t.period_us:
-                if now_us < t.next_us:
+            period = t.period_us
+            dt = loop_dt
+            if period:
+                nxt = t.next_us
+                if now_us < nxt:
                     continue
-                dt = loop_dt if t.last_us < 0 else (now_us - t.last_us) * 1e-6
-                if t.last_us >= 0 and now_us - t.next_us >= t.period_us:
-                    t.stats.overruns += 1
+                last = t.last_us
+                if last >= 0:
+                    dt = (now_us - last) * 1e-6
+                    if now_us - nxt >= period:
+                        t.stats.overruns += 1
                 # keep the phase; if far behind, restart from now
-                t.next_us += t.period_us
-                if t.next_us <= now_us:
-                    t.next_us = now_us + t.period_us
-            else:
-                dt = loop_dt
+                nxt += period
+                t.next_us = nxt if nxt > now_us else now_us + period
             t.last_us = now_us
+            st = t.stats
             if timer is None:
                 t.fn(dt)
-                t.stats.runs += 1
+                st.runs += 1
             else:
                 t0 = timer()
                 t.fn(dt)
                 el = timer() - t0
-                st = t.stats
                 st.runs += 1
                 st.total_s += el
                 if el > st.max_s:

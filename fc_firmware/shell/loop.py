@@ -91,6 +91,11 @@ def frame_messages(fw: Firmware, svc: Services, msgs: list) -> None:
     (HIL_STATE_QUATERNION, or left undecoded), HIL_GPS, BATTERY_STATUS, ESC telemetry (RAW_RPM)
     and the plant's count of dropped datagrams (SYS_STATUS).  Called before the tick, by this
     shell and by the in-process link (``gcs_tools.inproc_link``)."""
+    if len(msgs) == 2 and type(msgs[1]) is RawFrame and msgs[0].get_type() == "HIL_SENSOR":
+        # the usual frame (nine in ten): HIL_SENSOR, then the truth left undecoded
+        svc.truth = None
+        svc.truth_raw = msgs[1]
+        return
     for m in msgs:
         t = m.get_type()
         if t == "HIL_STATE_QUATERNION":
