@@ -2,7 +2,7 @@
 sockets, behind a connection the :class:`~gcs_tools.client.Vehicle` client takes as its ``conn``.
 
 Bytes all the way, as between the two processes: the client's MAVLink 2 datagrams go to the FC's
-own ground-link code (``fc_firmware.shell.loop.ground_datagram`` → ``Services``), and what the
+own ground-link code (``fc_firmware.shell.frames.ground_datagram`` → ``Services``), and what the
 services send comes back as the datagrams the FC would send.  The plant's sensor frame is built by
 the plant shell's packer (``plant.shell.frames``) and taken apart by the FC shell's
 (``split_sim_datagram``, ``frame_messages``); HIL_ACTUATOR_CONTROLS goes back written by the FC shell's
@@ -32,7 +32,7 @@ from typing import Callable
 from fc_firmware.firmware import Firmware, make_registry
 from fc_firmware.mavlink.link import Link
 from fc_firmware.mavlink.services import Services
-from fc_firmware.shell.loop import frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram
+from fc_firmware.shell.frames import frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram
 from fc_firmware.shell.output_writer import OutputWriter
 from plant.shell.frames import Frames
 from simlink import mavlink

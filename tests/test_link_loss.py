@@ -203,7 +203,7 @@ def test_a_new_ground_peer_gets_a_heartbeat_at_once():
     """The FC answers a new peer's first datagram with a HEARTBEAT to that peer (it need not wait up
     to a second for the 1 Hz one, which a held clock times on the wall); a peer it knows gets none."""
     from fc_firmware.mavlink.link import Link
-    from fc_firmware.shell.loop import ground_datagram
+    from fc_firmware.shell.frames import ground_datagram
 
     s = InProcessSim(seed=1)
     sent = []

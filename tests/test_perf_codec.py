@@ -112,7 +112,7 @@ def test_the_plant_reads_the_answer_as_parse_actuators_does():
 
 def test_fc_sim_split_matches_pymavlink_split():
     from simlink.codec import RawFrame, split_datagram
-    from fc_firmware.shell.loop import split_sim_datagram
+    from fc_firmware.shell.frames import split_sim_datagram
 
     pl = Plant(seed=5)
     pl.place(z=-3.0, rpm=5000)
@@ -146,7 +146,7 @@ def test_the_fc_splits_the_every_frame_datagram_as_the_generic_split_does():
     datagrams of every kind (GPS, battery and ESC frames between), every single-bit flip of a
     usual one, and every truncation."""
     from simlink.codec import RawFrame, split_datagram
-    from fc_firmware.shell.loop import sim_lean_parsers, split_sim_datagram
+    from fc_firmware.shell.frames import sim_lean_parsers, split_sim_datagram
 
     pl = Plant(seed=7)
     pl.place(z=-3.0, rpm=5000)
@@ -186,7 +186,7 @@ def test_the_fc_reads_hil_sensor_into_one_reused_frame():
     """The FC's lean parsers: one SensorFrame, one GpsFix and one BatteryReading refilled with
     exactly pymavlink's field values, and RAW_RPM samples with pymavlink's."""
     from simlink.codec import BatteryReading, GpsFix, SensorFrame, lean_raw_rpm, split_datagram
-    from fc_firmware.shell.loop import split_sim_datagram
+    from fc_firmware.shell.frames import split_sim_datagram
 
     pl = Plant(seed=6)
     pl.place(z=-3.0, rpm=5000)
