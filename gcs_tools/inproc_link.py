@@ -101,7 +101,7 @@ class InProcessLink(ClockRules):
     def __init__(self, *, seed: int = 0, params: dict | None = None, airframe=None, wind=None, faults=(),
                  home=DEFAULT_HOME, hold: bool = True, instance: int = 0, offboard_loss_s: float = 1.0,
                  source_system: int = 255, source_component: int = 190,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None, pipeline: bool = False) -> None:
         from plant.sim import Plant
 
         reg = make_registry()
@@ -136,6 +136,11 @@ class InProcessLink(ClockRules):
         self.run_until_us: int | None = None
         self.hold_requested = False
         self.last_done_us = -1
+        # pipelined lockstep (``up --pipeline``): the plant integrates each frame with the answer to
+        # the frame before it; that answer and its frame's time, None before the first
+        self.pipeline = pipeline
+        self._answer = None
+        self._answer_t: int | None = None
         self._acks: list = []  # the clock's immediate answers, sent at the next read (after the FC's IN_PROGRESS)
         self.frames = 0
         self.svc.on_wall(self.keepalive_clock(), 0.0)  # the first HEARTBEAT (the clock stands still)
@@ -216,15 +221,22 @@ class InProcessLink(ClockRules):
         out = fw.tick(msgs[0])  # HIL_SENSOR comes first in a frame
         act = parse_actuators(bytes(self._writer.frame(out)))
         svc.on_tick(fw.time_us)
-        pl.set_commands(act.controls)
+        if self.pipeline:  # as the plant's pipelined loop: the frame before's answer, none at first
+            act, self._answer = self._answer, act
+            done, self._answer_t = self._answer_t, t
+        else:
+            done = t
+        if act is not None:
+            pl.set_commands(act.controls)
         pl.advance(frame_us * 1e-6)
-        self.last_done_us = t
+        if done is not None:
+            self.last_done_us = done
         self.frames += 1
         now = self.keepalive_clock()
         svc.on_wall(now, frame_us * 1e-6)
         for fn in tuple(self._hooks):
             fn(now)
-        if self.run_until_us is not None and t >= self.run_until_us:
+        if self.run_until_us is not None and self.last_done_us >= self.run_until_us:
             self.run_until_us = None
             self._enter_hold()
         elif self.hold_requested:
@@ -298,19 +310,27 @@ def launch_inproc(*, seed: int = 0, params: dict | None = None, airframe: str | 
                   extra_args=(), hold: bool = True, home=None, **client_kw):
     """A :class:`~gcs_tools.client.Vehicle` on an :class:`InProcessLink`: what
     :func:`gcs_tools.client.launch` gives, in this process (held at t = 0 with ``hold``).
-    ``airframe`` is a TOML path; ``extra_args`` only the world's options (:func:`world_options`).
-    ``vehicle.shutdown()`` closes it."""
+    ``airframe`` is a TOML path; ``extra_args`` the world's options (:func:`world_options`) and
+    ``--pipeline`` (pipelined lockstep, as ``up --pipeline``; also with $QUAD_SITL_LOCKSTEP=pipelined,
+    as :func:`gcs_tools.client.launch`).  ``vehicle.shutdown()`` closes it."""
+    from gcs_tools.client.processes import lockstep_args
     from gcs_tools.client.vehicle import Vehicle
     from plant.airframe import AirframeError, load_airframe
     from simlink import options
 
-    wind, faults = world_options(extra_args, seed)
+    try:
+        extra_args = [str(a) for a in extra_args] + lockstep_args(extra_args)
+    except ValueError as e:
+        raise InProcessError(str(e)) from None
+    pipeline = "--pipeline" in extra_args
+    wind, faults = world_options([a for a in extra_args if a != "--pipeline"], seed)
     try:
         af = load_airframe(airframe) if airframe else None
         home = options.home(home) if not isinstance(home, tuple) else home
     except (AirframeError, ValueError) as e:
         raise InProcessError(str(e)) from None
-    conn = InProcessLink(seed=seed, params=params, airframe=af, wind=wind, faults=faults, home=home, hold=hold)
+    conn = InProcessLink(seed=seed, params=params, airframe=af, wind=wind, faults=faults, home=home, hold=hold,
+                         pipeline=pipeline)
     v = Vehicle(conn, **client_kw)
     v.wait_heartbeat(5.0)
     return v

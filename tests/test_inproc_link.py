@@ -124,8 +124,8 @@ def test_a_pace_or_a_process_option_is_refused_in_process(tmp_path):
     with pytest.raises(ValueError, match="runs at max"):
         run(SCENARIOS["hover-short"], tmp_path, speed="2", transport="inproc")
     sc = SCENARIOS["hover-short"]
-    with pytest.raises(InProcessError, match="--pipeline: not available in process"):
-        run(dataclasses.replace(sc, extra_args=("--pipeline",)), tmp_path, transport="inproc")
+    with pytest.raises(InProcessError, match="--link-loss 0.1: not available in process"):
+        run(dataclasses.replace(sc, extra_args=("--link-loss", "0.1")), tmp_path, transport="inproc")
 
 
 def test_every_scenario_can_be_set_up_in_process(tmp_path):
@@ -137,3 +137,26 @@ def test_every_scenario_can_be_set_up_in_process(tmp_path):
             af.write_text(sc.airframe_toml)
             load_airframe(af)
     assert {"hover-short", "mission-square", "link-loss", "gust"} <= set(SCENARIOS)
+
+
+def test_pipelined_in_process_applies_each_answer_a_frame_later(monkeypatch):
+    """--pipeline (or $QUAD_SITL_LOCKSTEP=pipelined): the plant integrates each frame with the
+    answer to the frame before, so a hold comes one frame later than strict and the frames done
+    lag the plant's time by two frame periods (one strict); another $QUAD_SITL_LOCKSTEP is refused."""
+    lags = {}
+    for how, args in (("strict", []), ("pipelined", ["--pipeline"]), ("env", [])):
+        if how == "env":
+            monkeypatch.setenv("QUAD_SITL_LOCKSTEP", "pipelined")
+        v = launch_inproc(seed=1, extra_args=args)
+        try:
+            link = v.conn
+            assert link.pipeline == (how != "strict")
+            v.run_until(1.0)
+            assert link.last_done_us == 1_000_000  # the hold's frame: the first done at or past 1 s
+            lags[how] = link.plant.time_us - link.last_done_us
+        finally:
+            v.shutdown()
+    assert lags == {"strict": 2_000, "pipelined": 4_000, "env": 4_000}
+    monkeypatch.setenv("QUAD_SITL_LOCKSTEP", "bogus")
+    with pytest.raises(InProcessError, match="strict or pipelined"):
+        launch_inproc(seed=1)

@@ -11,6 +11,7 @@ the same firmware, plant and client code, no sockets: about half the wall time);
 count of messages heard while the clock is held must be the same.
 """
 import json
+import os
 import math
 import re
 import subprocess
@@ -217,27 +218,38 @@ README_FIGURES = {
 }
 
 
-def _fly(out, name: str, transport: str) -> dict:
+def _fly(out, name: str, transport: str, env: dict | None = None) -> dict:
     """``quad-sitl scenario NAME --seed 1 --transport T``: its JSON."""
     r = subprocess.run([sys.executable, "-m", "gcs_tools.cli", "scenario", name, "--out", str(out),
-                        "--seed", "1", "--transport", transport], capture_output=True, text=True, timeout=600)
+                        "--seed", "1", "--transport", transport], capture_output=True, text=True, timeout=600,
+                       env=env)
     path = out / f"{name}.json"
     m = json.loads(path.read_text()) if path.exists() else {}
     assert r.returncode == 0, (m.get("fail_reasons"), m.get("metrics_error"), r.stdout[-2000:] + r.stderr)
     return m
 
 
-def test_a_readme_scenario_flies_the_same_on_the_two_process_vehicle(tmp_path):
-    """step-response on two processes in lockstep: its figures, and the same JSON as in process."""
+@pytest.mark.parametrize("lockstep", ["strict", "pipelined"])
+def test_a_readme_scenario_flies_the_same_on_the_two_process_vehicle(tmp_path, lockstep):
+    """step-response on two processes in lockstep, strict or pipelined ($QUAD_SITL_LOCKSTEP: the
+    plant integrating each frame with the answer to the frame before): its figures, and the same
+    JSON as in process in the same mode; pipelined is not the strict flight."""
+    env = dict(os.environ, QUAD_SITL_LOCKSTEP=lockstep)
     (tmp_path / "mav").mkdir()
     (tmp_path / "in").mkdir()
-    a, b = _fly(tmp_path / "mav", "step-response", "mavlink"), _fly(tmp_path / "in", "step-response", "inproc")
+    a = _fly(tmp_path / "mav", "step-response", "mavlink", env)
+    b = _fly(tmp_path / "in", "step-response", "inproc", env)
     assert a["transport"] == "mavlink" and a["pass"] and a["error"] is None
     _, series = _load_rrd(tmp_path / "mav" / "step-response.rrd")
     README_FIGURES["step-response"](a, series)
     # the heartbeats heard while the clock is held are timed on the wall clock: the count differs
-    diff = {k: (a[k], b[k]) for k in a if a[k] != b[k] and k not in ("wall_s", "transport", "telemetry_received")}
+    same = ("wall_s", "transport", "telemetry_received")
+    diff = {k: (a[k], b[k]) for k in a if a[k] != b[k] and k not in same}
     assert set(a) == set(b) and not diff
+    if lockstep == "pipelined":
+        (tmp_path / "strict").mkdir()
+        c = _fly(tmp_path / "strict", "step-response", "inproc", dict(env, QUAD_SITL_LOCKSTEP="strict"))
+        assert [k for k in b if b[k] != c[k] and k not in same], "the pipelined flight is the strict one"
 
 
 @pytest.mark.parametrize("name", NAMES)
