@@ -145,8 +145,7 @@ def test_pipelined_in_process_applies_each_answer_a_frame_later(monkeypatch):
     lag the plant's time by two frame periods (one strict); another $QUAD_SITL_LOCKSTEP is refused."""
     lags = {}
     for how, args in (("strict", []), ("pipelined", ["--pipeline"]), ("env", [])):
-        if how == "env":
-            monkeypatch.setenv("QUAD_SITL_LOCKSTEP", "pipelined")
+        monkeypatch.setenv("QUAD_SITL_LOCKSTEP", "pipelined" if how == "env" else "strict")  # whatever the suite's
         v = launch_inproc(seed=1, extra_args=args)
         try:
             link = v.conn
