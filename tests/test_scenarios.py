@@ -11,8 +11,8 @@ the same firmware, plant and client code, no sockets: about half the wall time);
 count of messages heard while the clock is held must be the same.
 """
 import json
-import os
 import math
+import os
 import re
 import subprocess
 import sys
