@@ -142,7 +142,8 @@ def read_actuators(buf, n, msg_id, crc_extra, out):
     return t
 
 
-_ACT_ID, _ACT_CRC = HIL_ACTUATOR_CONTROLS.id, HIL_ACTUATOR_CONTROLS.crc_extra[0]  # constants to numba
+# HIL_ACTUATOR_CONTROLS's id and crc_extra (from the codec): constants to numba, and the plant's reader's arguments
+ACT_ID, ACT_CRC = HIL_ACTUATOR_CONTROLS.id, HIL_ACTUATOR_CONTROLS.crc_extra[0]
 
 
 @njit(cache=True)
@@ -160,4 +161,4 @@ def write_actuators(buf, t, m1, m2, m3, m4, mode, flags, seq, sysid, compid):
     for k in range(HEADER + 32, HEADER + 80):
         buf[k] = 0
     put_u8(buf, HEADER + 80, mode)
-    return finish(buf, 0, _ACT_ID, _ACT_CRC, 81, seq, sysid, compid)
+    return finish(buf, 0, ACT_ID, ACT_CRC, 81, seq, sysid, compid)

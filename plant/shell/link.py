@@ -10,14 +10,13 @@ import time
 
 import numpy as np
 
-from simlink.mav2 import read_actuators
-from simlink.codec import HIL_ACTUATOR_CONTROLS, Actuators, encode
+from simlink.mav2 import ACT_CRC, ACT_ID, read_actuators
+from simlink.codec import Actuators, encode
 from simlink.jit import entry
 from simlink.udp import poll_ready
 
 REORDER_P = 0.05  # --link-reorder: the fraction of datagrams overtaken by the next one
 RX_BUF_BYTES = 4096  # a datagram longer than this is cut (and then fails its CRC): none of the FC's is
-_ACT_ID, _ACT_CRC = HIL_ACTUATOR_CONTROLS.id, HIL_ACTUATOR_CONTROLS.crc_extra[0]
 
 
 class SimLinkIO:
@@ -30,7 +29,7 @@ class SimLinkIO:
         self._rbuf = bytearray(RX_BUF_BYTES)
         self._rbuf_u8 = np.frombuffer(self._rbuf, dtype=np.uint8)
         self._act = np.zeros(18)  # the answer read: controls[16], mode, flags
-        self._read_act = entry(read_actuators, self._rbuf_u8, 0, _ACT_ID, _ACT_CRC, self._act)
+        self._read_act = entry(read_actuators, self._rbuf_u8, 0, ACT_ID, ACT_CRC, self._act)
 
     def _pack(self, msg) -> bytes:
         """msg as one MAVLink 2 frame of this link (the next sequence number): pymavlink's bytes,
@@ -97,7 +96,7 @@ class SimLinkIO:
         """The datagram of n bytes in the receive buffer, from addr: the FC's every-frame answer
         read by the compiled reader, anything else by ``_datagram``; returns the
         HIL_ACTUATOR_CONTROLS in it (an :class:`simlink.codec.Actuators`) or None."""
-        t = self._read_act(self._rbuf_u8, n, _ACT_ID, _ACT_CRC, self._act)
+        t = self._read_act(self._rbuf_u8, n, ACT_ID, ACT_CRC, self._act)
         if t < 0:
             return self._datagram(bytes(self._rbuf[:n]), addr)
         self.stats.rx += 1

@@ -313,17 +313,14 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
                     self._frame, self._next_frame = self._next_frame, None
                     self.mav.seq = (self.mav.seq + 2) & 0xFF
                 self._frame_t = pl.time_us
+                t1 = time.perf_counter() if self.split is not None else 0.0
+                self._send(self._frame, lossy=True)
+                t_sent = t_wait0 = time.perf_counter()
                 if self.split is not None and t_prev:  # the answer read → this frame packed, then sent
-                    t1 = time.perf_counter()
-                    self._send(self._frame, lossy=True)
-                    t_sent = t_wait0 = time.perf_counter()
                     sums = self.split.sums
                     sums[0] += t1 - t_prev  # t_prev: the last answer read (at --speed max)
                     sums[1] += t_sent - t1
                     self.split.n += 1
-                else:
-                    self._send(self._frame, lossy=True)
-                    t_sent = t_wait0 = time.perf_counter()
             # the answer needed now: to this frame, or (pipelined) to the one before it
             need = self._prev_t if self.pipeline else self._frame_t
             st = self._stash
