@@ -143,13 +143,17 @@ class Spin:
     elsewhere says whether the datagram came while polling (or was there already).  When more
     than MAX_MISSES of PROBE waits ran out (the other side was not running: the CPUs are shared
     with other work), polling only takes CPU time from whatever the other side waits for, so it
-    stops for OFF waits and is tried again.  ``waits`` and ``hits`` count the polled waits and
-    those polling ended (statistics)."""
+    stops for a while and is tried again: for OFF_MIN waits after a probe that failed alone, twice
+    as long after each failing probe in a row, up to OFF (a transient, such as a flight's first
+    frames, costs OFF_MIN blocking waits; CPUs shared for good poll PROBE waits in OFF + PROBE);
+    each probe that passes halves the pause again.  ``waits`` and ``hits`` count the
+    polled waits and those polling ended (statistics)."""
 
     PROBE = 32
     MAX_MISSES = 8
+    OFF_MIN = 64
     OFF = 2048
-    __slots__ = ("window_s", "s", "_waits", "_misses", "_off", "backoffs", "waits", "hits")
+    __slots__ = ("window_s", "s", "_waits", "_misses", "_off", "_off_len", "backoffs", "waits", "hits")
 
     def __init__(self, window_s: float) -> None:
         self.window_s = window_s
@@ -157,6 +161,7 @@ class Spin:
         self._waits = 0
         self._misses = 0
         self._off = 0
+        self._off_len = self.OFF_MIN  # waits the next pause lasts
         self.backoffs = 0  # times polling was stopped (statistics)
         self.waits = 0
         self.hits = 0
@@ -187,9 +192,12 @@ class Spin:
             self._misses += 1
         if self._waits >= self.PROBE:
             if self._misses > self.MAX_MISSES:
-                self._off = self.OFF
+                self._off = self._off_len
+                self._off_len = min(2 * self._off_len, self.OFF)
                 self.s = 0.0
                 self.backoffs += 1
+            else:
+                self._off_len = max(self._off_len // 2, self.OFF_MIN)
             self._waits = self._misses = 0
 
 

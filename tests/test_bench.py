@@ -126,14 +126,27 @@ def test_spin_backs_off_where_it_does_not_pay_and_tries_again():
     for k in range(Spin.PROBE):  # a quarter and more of the waits ran out
         sp.done(k % 3 != 0)
     assert sp.s == 0.0 and sp.backoffs == 1
-    for _ in range(Spin.OFF - 1):
-        sp.done(False)
-    assert sp.s == 0.0
-    sp.done(False)
-    assert sp.s == 200e-6  # tried again
+
+    def pause() -> int:  # waits until polling is tried again
+        n = 0
+        while sp.s == 0.0:
+            sp.done(False)
+            n += 1
+        return n
+    assert pause() == Spin.OFF_MIN  # a first failing probe: a short pause (a transient)
+    lengths = []
+    for _ in range(8):  # probes failing in a row: each pause twice the one before, up to OFF
+        for _ in range(Spin.PROBE):
+            sp.done(False)
+        lengths.append(pause())
+    assert lengths == [min(Spin.OFF_MIN << k, Spin.OFF) for k in range(1, 9)] and lengths[-1] == Spin.OFF
+    assert sp.backoffs == 9
     for k in range(Spin.PROBE):  # a few misses are no reason to stop
         sp.done(k % 8 != 0)
-    assert sp.s == 200e-6 and sp.backoffs == 1
+    assert sp.s == 200e-6 and sp.backoffs == 9
+    for _ in range(Spin.PROBE):  # a failing probe after a passing one: half the last pause
+        sp.done(False)
+    assert pause() == Spin.OFF // 2
 
 
 def test_spin_poll_reads_until_the_datagram_comes_or_its_time_runs_out():
