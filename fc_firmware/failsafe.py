@@ -35,8 +35,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from fc_firmware import imu_checks
 from fc_firmware.battery_monitor import BatteryLevel
 from fc_firmware.commander import mode_denied
+from fc_firmware.compiled import struct
 from fc_firmware.modes import MODE_NAMES, Mode
 from fc_firmware.params import ParamDef
 from fc_firmware.setpoints import stop_point
@@ -70,8 +72,8 @@ class Failsafe:
     """The failsafes' state and reactions; see the module docstring.  Called by the tick and the
     tasks at the points named in each method."""
 
-    __slots__ = ("fw", "sensor_stale", "blind_descent", "blind_t", "gyro_failed", "_gyro_same_t", "_last_gyro",
-                 "baro_failed", "_baro_last", "_baro_changed_t", "gps_alt", "gps_alt_new", "xy_valid",
+    __slots__ = ("fw", "sensor_stale", "blind_descent", "blind_t", "checks", "_checks",
+                 "gps_alt", "gps_alt_new", "xy_valid",
                  "offboard_hold_t", "bat_level", "gcs_down", "gcs_acted", "rc_down", "rc_acted")
 
     def __init__(self, fw: Firmware) -> None:
@@ -79,12 +81,9 @@ class Failsafe:
         self.sensor_stale = False
         self.blind_descent = False
         self.blind_t = 0.0  # s in blind descent
-        self.gyro_failed = False
-        self._gyro_same_t = 0.0  # s the gyro output has not changed
-        self._last_gyro = (0.0, 0.0, 0.0)
-        self.baro_failed = False
-        self._baro_last = float("nan")
-        self._baro_changed_t = 0.0  # s, when the baro output last changed
+        # the gyro and baro checks' state (fc_firmware.imu_checks): the record, and its fields by name
+        self._checks = imu_checks.new_checks()
+        self.checks = struct(self._checks)
         self.gps_alt = 0.0  # m AMSL, the last 3-D fix's altitude (stands in for a failed baro)
         self.gps_alt_new = False
         self.xy_valid = False  # the estimator's horizontal position, as last seen
@@ -99,19 +98,20 @@ class Failsafe:
     def gyro_ok(self, g: tuple[float, float, float], dt: float) -> bool:
         """Every tick in flight with IMU data: False once the gyro output ``g`` (rad/s FRD) has
         not changed for FS_GYRO_STUCK_T s."""
-        ok = True
-        if g == self._last_gyro:
-            self._gyro_same_t += dt
-            if self._gyro_same_t >= self.fw.params["FS_GYRO_STUCK_T"]:
-                ok = False
-                if not self.gyro_failed:
-                    self.gyro_failed = True
-                    self.fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Gyro output stuck: IMU failed")
-        else:
-            self._gyro_same_t = 0.0
-            self.gyro_failed = False
-        self._last_gyro = g
-        return ok
+        res = imu_checks._gyro_check(self._checks, g[0], g[1], g[2], dt, self.fw.params["FS_GYRO_STUCK_T"])
+        if res == imu_checks.GYRO_FAILED_NOW:
+            self.fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Gyro output stuck: IMU failed")
+        return res == imu_checks.GYRO_OK
+
+    @property
+    def gyro_failed(self) -> bool:
+        """The gyro output has been stuck for FS_GYRO_STUCK_T s (until it changes)."""
+        return self.checks.gyro_failed
+
+    @property
+    def baro_failed(self) -> bool:
+        """The baro output has been frozen for FS_BARO_STUCK_T s in flight (until it changes)."""
+        return self.checks.baro_failed
 
     def imu_lost(self, why: str) -> None:
         """The IMU failsafe: disarm on the ground, blind descent in the air."""
@@ -156,24 +156,17 @@ class Failsafe:
     # ------------------------------------------------------------------ baro and GPS
     def baro_ok(self, alt: float) -> bool:
         """Each new baro sample (altitude m): False (sample not used) once the output has not
-        changed for FS_BARO_STUCK_T s in flight."""
+        changed for FS_BARO_STUCK_T s in flight (``fc_firmware.imu_checks.baro_check``)."""
         fw = self.fw
-        t = fw.time_us * 1e-6
-        if alt != self._baro_last:
-            self._baro_last = alt
-            self._baro_changed_t = t
-            if self.baro_failed:
-                self.baro_failed = False
-                fw.say(mavlink.MAV_SEVERITY_NOTICE, "Baro output changing again")
-            return True
-        if fw.armed and not fw.land.status.landed and t - self._baro_changed_t >= fw.params["FS_BARO_STUCK_T"]:
-            if not self.baro_failed:
-                self.baro_failed = True
-                fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Baro output frozen: GPS altitude instead, landing")
-                if fw.mode != Mode.AUTO_LAND:
-                    fw.commander.enter_mode(Mode.AUTO_LAND, "baro failure")
-            return False
-        return not self.baro_failed
+        res = imu_checks._baro_check(self._checks, alt, fw.time_us * 1e-6, fw.armed and not fw.land.status.landed,
+                                     fw.params["FS_BARO_STUCK_T"])
+        if res == imu_checks.BARO_BACK:
+            fw.say(mavlink.MAV_SEVERITY_NOTICE, "Baro output changing again")
+        elif res == imu_checks.BARO_FROZEN_NOW:
+            fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Baro output frozen: GPS altitude instead, landing")
+            if fw.mode != Mode.AUTO_LAND:
+                fw.commander.enter_mode(Mode.AUTO_LAND, "baro failure")
+        return res == imu_checks.BARO_OK or res == imu_checks.BARO_BACK
 
     def baro_stand_in(self, baro_alt: float) -> tuple[bool, float]:
         """With the baro failed: (new sample?, altitude m) from the last 3-D GPS fix, on the

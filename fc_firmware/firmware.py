@@ -121,7 +121,7 @@ class Firmware(FirmwareApi):
         self.failsafe = Failsafe(self)
         self.crash = cd_mod.CrashDetector()
         self.sp = Setpoints(self)
-        self.chain = ControlChain(self.est, self.att, self.rate, self.mixer)  # attitude → rate → mixer
+        self.chain = ControlChain(self.est, self.att, self.rate, self.mixer, self.failsafe._checks)  # attitude → rate → mixer
         x = self.chain.x
         self.sp.rates = x[X_RATES:X_RATES + 3]  # rad/s FRD: the attitude controller's output (or H_RATES)
         self._att_due = False  # the attitude task came due on this tick
@@ -177,11 +177,13 @@ class Firmware(FirmwareApi):
         # the task table, run in this order on every tick
         self.sched = s = Scheduler(timer)
         s.add("estimator", self._task_estimator)
-        s.add("battery", self._task_battery, 10.0)
-        s.add("commander", self._task_commander, 50.0)
+        t_bat = s.add("battery", self._task_battery, 10.0)
+        t_cmd = s.add("commander", self._task_commander, 50.0)
         t_alt = s.add("altitude", self._task_outer, reg["ALT_RATE_HZ"])
-        t_att = s.add("attitude", self._task_attitude, reg["ATT_RATE_HZ"])
+        self._t_att = t_att = s.add("attitude", self._task_attitude, reg["ATT_RATE_HZ"])
         s.add("control", self._task_control)
+        self._python_tasks = (t_bat, t_cmd, t_alt)  # what the compiled frame cannot do (fast_inputs)
+        reg.subscribe(self._set_fast_params, ["SYS_LOOP_HZ", "FS_GYRO_STUCK_T", "FS_BARO_STUCK_T"])
         reg.subscribe(lambda r: (t_alt.set_rate(r["ALT_RATE_HZ"]), t_att.set_rate(r["ATT_RATE_HZ"])),
                       _names(TASK_PARAMS))
 
@@ -272,6 +274,56 @@ class Firmware(FirmwareApi):
         self._sensor = None
         self.failsafe.update_stale(dt)
         self.sched.run(t, dt)
+        return self._output(t)
+
+    # ------------------------------------------------------------------ the compiled frame
+    def fast_inputs(self) -> tuple | None:
+        """What the FC shell's compiled frame (``fc_firmware.shell.fast_frame``) needs to do the
+        next tick, if it is an ordinary one: the next frame one loop period (SYS_LOOP_HZ) after
+        the last tick, no Python task (battery, commander, altitude) due then, no failsafe active,
+        no GPS sample or truth to take in.  (t µs, dt s, in flight, armed, landed, the attitude
+        controller due, the attitude setpoint w, x, y, z, collective, thrust scale, FS_GYRO_STUCK_T
+        s, FS_BARO_STUCK_T s, HIL_ACTUATOR_CONTROLS mode and flags), or None: :meth:`tick` it."""
+        last = self.last_tick_us
+        out = self.last_output
+        if last < 0 or out is None or self.sched.timer is not None:
+            return None
+        frame_us, gyro_stuck_t, baro_stuck_t = self._fast_params
+        t = last + frame_us
+        bat, cmd, alt = self._python_tasks
+        if t >= bat.next_us or t >= cmd.next_us or t >= alt.next_us:
+            return None
+        fs = self.failsafe
+        if fs.sensor_stale or fs.blind_descent or fs.checks.baro_failed or self.gps is not None \
+                or self.est.params.use_truth:
+            return None
+        armed = self.armed
+        landed = self.land.status.landed
+        sp = self.sp
+        q = sp.q
+        return (t, (t - last) * 1e-6, armed and not landed, armed, landed,
+                t >= self._t_att.next_us and sp.h_kind != H_RATES, q[0], q[1], q[2], q[3], self.collective,
+                self.batt.status.thrust_scale, gyro_stuck_t, baro_stuck_t,
+                _MODE_ARMED if armed else _MODE_DISARMED, out.flags)
+
+    def _set_fast_params(self, r: ParamRegistry) -> None:
+        """fast_inputs' parameters: the loop period (µs), FS_GYRO_STUCK_T and FS_BARO_STUCK_T (s)."""
+        self._fast_params = (int(round(1e6 / r["SYS_LOOP_HZ"])), float(r["FS_GYRO_STUCK_T"]),
+                             float(r["FS_BARO_STUCK_T"]))
+
+    def fast_done(self, t: int, dt: float):
+        """The compiled frame did the tick at t (µs; dt s) that :meth:`fast_inputs` gave: the
+        loop's own bookkeeping (the tasks it ran counted, as :meth:`tick` would), what the tick
+        does in Python after the estimator (the GPS validity's change), and the output."""
+        self.last_tick_us = t
+        self.time_us = t
+        self._sensor = None
+        self.last_imu_us = t
+        self.ticks += 1
+        self.sched.run(t, dt, call=False)
+        xy = self.est.status.xy_valid
+        if xy != self.failsafe.xy_valid:
+            self.failsafe.xy_changed(xy)
         return self._output(t)
 
     def _output(self, t: int):

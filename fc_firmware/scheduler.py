@@ -69,11 +69,14 @@ class Scheduler:
             t.next_us = 0
             t.last_us = -1
 
-    def run(self, now_us: int, loop_dt: float) -> None:
-        """One main-loop tick at simulated time now_us; loop_dt (s) is the tick's own dt."""
+    def run(self, now_us: int, loop_dt: float, call: bool = True) -> None:
+        """One main-loop tick at simulated time now_us; loop_dt (s) is the tick's own dt.
+        ``call=False``: the tasks due are counted as run (their times, runs and overruns) but
+        not called: the caller did their work (the FC shell's compiled frame, on a tick whose
+        tasks due are all in it)."""
         self.ticks += 1
         self.loop_dt = loop_dt
-        timer = self.timer
+        timer = self.timer if call else None
         for t in self.tasks:
             period = t.period_us
             dt = loop_dt
@@ -92,7 +95,8 @@ class Scheduler:
             t.last_us = now_us
             st = t.stats
             if timer is None:
-                t.fn(dt)
+                if call:
+                    t.fn(dt)
                 st.runs += 1
             else:
                 t0 = timer()

@@ -32,7 +32,10 @@ from typing import Callable
 from fc_firmware.firmware import Firmware, make_registry
 from fc_firmware.mavlink.link import Link
 from fc_firmware.mavlink.services import Services
-from fc_firmware.shell.frames import frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram
+from fc_firmware.shell.fast_frame import FastFrame
+from fc_firmware.shell.fast_frame import enabled as fast_frame_enabled
+from fc_firmware.shell.frames import (frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram, truth_raw,
+                                      usual_frame)
 from fc_firmware.shell.output_writer import OutputWriter
 from plant.shell.frames import Frames
 from simlink import mavlink
@@ -123,6 +126,7 @@ class InProcessLink(ClockRules):
         self._frames = _PlantFrames(self.plant)
         self._sim_mav = mavlink.MAVLink(None, self.sysid, 1)  # the FC's end of the simulator link
         self._writer = OutputWriter(self.fw, self._sim_mav)  # the FC shell's own
+        self._fast = FastFrame(self.fw, self._sim_mav) if fast_frame_enabled() else None  # as the FC shell's
         self._sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self._lean = sim_lean_parsers()  # the FC shell's own
         self.mav = mavlink.MAVLink(self, source_system, source_component)  # the client's encoder
@@ -216,10 +220,16 @@ class InProcessLink(ClockRules):
         fw, svc, pl = self.fw, self.svc, self.plant
         frame_us = int(round(1e6 / fw.params["SYS_LOOP_HZ"]))  # the plant follows the FC's loop rate
         t = pl.time_us
-        msgs = split_sim_datagram(self._sim_rx_mav, self._frames.frame(), not fw.est.params.use_truth, self._lean)
-        frame_messages(fw, svc, msgs)
-        out = fw.tick(msgs[0])  # HIL_SENSOR comes first in a frame
-        act = parse_actuators(bytes(self._writer.frame(out)))
+        data = self._frames.frame()
+        got = self._fast.answer(data) if self._fast is not None else None
+        if got is not None:  # the FC shell's compiled frame did the tick
+            usual_frame(svc, truth_raw(self._sim_rx_mav, data, got[1]))
+            act = parse_actuators(bytes(got[0]))
+        else:
+            msgs = split_sim_datagram(self._sim_rx_mav, data, not fw.est.params.use_truth, self._lean)
+            frame_messages(fw, svc, msgs)
+            out = fw.tick(msgs[0])  # HIL_SENSOR comes first in a frame
+            act = parse_actuators(bytes(self._writer.frame(out)))
         svc.on_tick(fw.time_us)
         if self.pipeline:  # as the plant's pipelined loop: the frame before's answer, none at first
             act, self._answer = self._answer, act

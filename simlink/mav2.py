@@ -12,14 +12,16 @@ Message ids and crc_extra come from ``simlink.codec``'s Lean packers (the contra
 The FC's every-frame answer, HIL_ACTUATOR_CONTROLS, is written whole by :func:`write_actuators`.
 
 Reading: :func:`read_actuators` takes the FC's every-frame answer (one HIL_ACTUATOR_CONTROLS)
-straight out of the receive buffer, the compiled counterpart of ``simlink.codec.parse_actuators``.
+straight out of the receive buffer, the compiled counterpart of ``simlink.codec.parse_actuators``;
+:func:`read_sensor_frame` the plant's usual sensor frame (HIL_SENSOR, then the truth), the
+counterpart of ``simlink.codec``'s lean HIL_SENSOR parser for that datagram.
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-from simlink.codec import HIL_ACTUATOR_CONTROLS
+from simlink.codec import HIL_ACTUATOR_CONTROLS, HIL_SENSOR, HIL_STATE_QUATERNION
 
 HEADER = 10  # magic, len, incompat flags, compat flags, seq, sysid, compid, msgid (3 bytes)
 OVERHEAD = HEADER + 2  # header + CRC
@@ -162,3 +164,42 @@ def write_actuators(buf, t, m1, m2, m3, m4, mode, flags, seq, sysid, compid):
         buf[k] = 0
     put_u8(buf, HEADER + 80, mode)
     return finish(buf, 0, ACT_ID, ACT_CRC, 81, seq, sysid, compid)
+
+
+# HIL_SENSOR's id and crc_extra, and the truth's id (HIL_STATE_QUATERNION): the usual sensor frame
+SENSOR_ID, SENSOR_CRC, TRUTH_ID = HIL_SENSOR.id, HIL_SENSOR.crc_extra[0], HIL_STATE_QUATERNION.id
+SENSOR_VALUES = 16  # read_sensor_frame's out: 13 floats, fields_updated, id, the truth's offset
+
+
+@njit(cache=True)
+def read_sensor_frame(buf, n, out):
+    """If buf[:n] is the plant's usual sensor frame, an unsigned MAVLink 2 HIL_SENSOR with a good
+    CRC and then one MAVLink 2 HIL_STATE_QUATERNION ending the datagram (its CRC is not checked
+    here: the truth is taken apart later, if at all): the HIL_SENSOR's time_usec (µs, < 2^63),
+    with out[0:13] = xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag, abs_pressure,
+    diff_pressure, pressure_alt, temperature (float32 as float64), out[13] = fields_updated,
+    out[14] = id and out[15] = the truth frame's offset; else -1 and out untouched.  Payload
+    (wire order): time_usec u64, the 13 floats, fields_updated u32, id u8 (65 bytes)."""
+    if n <= 24 or buf[0] != MAGIC_V2 or buf[2] & 1 or buf[7] != SENSOR_ID or buf[8] or buf[9]:
+        return -1
+    ln = int(buf[1])
+    i = OVERHEAD + ln  # the truth's frame
+    if i + HEADER > n or buf[i] != MAGIC_V2 or buf[i + 7] != TRUTH_ID or buf[i + 8] or buf[i + 9]:
+        return -1
+    if i + OVERHEAD + int(buf[i + 1]) + (13 if buf[i + 2] & 1 else 0) != n:
+        return -1
+    end = HEADER + ln
+    if crc16_x25(buf, 1, end, SENSOR_CRC) != (int(buf[end]) | (int(buf[end + 1]) << 8)):
+        return -1
+    if _payload_byte(buf, ln, 7) >= 0x80:
+        return -1  # a time past int64: the generic parser takes it
+    t = 0
+    for k in range(8):
+        t |= _payload_byte(buf, ln, k) << (8 * k)
+    for f in range(13):
+        out[f] = _payload_f32(buf, ln, 8 + 4 * f)
+    out[13] = (_payload_byte(buf, ln, 60) | (_payload_byte(buf, ln, 61) << 8) | (_payload_byte(buf, ln, 62) << 16)
+               | (_payload_byte(buf, ln, 63) << 24))
+    out[14] = _payload_byte(buf, ln, 64)
+    out[15] = i
+    return t

@@ -9,6 +9,12 @@ The chain's state between ticks is one float64 array ``X`` (indices ``X_*``): th
 setpoint (rad/s FRD: the attitude controller's output, or the H_RATES setpoint written there),
 the torque demands (normalised roll, pitch, yaw) and the motor commands (0..1, motors 1..4).
 The firmware's ``sp.rates``, ``torque`` and ``motor`` are views of it.
+
+The bundle :class:`ChainRecords` also carries what the rest of the compiled every-tick path
+works on, so that the FC shell's compiled frame (``fc_firmware.shell.fast_frame``) takes one
+argument: the estimator's state, parameter and gain arrays, the sensor checks' record
+(``fc_firmware.imu_checks``) and that frame's buffers (the datagram in, its sensor values, the
+answer out, two integers out).
 """
 from __future__ import annotations
 
@@ -19,7 +25,10 @@ from fc_firmware.control.attitude import AttitudeGains, AttitudeStatus, attitude
 from fc_firmware.control.mixer import MixerGains, MixerStatus, mix_update
 from fc_firmware.control.pid import PidParams, PidState, PidStatus
 from fc_firmware.control.rate import RateGains, RateOut, rate_step
-from fc_firmware.estimator.state import EstimatorStatus
+from fc_firmware.estimator.params import EstimatorParams
+from fc_firmware.estimator.state import EstimatorState, EstimatorStatus
+from fc_firmware.imu_checks import new_checks
+from simlink.mav2 import SENSOR_VALUES
 
 X_RATES = 0  # 0..2: body-rate setpoint p, q, r (rad/s FRD)
 X_TORQUE = 3  # 3..5: torque demands roll, pitch, yaw (normalised)
@@ -30,7 +39,11 @@ X_LEN = 10
 # argument in ~0.09 µs: eleven of them were ~1 µs of every tick, a bundle of them ~0.25 µs):
 # compiled, a numba StructRef (its fields typed from the arrays it is made with); interpreted
 # (NUMBA_DISABLE_JIT=1), a plain object with the same attributes
-CHAIN_FIELDS = ("est", "att_st", "att_g", "rate_s", "rate_st", "rate_p", "rate_g", "rate_o", "mix_st", "mix_g", "x")
+CHAIN_FIELDS = ("est", "att_st", "att_g", "rate_s", "rate_st", "rate_p", "rate_g", "rate_o", "mix_st", "mix_g", "x",
+                "est_s", "est_p", "est_k", "checks", "rx", "sv", "tx", "io")
+RX_BYTES = 1024  # the compiled frame's datagram buffer (the usual sensor frame is ~180 bytes)
+TX_BYTES = 96  # its answer's (HIL_ACTUATOR_CONTROLS: 12 + 81 bytes at most)
+
 if INTERPRETED:
     class ChainRecords:
         """The chain's arrays by name (interpreted)."""
@@ -102,28 +115,43 @@ def chain_step(B, att_due: bool, qw: float, qx: float, qy: float, qz: float, arm
     X[X_MOTOR], X[X_MOTOR + 1], X[X_MOTOR + 2], X[X_MOTOR + 3] = u1, u2, u3, u4
 
 
-_chain_step = entry(chain_step, chain_records(new_record(EstimatorStatus), new_record(AttitudeStatus),
-                                              new_record(AttitudeGains), new_record(PidState, n=3),
-                                              new_record(PidStatus, n=3), new_record(PidParams, n=3),
-                                              new_record(RateGains), new_record(RateOut), new_record(MixerStatus),
-                                              new_record(MixerGains), np.zeros(X_LEN)),
-                    True, 1.0, 0.0, 0.0, 0.0, True, False, -1.0, 0.5, 1.0, 0.002)
+def frame_buffers() -> tuple:
+    """The compiled frame's buffers (``CHAIN_FIELDS`` rx, sv, tx, io): the datagram in (uint8),
+    its sensor values (float64, ``simlink.mav2.SENSOR_VALUES``), the answer out (uint8) and two
+    int64 results (the answer's length, the truth's offset)."""
+    return (np.zeros(RX_BYTES, dtype=np.uint8), np.zeros(SENSOR_VALUES), np.zeros(TX_BYTES, dtype=np.uint8),
+            np.zeros(2, dtype=np.int64))
+
+
+def example_records():
+    """A :class:`ChainRecords` of fresh arrays of every field's kind (the entry points' example)."""
+    return chain_records(new_record(EstimatorStatus), new_record(AttitudeStatus), new_record(AttitudeGains),
+                         new_record(PidState, n=3), new_record(PidStatus, n=3), new_record(PidParams, n=3),
+                         new_record(RateGains), new_record(RateOut), new_record(MixerStatus), new_record(MixerGains),
+                         np.zeros(X_LEN), new_record(EstimatorState), new_record(EstimatorParams), np.zeros(6),
+                         new_checks(), *frame_buffers())
+
+
+_chain_step = entry(chain_step, example_records(), True, 1.0, 0.0, 0.0, 0.0, True, False, -1.0, 0.5, 1.0, 0.002)
 
 
 class ControlChain:
-    """The chain bound to a firmware's blocks (their record arrays, gathered once) and its ``X``.
+    """The chain bound to a firmware's blocks (their record arrays, gathered once in ``rec``,
+    with the estimator's and the sensor checks' ``checks``) and its ``X``.
     ``step(att_due, q_sp, armed, landed, blind_u, collective, thrust_scale, dt)`` runs one tick."""
 
-    __slots__ = ("x", "_rec")
+    __slots__ = ("x", "rec", "rx_view", "tx_view", "io")
 
-    def __init__(self, est, att, rate, mixer) -> None:
+    def __init__(self, est, att, rate, mixer, checks) -> None:
         self.x = np.zeros(X_LEN)
-        self._rec = chain_records(est._ST, att._ST, att._G, rate._S, rate._ST, rate._P, rate._G, rate._O,
-                                  mixer.status_array, mixer._G, self.x)
+        rx, sv, tx, self.io = buffers = frame_buffers()
+        self.rx_view, self.tx_view = memoryview(rx), memoryview(tx)  # the compiled frame's datagram, answer
+        self.rec = chain_records(est._ST, att._ST, att._G, rate._S, rate._ST, rate._P, rate._G, rate._O,
+                                 mixer.status_array, mixer._G, self.x, est._S, est._P, est._K, checks, *buffers)
 
     def step(self, att_due: bool, q_sp, armed: bool, landed: bool, blind_u: float, collective: float,
              thrust_scale: float, dt: float) -> None:
         """q_sp: the attitude setpoint (w, x, y, z), used when ``att_due``; see :func:`chain_step`
         (numbers of any Python or numpy kind: the entry point converts them as floats and bools)."""
-        _chain_step(self._rec, att_due, q_sp[0], q_sp[1], q_sp[2], q_sp[3], armed, landed, blind_u, collective,
+        _chain_step(self.rec, att_due, q_sp[0], q_sp[1], q_sp[2], q_sp[3], armed, landed, blind_u, collective,
                     thrust_scale, dt)

@@ -58,9 +58,7 @@ def frame_messages(fw: Firmware, svc: Services, msgs: list) -> None:
     and the plant's count of dropped datagrams (SYS_STATUS).  Called before the tick, by this
     shell and by the in-process link (``gcs_tools.inproc_link``)."""
     if len(msgs) == 2 and type(msgs[1]) is RawFrame and msgs[0].get_type() == "HIL_SENSOR":
-        # the usual frame (nine in ten): HIL_SENSOR, then the truth left undecoded
-        svc.truth = None
-        svc.truth_raw = msgs[1]
+        usual_frame(svc, msgs[1])  # the usual frame (nine in ten): HIL_SENSOR, then the truth undecoded
         return
     for m in msgs:
         t = m.get_type()
@@ -76,6 +74,18 @@ def frame_messages(fw: Firmware, svc: Services, msgs: list) -> None:
             svc.rpm[m.index] = m
         elif t == "SYS_STATUS":  # the plant's dropped datagrams on the simulator port
             svc.plant_errors = m.errors_comm
+
+
+def usual_frame(svc: Services, truth: RawFrame) -> None:
+    """The usual sensor frame's truth, left undecoded (``truth``), to the services: kept for
+    REQUEST_MESSAGE and the truth stream (by :func:`frame_messages` and the compiled frame)."""
+    svc.truth = None
+    svc.truth_raw = truth
+
+
+def truth_raw(mav, data: bytes, i: int) -> RawFrame:
+    """The truth frame at data[i:] of the usual sensor frame (the compiled frame's), undecoded."""
+    return RawFrame(_TRUTH_ID, data[i:], mav)
 
 
 def ground_datagram(svc: Services, link: Link, data: bytes, addr, now: float, log) -> None:

@@ -30,7 +30,10 @@ from fc_firmware.firmware import Firmware
 from fc_firmware.mavlink.link import COALESCE_S, Link
 from fc_firmware.mavlink.services import Services
 from fc_firmware.navigator.plan import PlanSet
-from fc_firmware.shell.frames import frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram
+from fc_firmware.shell.frames import (frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram, truth_raw,
+                                      usual_frame)
+from fc_firmware.shell.fast_frame import FastFrame
+from fc_firmware.shell.fast_frame import enabled as fast_frame_enabled
 from fc_firmware.shell.output_writer import OutputWriter
 from fc_firmware.shell.param_store import ParamStore
 from fc_firmware.shell.plan_store import PlanStore
@@ -67,6 +70,8 @@ class FcShell:
         self.sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self._lean_sim = sim_lean_parsers()
         self.writer = OutputWriter(fw, self.sim_mav)
+        # the usual frame's ordinary tick in one compiled call (lockstep; QUAD_SITL_FAST_FRAME=0: off)
+        self.compiled_frame = FastFrame(fw, self.sim_mav) if fast_frame_enabled() and not realtime else None
         self.sim_stats = LinkStats()
         self.gcs = Link("GCS", udp_socket(gcs_bind), sysid, gcs_peers)
         self.api = Link("API", udp_socket(api_bind), sysid, api_peers)
@@ -178,6 +183,32 @@ class FcShell:
                 pending, self._for_plant = self._for_plant, []
                 self._to_plant(*pending)
         fw = self.fw
+        cf = self.compiled_frame
+        if cf is not None and self.got_frames:
+            prev = (fw.last_tick_us, fw.last_output)
+            split = self.split
+            t1 = time.perf_counter() if split is not None else 0.0
+            got = cf.answer(data)
+            if got is not None:  # the tick is done: the answer out, the truth kept
+                if self.pipelined:
+                    self._prev_out = prev
+                    self._note_rate(fw.last_tick_us)
+                if split is None:
+                    self._send(got[0])
+                    usual_frame(self.svc, truth_raw(self.sim_rx_mav, data, got[1]))
+                    self._ticked(None, 0.0)
+                    return
+                t2 = time.perf_counter()
+                self._send(got[0])
+                t3 = time.perf_counter()
+                usual_frame(self.svc, truth_raw(self.sim_rx_mav, data, got[1]))
+                sums = split.sums
+                sums[0] += t1 - self._t_rx
+                sums[1] += t2 - t1
+                sums[2] += t3 - t2
+                split.n += 1
+                self._ticked(split, t3)
+                return
         msgs = self.split_sim(data)
         if msgs is None:
             st.rx_bad += 1
@@ -247,25 +278,7 @@ class FcShell:
                 sums[1] += t2 - t1
                 sums[2] += t3 - t2
                 split.n += 1
-            self.frames += 1
-            self.last_frame_wall = time.monotonic()
-            if self.realtime:
-                now = time.perf_counter()
-                dt = 1.0 / fw.params["SYS_LOOP_HZ"]
-                self.period.mark(self._t_rx, dt)  # the loop's period: start to start, as a flight controller's
-                self.out_period.mark(now, dt)
-                busy = now - self._t_rx
-                if busy > self.tick_max_s:
-                    self.tick_max_s = busy
-                if busy > dt:
-                    self.tick_late += 1
-            self._sim_lost = False
-            if self._stall_reported:
-                self._stall_reported = False
-                self.log("fc: sensor frames flowing again")
-            self.svc.on_tick(fw.time_us)
-            if split is not None:
-                split.sums[3] += time.perf_counter() - t3
+            self._ticked(split, t3 if split is not None else 0.0)
             return
         for m in msgs:
             if m.get_type() == "COMMAND_ACK" and m.command == SIM_CLOCK:
@@ -282,16 +295,43 @@ class FcShell:
                     self.log(f"fc: {'pipelined' if pipelined else 'strict'} lockstep"
                              f"{'' if cpu is None else f' (on CPU {cpu})'}")
 
+    def _ticked(self, split, t_sent: float) -> None:
+        """After a tick's answer went out (either way): the frame counted, the loop's statistics,
+        the services' per-tick work (telemetry); with the frame split, that work timed from t_sent."""
+        fw = self.fw
+        self.frames += 1
+        self.last_frame_wall = time.monotonic()
+        if self.realtime:
+            now = time.perf_counter()
+            dt = 1.0 / fw.params["SYS_LOOP_HZ"]
+            self.period.mark(self._t_rx, dt)  # the loop's period: start to start, as a flight controller's
+            self.out_period.mark(now, dt)
+            busy = now - self._t_rx
+            if busy > self.tick_max_s:
+                self.tick_max_s = busy
+            if busy > dt:
+                self.tick_late += 1
+        self._sim_lost = False
+        if self._stall_reported:
+            self._stall_reported = False
+            self.log("fc: sensor frames flowing again")
+        self.svc.on_tick(fw.time_us)
+        if split is not None:
+            split.sums[3] += time.perf_counter() - t_sent
+
+    def _note_rate(self, t: int) -> tuple:
+        """Pipelined, each frame t (µs): the loop rate, the rate before it, and when it changed."""
+        hz = self.fw.params["SYS_LOOP_HZ"]
+        if hz != self._rate[0]:
+            self._rate = (hz, self._rate[0] or hz, t)
+        return self._rate
+
     def _gap(self, t: int) -> bool:
         """Pipelined: True if frame t comes after a missing one and is held back (ticking it now
         would skip a tick; the plant re-sends the missing frame and this one, in order).  The
         frame spacing allowed is 1.5 loop periods, at the slower rate for 0.5 s after a loop-rate
         change; a gap that lasts GAP_GIVE_UP_S of wall time is ticked over."""
-        hz = self.fw.params["SYS_LOOP_HZ"]
-        rate, before, since = self._rate
-        if hz != rate:
-            self._rate = (hz, rate or hz, t)
-            rate, before, since = self._rate
+        rate, before, since = self._note_rate(t)
         slow = min(rate, before) if t - since < 500_000 else rate
         if t - self.fw.last_tick_us <= 1.5e6 / slow:
             return False
@@ -312,7 +352,10 @@ class FcShell:
         return self.writer.frame(out)
 
     def _send_output(self, out) -> None:
-        buf = self.encode_output(out)
+        self._send(self.encode_output(out))
+
+    def _send(self, buf) -> None:
+        """One datagram (bytes or a buffer's view) to the plant."""
         try:
             if self._sim_connected:
                 self.sim.send(buf)
@@ -424,7 +467,8 @@ class FcShell:
                 s.close()
             d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
                  "resent": self.resent, "sim_s": fw.time_us * 1e-6, "spin_backoffs": self.spin.backoffs,
-                 "spin_waits": self.spin.waits, "spin_hits": self.spin.hits}
+                 "spin_waits": self.spin.waits, "spin_hits": self.spin.hits,
+                 "compiled_frames": self.compiled_frame.hits if self.compiled_frame is not None else 0}
             if self.split is not None:
                 d["frame_split_us"] = self.split.summary()
             if self.realtime:

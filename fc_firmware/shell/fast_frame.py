@@ -1,0 +1,117 @@
+"""The FC shell's compiled frame: the plant's usual sensor datagram in, the tick's answer out, in
+one compiled call, for the ordinary tick (about four in five at 500 Hz).
+
+:func:`fast_frame` reads the datagram (HIL_SENSOR with its CRC, then the truth left undecoded:
+``simlink.mav2.read_sensor_frame``), checks the IMU data (present, finite; the gyro and baro
+checks of ``fc_firmware.imu_checks``), runs the estimator's tick, the control chain
+(``fc_firmware.control.chain.chain_step``) and writes HIL_ACTUATOR_CONTROLS
+(``simlink.mav2.write_actuators``): the same compiled functions the firmware's :meth:`tick`
+calls, on the same records, so the flight is the same bit for bit (tests/test_fast_frame.py).
+Which ticks are ordinary the firmware says (:meth:`Firmware.fast_inputs`: no Python task due,
+no failsafe active, nothing but the IMU, mag and baro to take in); the frame gives up, before it
+has changed anything, on any datagram or sample that is not the ordinary case (another time, a
+re-sent frame, a missing or non-finite IMU sample, a gyro or baro output the same as the last):
+then the shell parses it and the firmware ticks as before.  ``QUAD_SITL_FAST_FRAME=0`` turns it
+off (the same flights, slower).
+"""
+from __future__ import annotations
+
+import math
+import os
+
+from fc_firmware.compiled import jit
+from fc_firmware.control.chain import RX_BYTES, X_MOTOR, chain_step, example_records
+from fc_firmware.estimator.core import tick as estimator_tick
+from fc_firmware.imu_checks import baro_check, gyro_check
+from simlink.jit import entry
+from simlink.mav2 import read_sensor_frame, write_actuators
+from simlink.protocol import HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG
+
+ENV = "QUAD_SITL_FAST_FRAME"
+
+
+@jit
+def fast_frame(B, n: int, t_exp: int, dt: float, in_flight: bool, armed: bool, landed: bool, att_due: bool,
+               qw: float, qx: float, qy: float, qz: float, collective: float, thrust_scale: float,
+               gyro_stuck_t: float, baro_stuck_t: float, mode: int, flags: int, seq: int, sysid: int,
+               compid: int) -> int:
+    """The ordinary tick at t_exp (µs) on the datagram B.rx[:n] (B: the firmware's
+    :class:`fc_firmware.control.chain.ChainRecords`): its time (and the answer in B.tx[:B.io[0]],
+    the truth's offset in the datagram in B.io[1]), or -1 with nothing changed when the datagram
+    or its samples are not the ordinary case.  The other arguments are :meth:`Firmware.fast_inputs`'s
+    (dt s; the attitude setpoint body to NED; collective 0..1; the failsafes' times s) and the
+    answer's MAVLink header (sequence, system and component)."""
+    sv = B.sv
+    t = read_sensor_frame(B.rx, n, sv)
+    if t != t_exp:
+        return -1
+    fu = int(sv[13])
+    if not fu & HIL_SENSOR_IMU:
+        return -1
+    ax, ay, az, gx, gy, gz = sv[0], sv[1], sv[2], sv[3], sv[4], sv[5]
+    if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az) and math.isfinite(gx)
+            and math.isfinite(gy) and math.isfinite(gz)):
+        return -1
+    ck = B.checks[0]
+    if in_flight and gx == ck.last_gx and gy == ck.last_gy and gz == ck.last_gz:
+        return -1  # the gyro check's timer runs: the firmware's tick
+    baro_new = (fu & HIL_SENSOR_BARO) != 0
+    alt = sv[11]  # pressure_alt, m
+    if baro_new and (ck.baro_failed or alt == ck.baro_last):
+        return -1  # the baro check's timer runs: the firmware's tick
+    # the tick: from here on nothing gives up
+    if in_flight:
+        gyro_check(B.checks, gx, gy, gz, dt, gyro_stuck_t)  # GYRO_OK: it changed
+    if baro_new:
+        baro_check(B.checks, alt, t * 1e-6, in_flight, baro_stuck_t)  # BARO_OK: it changed
+    estimator_tick(B.est_s, B.est_p, B.est, B.est_k, dt, gx, gy, gz, ax, ay, az, sv[6], sv[7], sv[8], alt,
+                   (fu & HIL_SENSOR_MAG) != 0, baro_new)
+    chain_step(B, att_due, qw, qx, qy, qz, armed, landed, -1.0, collective, thrust_scale, dt)
+    X = B.x
+    B.io[0] = write_actuators(B.tx, t, X[X_MOTOR], X[X_MOTOR + 1], X[X_MOTOR + 2], X[X_MOTOR + 3], mode, flags,
+                              seq, sysid, compid)
+    B.io[1] = int(sv[15])
+    return t
+
+
+_FAST = entry(fast_frame, example_records(), 0, 0, 0.002, True, True, False, True, 1.0, 0.0, 0.0, 0.0, 0.5, 1.0,
+              0.2, 1.0, 0, 0, 0, 0, 0)
+
+
+def enabled(env=None) -> bool:
+    """Whether the compiled frame is on ($QUAD_SITL_FAST_FRAME, default 1)."""
+    return (os.environ if env is None else env).get(ENV, "1").strip() != "0"
+
+
+class FastFrame:
+    """The compiled frame of a firmware ``fw`` whose answers go out on the link ``mav`` (its
+    sequence numbers and ids).  ``answer(data)``: (the answer, a memoryview valid until the next
+    call; the truth's offset in data) after the tick, or None: the datagram is the shell's to
+    parse and the firmware's to tick."""
+
+    __slots__ = ("fw", "mav", "hits")
+
+    def __init__(self, fw, mav) -> None:
+        self.fw = fw  # the Firmware (its records are looked up per call: a reboot makes new ones)
+        self.mav = mav
+        self.hits = 0  # ticks done by the compiled frame (statistics)
+
+    def answer(self, data):
+        fw = self.fw
+        n = len(data)
+        mav = self.mav
+        if n > RX_BYTES or mav.signing.sign_outgoing:
+            return None
+        a = fw.fast_inputs()
+        if a is None:
+            return None
+        ch = fw.chain
+        ch.rx_view[:n] = data
+        seq = mav.seq
+        if _FAST(ch.rec, n, *a, seq, mav.srcSystem, mav.srcComponent) < 0:
+            return None
+        mav.seq = (seq + 1) & 0xFF
+        self.hits += 1
+        fw.fast_done(a[0], a[1])
+        io = ch.io
+        return ch.tx_view[:int(io[0])], int(io[1])

@@ -1,0 +1,141 @@
+"""The FC shell's compiled frame (``fc_firmware.shell.fast_frame``): the same flight, bit for bit,
+as the shell's parsing and the firmware's tick; most ticks taken by it; a datagram it does not
+take leaves the firmware as it was; its reader agrees with the codec's."""
+import hashlib
+
+import numpy as np
+import pytest
+
+import gcs_tools.inproc_link as inproc_link
+from fc_firmware.shell import fast_frame
+from gcs_tools.bench import scripted_flight
+from gcs_tools.inproc_link import launch_inproc
+from simlink import mavlink
+from simlink.codec import SensorFrame, encode, split_datagram
+from simlink.mav2 import SENSOR_VALUES, read_sensor_frame
+
+
+def _flight(monkeypatch, fast: bool, extra_args=(), seconds: float = 24.0) -> dict:
+    """A scripted in-process flight (takeoff, hold, OFFBOARD rates, land): a hash of every answer
+    the FC sent, the plant's end state, the firmware's events and task counts."""
+    monkeypatch.setenv(fast_frame.ENV, "1" if fast else "0")
+    h = hashlib.sha256()
+    parse = inproc_link.parse_actuators
+
+    def hashed(data):
+        h.update(data)
+        return parse(data)
+    monkeypatch.setattr(inproc_link, "parse_actuators", hashed)
+    v = launch_inproc(seed=4, extra_args=extra_args)
+    try:
+        scripted_flight(v, seconds)
+        link = v.conn
+        fw = link.fw
+        return {"answers": h.hexdigest(), "frames": link.frames, "plant": link.plant._a.tobytes(),
+                "events": list(fw.events), "ticks": fw.ticks, "bad": fw.bad_inputs,
+                "tasks": {k: (s["runs"], s["overruns"]) for k, s in fw.sched.stats().items()},
+                "checks": fw.failsafe._checks.tobytes(), "est": fw.est._S.tobytes(),
+                "hits": link._fast.hits if link._fast is not None else 0}
+    finally:
+        v.shutdown()
+
+
+@pytest.mark.parametrize("extra_args", [(), ("--fault", "gyro_stuck@14", "--fault", "clear@15",
+                                             "--fault", "baro_frozen@16", "--fault", "gps_lost@18"),
+                                        ("--pipeline",)],
+                         ids=["plain", "sensor-faults", "pipelined"])
+def test_the_compiled_frame_flies_the_same_flight_bit_for_bit(monkeypatch, extra_args):
+    """Compiled frame on and off: every answer, the plant's state, the firmware's events, task
+    counts and records the same; with the sensor faults the failsafes act (the frame gives up on
+    those ticks) and the flight is still the same."""
+    on = _flight(monkeypatch, True, extra_args)
+    off = _flight(monkeypatch, False, extra_args)
+    hits = on.pop("hits")
+    assert off.pop("hits") == 0
+    assert on == off
+    if extra_args and extra_args[0] == "--fault":  # failsafes active: the frame gives up more often
+        said = " | ".join(text for _, text in on["events"])
+        assert "Gyro output stuck" in said and "Baro output frozen" in said and "GPS lost" in said, said
+        assert 0.3 * on["frames"] < hits < 0.7 * on["frames"]
+    else:
+        assert 0.75 * on["frames"] < hits < 0.85 * on["frames"]  # most ticks: not those with Python tasks due
+
+
+def _usual_datagram(link) -> bytes:
+    """One usual sensor datagram (HIL_SENSOR, then the truth) from the in-process plant."""
+    for _ in range(50):
+        data = link._frames.frame()
+        link.plant.advance(0.002)
+        msgs = split_datagram(mavlink.MAVLink(None, 0, 0), data)
+        if [m.get_type() for m in msgs] == ["HIL_SENSOR", "HIL_STATE_QUATERNION"]:
+            return data
+    raise AssertionError("no usual frame")
+
+
+def test_the_reader_agrees_with_the_codec_and_refuses_what_is_not_the_usual_frame():
+    v = launch_inproc(seed=1)
+    try:
+        data = _usual_datagram(v.conn)
+    finally:
+        v.shutdown()
+    buf = np.zeros(1024, dtype=np.uint8)
+    out = np.zeros(SENSOR_VALUES)
+
+    def read(d: bytes) -> int:
+        buf[:len(d)] = np.frombuffer(d, dtype=np.uint8)
+        return read_sensor_frame(buf, len(d), out)
+    sensor = SensorFrame()
+    msgs = split_datagram(mavlink.MAVLink(None, 0, 0), data, lean={mavlink.MAVLINK_MSG_ID_HIL_SENSOR: sensor.parser()})
+    assert read(data) == sensor.time_usec > 0
+    names = ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag", "abs_pressure",
+             "diff_pressure", "pressure_alt", "temperature", "fields_updated", "id")
+    assert out[:15].tolist() == [float(getattr(sensor, n)) for n in names]
+    i = 12 + data[1]  # the truth's frame
+    assert int(out[15]) == i and msgs[1].get_type() == "HIL_STATE_QUATERNION"
+    bad_crc = bytearray(data)
+    bad_crc[20] ^= 1
+    signed = bytearray(data)
+    signed[2] |= 1
+    gps = encode(mavlink.MAVLink_hil_gps_message(1, 3, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 10), mavlink.MAVLink(None, 1, 1))
+    late = encode(mavlink.MAVLink_hil_sensor_message(1 << 63, *[0.5] * 13, 7, 0), mavlink.MAVLink(None, 1, 1))
+    assert read(late + data[i:]) == -1  # time_usec past int64 (a good frame otherwise)
+    late = encode(mavlink.MAVLink_hil_sensor_message((1 << 63) - 1, *[0.5] * 13, 7, 0), mavlink.MAVLink(None, 1, 1))
+    assert read(late + data[i:]) == (1 << 63) - 1 and out[13] == 7.0
+    for d in (bytes(bad_crc), bytes(signed), data[:i] + gps + data[i:], data + b"\0", data[:-1], data[:i]):
+        out[:] = -7.0
+        assert read(d) == -1 and (out == -7.0).all()
+
+
+def test_a_frame_it_does_not_take_leaves_the_firmware_as_it_was():
+    """A re-sent frame (the time of the last tick) and a frame whose gyro is the last one's in
+    flight: given back to the shell, nothing of the firmware changed."""
+    v = launch_inproc(seed=2)
+    try:
+        v.run_until(1.0)
+        v.arm_when_ready(sim_timeout_s=10.0, step_s=0.25)
+        v.takeoff(3.0)
+        v.run_for(4.0)
+        link = v.conn
+        fw = link.fw
+        ff = link._fast
+        assert fw.armed and not fw.land.status.landed
+        data = _usual_datagram(link)
+        t = SensorFrame()
+        split_datagram(mavlink.MAVLink(None, 0, 0), data, lean={mavlink.MAVLINK_MSG_ID_HIL_SENSOR: t.parser()})
+
+        def state():
+            return (fw.last_tick_us, fw.ticks, fw.est._S.tobytes(), fw.chain.x.tobytes(), fw.failsafe._checks.tobytes(),
+                    ff.mav.seq, ff.hits)
+        before = state()
+        assert t.time_usec > fw.last_tick_us
+        fw.last_tick_us = t.time_usec  # as if this frame was ticked already: a re-sent frame
+        assert ff.answer(data) is None
+        fw.last_tick_us = before[0]
+        assert state() == before
+        c = fw.failsafe.checks  # the gyro output unchanged since the last tick: the gyro check's timer runs
+        fw.last_tick_us = t.time_usec - fw._fast_params[0]
+        c.last_gx, c.last_gy, c.last_gz = t.xgyro, t.ygyro, t.zgyro
+        before = state()
+        assert ff.answer(data) is None and state() == before
+    finally:
+        v.shutdown()
