@@ -311,19 +311,19 @@ class Firmware(FirmwareApi):
         self._fast_params = (int(round(1e6 / r["SYS_LOOP_HZ"])), float(r["FS_GYRO_STUCK_T"]),
                              float(r["FS_BARO_STUCK_T"]))
 
-    def fast_done(self, t: int, dt: float):
+    def fast_done(self, t: int, dt: float, xy_valid: bool):
         """The compiled frame did the tick at t (µs; dt s) that :meth:`fast_inputs` gave: the
         loop's own bookkeeping (the tasks it ran counted, as :meth:`tick` would), what the tick
-        does in Python after the estimator (the GPS validity's change), and the output."""
+        does in Python after the estimator (the GPS validity's change; xy_valid, the estimate's
+        after the tick) and the output."""
         self.last_tick_us = t
         self.time_us = t
         self._sensor = None
         self.last_imu_us = t
         self.ticks += 1
         self.sched.run(t, dt, call=False)
-        xy = self.est.status.xy_valid
-        if xy != self.failsafe.xy_valid:
-            self.failsafe.xy_changed(xy)
+        if xy_valid != self.failsafe.xy_valid:
+            self.failsafe.xy_changed(xy_valid)
         return self._output(t)
 
     def _output(self, t: int):

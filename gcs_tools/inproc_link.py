@@ -223,8 +223,9 @@ class InProcessLink(ClockRules):
         data = self._frames.frame()
         got = self._fast.answer(data) if self._fast is not None else None
         if got is not None:  # the FC shell's compiled frame did the tick
-            usual_frame(svc, truth_raw(self._sim_rx_mav, data, got[1]))
             act = parse_actuators(bytes(got[0]))
+            self._fast.finish()
+            usual_frame(svc, truth_raw(self._sim_rx_mav, data, got[1]))
         else:
             msgs = split_sim_datagram(self._sim_rx_mav, data, not fw.est.params.use_truth, self._lean)
             frame_messages(fw, svc, msgs)

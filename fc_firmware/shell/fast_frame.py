@@ -36,9 +36,10 @@ def fast_frame(B, n: int, t_exp: int, dt: float, in_flight: bool, armed: bool, l
                gyro_stuck_t: float, baro_stuck_t: float, mode: int, flags: int, seq: int, sysid: int,
                compid: int) -> int:
     """The ordinary tick at t_exp (µs) on the datagram B.rx[:n] (B: the firmware's
-    :class:`fc_firmware.control.chain.ChainRecords`): its time (and the answer in B.tx[:B.io[0]],
-    the truth's offset in the datagram in B.io[1]), or -1 with nothing changed when the datagram
-    or its samples are not the ordinary case.  The other arguments are :meth:`Firmware.fast_inputs`'s
+    :class:`fc_firmware.control.chain.ChainRecords`): 1 if the estimator's horizontal position
+    is valid after it, else 0 (and the answer in B.tx[:B.io[0]], the truth's offset in the
+    datagram in B.io[1]), or -1 with nothing changed when the datagram or its samples are not
+    the ordinary case.  The other arguments are :meth:`Firmware.fast_inputs`'s
     (dt s; the attitude setpoint body to NED; collective 0..1; the failsafes' times s) and the
     answer's MAVLink header (sequence, system and component)."""
     sv = B.sv
@@ -71,7 +72,7 @@ def fast_frame(B, n: int, t_exp: int, dt: float, in_flight: bool, armed: bool, l
     B.io[0] = write_actuators(B.tx, t, X[X_MOTOR], X[X_MOTOR + 1], X[X_MOTOR + 2], X[X_MOTOR + 3], mode, flags,
                               seq, sysid, compid)
     B.io[1] = int(sv[15])
-    return t
+    return 1 if B.est[0].xy_valid else 0
 
 
 _FAST = entry(fast_frame, example_records(), 0, 0, 0.002, True, True, False, True, 1.0, 0.0, 0.0, 0.0, 0.5, 1.0,
@@ -87,14 +88,19 @@ class FastFrame:
     """The compiled frame of a firmware ``fw`` whose answers go out on the link ``mav`` (its
     sequence numbers and ids).  ``answer(data)``: (the answer, a memoryview valid until the next
     call; the truth's offset in data) after the tick, or None: the datagram is the shell's to
-    parse and the firmware's to tick."""
+    parse and the firmware's to tick.  After an answer, :meth:`finish` does the firmware's
+    bookkeeping of the tick (``Firmware.fast_done``): the shell sends the answer first, so that
+    the bookkeeping is not on the way of the next frame in strict lockstep.  ``t``: the time
+    (µs) of the tick answered."""
 
-    __slots__ = ("fw", "mav", "hits")
+    __slots__ = ("fw", "mav", "hits", "t", "_done")
 
     def __init__(self, fw, mav) -> None:
         self.fw = fw  # the Firmware (its records are looked up per call: a reboot makes new ones)
         self.mav = mav
         self.hits = 0  # ticks done by the compiled frame (statistics)
+        self.t = -1
+        self._done = None  # (t µs, dt s, xy valid) of the tick answered and not yet finished
 
     def answer(self, data):
         fw = self.fw
@@ -108,10 +114,18 @@ class FastFrame:
         ch = fw.chain
         ch.rx_view[:n] = data
         seq = mav.seq
-        if _FAST(ch.rec, n, *a, seq, mav.srcSystem, mav.srcComponent) < 0:
+        xy = _FAST(ch.rec, n, *a, seq, mav.srcSystem, mav.srcComponent)
+        if xy < 0:
             return None
         mav.seq = (seq + 1) & 0xFF
         self.hits += 1
-        fw.fast_done(a[0], a[1])
+        self.t = a[0]
+        self._done = (a[0], a[1], xy == 1)
         io = ch.io
         return ch.tx_view[:int(io[0])], int(io[1])
+
+    def finish(self) -> None:
+        """The firmware's bookkeeping of the tick answered last (once)."""
+        d, self._done = self._done, None
+        if d is not None:
+            self.fw.fast_done(*d)

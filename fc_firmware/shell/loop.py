@@ -185,28 +185,27 @@ class FcShell:
         fw = self.fw
         cf = self.compiled_frame
         if cf is not None and self.got_frames:
-            prev = (fw.last_tick_us, fw.last_output)
             split = self.split
             t1 = time.perf_counter() if split is not None else 0.0
             got = cf.answer(data)
-            if got is not None:  # the tick is done: the answer out, the truth kept
-                if self.pipelined:
-                    self._prev_out = prev
-                    self._note_rate(fw.last_tick_us)
+            if got is not None:  # the tick is done: the answer out, then the firmware's bookkeeping
+                t3 = 0.0
                 if split is None:
                     self._send(got[0])
-                    usual_frame(self.svc, truth_raw(self.sim_rx_mav, data, got[1]))
-                    self._ticked(None, 0.0)
-                    return
-                t2 = time.perf_counter()
-                self._send(got[0])
-                t3 = time.perf_counter()
+                else:
+                    t2 = time.perf_counter()
+                    self._send(got[0])
+                    t3 = time.perf_counter()
+                    sums = split.sums
+                    sums[0] += t1 - self._t_rx
+                    sums[1] += t2 - t1
+                    sums[2] += t3 - t2
+                    split.n += 1
+                if self.pipelined:
+                    self._prev_out = (fw.last_tick_us, fw.last_output)  # the tick before this one
+                    self._note_rate(cf.t)
+                cf.finish()
                 usual_frame(self.svc, truth_raw(self.sim_rx_mav, data, got[1]))
-                sums = split.sums
-                sums[0] += t1 - self._t_rx
-                sums[1] += t2 - t1
-                sums[2] += t3 - t2
-                split.n += 1
                 self._ticked(split, t3)
                 return
         msgs = self.split_sim(data)
