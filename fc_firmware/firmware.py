@@ -176,13 +176,14 @@ class Firmware(FirmwareApi):
         reg.subscribe(self.mission.set_params, _names(traj_mod.PARAMS))
         # the task table, run in this order on every tick
         self.sched = s = Scheduler(timer)
-        s.add("estimator", self._task_estimator)
+        t_est = s.add("estimator", self._task_estimator)
         t_bat = s.add("battery", self._task_battery, 10.0)
         t_cmd = s.add("commander", self._task_commander, 50.0)
         t_alt = s.add("altitude", self._task_outer, reg["ALT_RATE_HZ"])
         self._t_att = t_att = s.add("attitude", self._task_attitude, reg["ATT_RATE_HZ"])
-        s.add("control", self._task_control)
+        t_ctl = s.add("control", self._task_control)
         self._python_tasks = (t_bat, t_cmd, t_alt)  # what the compiled frame cannot do (fast_inputs)
+        self._compiled_tasks = (t_est, t_att, t_ctl)  # what it does: the rest of the table, in order
         reg.subscribe(self._set_fast_params, ["SYS_LOOP_HZ", "FS_GYRO_STUCK_T", "FS_BARO_STUCK_T"])
         reg.subscribe(lambda r: (t_alt.set_rate(r["ALT_RATE_HZ"]), t_att.set_rate(r["ATT_RATE_HZ"])),
                       _names(TASK_PARAMS))
@@ -321,7 +322,7 @@ class Firmware(FirmwareApi):
         self._sensor = None
         self.last_imu_us = t
         self.ticks += 1
-        self.sched.run(t, dt, call=False)
+        self.sched.run(t, dt, call=False, tasks=self._compiled_tasks)
         if xy_valid != self.failsafe.xy_valid:
             self.failsafe.xy_changed(xy_valid)
         return self._output(t)

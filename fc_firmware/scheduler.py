@@ -69,15 +69,16 @@ class Scheduler:
             t.next_us = 0
             t.last_us = -1
 
-    def run(self, now_us: int, loop_dt: float, call: bool = True) -> None:
+    def run(self, now_us: int, loop_dt: float, call: bool = True, tasks: tuple | None = None) -> None:
         """One main-loop tick at simulated time now_us; loop_dt (s) is the tick's own dt.
         ``call=False``: the tasks due are counted as run (their times, runs and overruns) but
         not called: the caller did their work (the FC shell's compiled frame, on a tick whose
-        tasks due are all in it)."""
+        tasks due are all in it); ``tasks`` (in table order): only these are looked at (the
+        caller knows that none of the others is due)."""
         self.ticks += 1
         self.loop_dt = loop_dt
         timer = self.timer if call else None
-        for t in self.tasks:
+        for t in self.tasks if tasks is None else tasks:
             period = t.period_us
             dt = loop_dt
             if period:

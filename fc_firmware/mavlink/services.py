@@ -214,7 +214,8 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         now = self.wall() if window else 0.0
         for ln in self.links:
             if not ln.peers or t_us < ln.next_any:
-                ln.flush_aged(now, window)  # nothing due now: what waits goes if it is old enough
+                if ln.pending:  # nothing due now: what waits goes if it is old enough
+                    ln.flush_aged(now, window)
                 continue
             # the streams due now go out in one datagram per peer (with those waiting, coalescing)
             nd = ln.next_due
