@@ -279,30 +279,30 @@ class Firmware(FirmwareApi):
 
     # ------------------------------------------------------------------ the compiled frame
     def fast_inputs(self) -> tuple | None:
-        """What the FC shell's compiled frame (``fc_firmware.shell.fast_frame``) needs to do the
-        next tick, if it is an ordinary one: the next frame one loop period (SYS_LOOP_HZ) after
-        the last tick, no Python task (battery, commander, altitude) due then, no failsafe active,
-        no GPS sample or truth to take in.  (t µs, dt s, in flight, armed, landed, the attitude
-        controller due, the attitude setpoint w, x, y, z, collective, thrust scale, FS_GYRO_STUCK_T
-        s, FS_BARO_STUCK_T s, HIL_ACTUATOR_CONTROLS mode and flags), or None: :meth:`tick` it."""
+        """What the FC shell's compiled frame (``fc_firmware.shell.fast_frame``) needs for the
+        next tick: the next frame one loop period (SYS_LOOP_HZ) after the last tick, no failsafe
+        active, no GPS sample or truth to take in.  (whole: no Python task (battery, commander,
+        altitude) is due, so the compiled frame does the whole tick, else the estimator only
+        (:meth:`fast_tick_rest`); t µs, dt s, in flight, armed, landed, the attitude controller
+        due, the attitude setpoint w, x, y, z, collective, thrust scale, FS_GYRO_STUCK_T s,
+        FS_BARO_STUCK_T s, HIL_ACTUATOR_CONTROLS mode and flags), or None: :meth:`tick` it."""
         last = self.last_tick_us
         out = self.last_output
         if last < 0 or out is None or self.sched.timer is not None:
             return None
         frame_us, gyro_stuck_t, baro_stuck_t = self._fast_params
         t = last + frame_us
-        bat, cmd, alt = self._python_tasks
-        if t >= bat.next_us or t >= cmd.next_us or t >= alt.next_us:
-            return None
         fs = self.failsafe
         if fs.sensor_stale or fs.blind_descent or fs.checks.baro_failed or self.gps is not None \
                 or self.est.params.use_truth:
             return None
+        bat, cmd, alt = self._python_tasks
+        whole = t < bat.next_us and t < cmd.next_us and t < alt.next_us
         armed = self.armed
         landed = self.land.status.landed
         sp = self.sp
         q = sp.q
-        return (t, (t - last) * 1e-6, armed and not landed, armed, landed,
+        return (whole, t, (t - last) * 1e-6, armed and not landed, armed, landed,
                 t >= self._t_att.next_us and sp.h_kind != H_RATES, q[0], q[1], q[2], q[3], self.collective,
                 self.batt.status.thrust_scale, gyro_stuck_t, baro_stuck_t,
                 _MODE_ARMED if armed else _MODE_DISARMED, out.flags)
@@ -313,19 +313,30 @@ class Firmware(FirmwareApi):
                              float(r["FS_BARO_STUCK_T"]))
 
     def fast_done(self, t: int, dt: float, xy_valid: bool):
-        """The compiled frame did the tick at t (µs; dt s) that :meth:`fast_inputs` gave: the
-        loop's own bookkeeping (the tasks it ran counted, as :meth:`tick` would), what the tick
-        does in Python after the estimator (the GPS validity's change; xy_valid, the estimate's
-        after the tick) and the output."""
+        """The compiled frame did the whole tick at t (µs; dt s) that :meth:`fast_inputs` gave:
+        the loop's own bookkeeping (the tasks it ran counted, as :meth:`tick` would), what the
+        tick does in Python after the estimator (the GPS validity's change; xy_valid, the
+        estimate's after the tick) and the output."""
+        self._fast_begin(t, xy_valid)
+        self.sched.run(t, dt, tasks=self._compiled_tasks, done=self._compiled_tasks)
+        return self._output(t)
+
+    def fast_tick_rest(self, t: int, dt: float, xy_valid: bool):
+        """The compiled frame did the tick's estimator at t (µs; dt s): the rest of the tick,
+        as :meth:`tick` does it (the task table after the estimator); returns the output."""
+        self._fast_begin(t, xy_valid)
+        self.sched.run(t, dt, done=self._compiled_tasks[:1])
+        return self._output(t)
+
+    def _fast_begin(self, t: int, xy_valid: bool) -> None:
+        """The tick at t with good IMU data, its estimator run (xy_valid after it), as in :meth:`tick`."""
         self.last_tick_us = t
         self.time_us = t
         self._sensor = None
         self.last_imu_us = t
         self.ticks += 1
-        self.sched.run(t, dt, call=False, tasks=self._compiled_tasks)
         if xy_valid != self.failsafe.xy_valid:
             self.failsafe.xy_changed(xy_valid)
-        return self._output(t)
 
     def _output(self, t: int):
         """HIL_ACTUATOR_CONTROLS of this tick: one of two message objects, refilled in turn (no

@@ -69,15 +69,14 @@ class Scheduler:
             t.next_us = 0
             t.last_us = -1
 
-    def run(self, now_us: int, loop_dt: float, call: bool = True, tasks: tuple | None = None) -> None:
+    def run(self, now_us: int, loop_dt: float, tasks: tuple | None = None, done: tuple = ()) -> None:
         """One main-loop tick at simulated time now_us; loop_dt (s) is the tick's own dt.
-        ``call=False``: the tasks due are counted as run (their times, runs and overruns) but
-        not called: the caller did their work (the FC shell's compiled frame, on a tick whose
-        tasks due are all in it); ``tasks`` (in table order): only these are looked at (the
-        caller knows that none of the others is due)."""
+        ``done``: tasks whose work the caller did (the FC shell's compiled frame): when due they
+        are counted as run (their times, runs and overruns) but not called; ``tasks`` (in table
+        order): only these are looked at (the caller knows that none of the others is due)."""
         self.ticks += 1
         self.loop_dt = loop_dt
-        timer = self.timer if call else None
+        timer = self.timer
         for t in self.tasks if tasks is None else tasks:
             period = t.period_us
             dt = loop_dt
@@ -95,9 +94,10 @@ class Scheduler:
                 t.next_us = nxt if nxt > now_us else now_us + period
             t.last_us = now_us
             st = t.stats
-            if timer is None:
-                if call:
-                    t.fn(dt)
+            if done and t in done:
+                st.runs += 1
+            elif timer is None:
+                t.fn(dt)
                 st.runs += 1
             else:
                 t0 = timer()

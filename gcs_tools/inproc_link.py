@@ -126,7 +126,7 @@ class InProcessLink(ClockRules):
         self._frames = _PlantFrames(self.plant)
         self._sim_mav = mavlink.MAVLink(None, self.sysid, 1)  # the FC's end of the simulator link
         self._writer = OutputWriter(self.fw, self._sim_mav)  # the FC shell's own
-        self._fast = FastFrame(self.fw, self._sim_mav) if fast_frame_enabled() else None  # as the FC shell's
+        self._fast = FastFrame(self.fw, self._writer) if fast_frame_enabled() else None  # as the FC shell's
         self._sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self._lean = sim_lean_parsers()  # the FC shell's own
         self.mav = mavlink.MAVLink(self, source_system, source_component)  # the client's encoder

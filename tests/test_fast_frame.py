@@ -35,7 +35,8 @@ def _flight(monkeypatch, fast: bool, extra_args=(), seconds: float = 24.0) -> di
                 "events": list(fw.events), "ticks": fw.ticks, "bad": fw.bad_inputs,
                 "tasks": {k: (s["runs"], s["overruns"]) for k, s in fw.sched.stats().items()},
                 "checks": fw.failsafe._checks.tobytes(), "est": fw.est._S.tobytes(),
-                "hits": link._fast.hits if link._fast is not None else 0}
+                "hits": link._fast.hits if link._fast is not None else 0,
+                "partial": link._fast.partial if link._fast is not None else 0}
     finally:
         v.shutdown()
 
@@ -50,15 +51,16 @@ def test_the_compiled_frame_flies_the_same_flight_bit_for_bit(monkeypatch, extra
     those ticks) and the flight is still the same."""
     on = _flight(monkeypatch, True, extra_args)
     off = _flight(monkeypatch, False, extra_args)
-    hits = on.pop("hits")
-    assert off.pop("hits") == 0
+    hits, partial = on.pop("hits"), on.pop("partial")
+    assert off.pop("hits") == off.pop("partial") == 0
     assert on == off
+    n = on["frames"]
     if extra_args and extra_args[0] == "--fault":  # failsafes active: the frame gives up more often
         said = " | ".join(text for _, text in on["events"])
         assert "Gyro output stuck" in said and "Baro output frozen" in said and "GPS lost" in said, said
-        assert 0.3 * on["frames"] < hits < 0.7 * on["frames"]
-    else:
-        assert 0.75 * on["frames"] < hits < 0.85 * on["frames"]  # most ticks: not those with Python tasks due
+        assert 0.3 * n < hits < 0.7 * n and 0.1 * n < hits + partial < 0.9 * n
+    else:  # most ticks whole; those with a Python task due the estimator only (unless GPS, battery or RPM came)
+        assert 0.75 * n < hits < 0.85 * n and 0.05 * n < partial < 0.2 * n and hits + partial < n
 
 
 def _usual_datagram(link) -> bytes:
@@ -125,7 +127,7 @@ def test_a_frame_it_does_not_take_leaves_the_firmware_as_it_was():
 
         def state():
             return (fw.last_tick_us, fw.ticks, fw.est._S.tobytes(), fw.chain.x.tobytes(), fw.failsafe._checks.tobytes(),
-                    ff.mav.seq, ff.hits)
+                    ff.writer.mav.seq, ff.hits, ff.partial)
         before = state()
         assert t.time_usec > fw.last_tick_us
         fw.last_tick_us = t.time_usec  # as if this frame was ticked already: a re-sent frame

@@ -31,17 +31,13 @@ ENV = "QUAD_SITL_FAST_FRAME"
 
 
 @jit
-def fast_frame(B, n: int, t_exp: int, dt: float, in_flight: bool, armed: bool, landed: bool, att_due: bool,
-               qw: float, qx: float, qy: float, qz: float, collective: float, thrust_scale: float,
-               gyro_stuck_t: float, baro_stuck_t: float, mode: int, flags: int, seq: int, sysid: int,
-               compid: int) -> int:
-    """The ordinary tick at t_exp (µs) on the datagram B.rx[:n] (B: the firmware's
-    :class:`fc_firmware.control.chain.ChainRecords`): 1 if the estimator's horizontal position
-    is valid after it, else 0 (and the answer in B.tx[:B.io[0]], the truth's offset in the
-    datagram in B.io[1]), or -1 with nothing changed when the datagram or its samples are not
-    the ordinary case.  The other arguments are :meth:`Firmware.fast_inputs`'s
-    (dt s; the attitude setpoint body to NED; collective 0..1; the failsafes' times s) and the
-    answer's MAVLink header (sequence, system and component)."""
+def frame_estimator(B, n: int, t_exp: int, dt: float, in_flight: bool, gyro_stuck_t: float,
+                    baro_stuck_t: float) -> int:
+    """The ordinary tick's first part at t_exp (µs) on the datagram B.rx[:n] (B: the firmware's
+    :class:`fc_firmware.control.chain.ChainRecords`): the datagram read, the IMU data checked and
+    the estimator's tick; 1 if its horizontal position is valid after it, else 0 (the truth's
+    offset in the datagram in B.io[1]), or -1 with nothing changed when the datagram or its
+    samples are not the ordinary case.  dt s; the failsafes' times s."""
     sv = B.sv
     t = read_sensor_frame(B.rx, n, sv)
     if t != t_exp:
@@ -67,16 +63,34 @@ def fast_frame(B, n: int, t_exp: int, dt: float, in_flight: bool, armed: bool, l
         baro_check(B.checks, alt, t * 1e-6, in_flight, baro_stuck_t)  # BARO_OK: it changed
     estimator_tick(B.est_s, B.est_p, B.est, B.est_k, dt, gx, gy, gz, ax, ay, az, sv[6], sv[7], sv[8], alt,
                    (fu & HIL_SENSOR_MAG) != 0, baro_new)
-    chain_step(B, att_due, qw, qx, qy, qz, armed, landed, -1.0, collective, thrust_scale, dt)
-    X = B.x
-    B.io[0] = write_actuators(B.tx, t, X[X_MOTOR], X[X_MOTOR + 1], X[X_MOTOR + 2], X[X_MOTOR + 3], mode, flags,
-                              seq, sysid, compid)
     B.io[1] = int(sv[15])
     return 1 if B.est[0].xy_valid else 0
 
 
-_FAST = entry(fast_frame, example_records(), 0, 0, 0.002, True, True, False, True, 1.0, 0.0, 0.0, 0.0, 0.5, 1.0,
-              0.2, 1.0, 0, 0, 0, 0, 0)
+@jit
+def fast_frame(B, n: int, t_exp: int, dt: float, in_flight: bool, armed: bool, landed: bool, att_due: bool,
+               qw: float, qx: float, qy: float, qz: float, collective: float, thrust_scale: float,
+               gyro_stuck_t: float, baro_stuck_t: float, mode: int, flags: int, seq: int, sysid: int,
+               compid: int) -> int:
+    """The whole ordinary tick: :func:`frame_estimator`, then the control chain and the answer
+    written into B.tx[:B.io[0]]; its result (-1: nothing done).  The other arguments are
+    :meth:`Firmware.fast_inputs`'s (the attitude setpoint body to NED; collective 0..1) and the
+    answer's MAVLink header (sequence, system and component)."""
+    xy = frame_estimator(B, n, t_exp, dt, in_flight, gyro_stuck_t, baro_stuck_t)
+    if xy < 0:
+        return -1
+    chain_step(B, att_due, qw, qx, qy, qz, armed, landed, -1.0, collective, thrust_scale, dt)
+    X = B.x
+    B.io[0] = write_actuators(B.tx, t_exp, X[X_MOTOR], X[X_MOTOR + 1], X[X_MOTOR + 2], X[X_MOTOR + 3], mode,
+                              flags, seq, sysid, compid)
+    return xy
+
+
+_B = example_records()
+_FAST = entry(fast_frame, _B, 0, 0, 0.002, True, True, False, True, 1.0, 0.0, 0.0, 0.0, 0.5, 1.0, 0.2, 1.0, 0, 0, 0,
+              0, 0)
+_ESTIMATOR = entry(frame_estimator, _B, 0, 0, 0.002, True, 0.2, 1.0)
+del _B
 
 
 def enabled(env=None) -> bool:
@@ -85,27 +99,30 @@ def enabled(env=None) -> bool:
 
 
 class FastFrame:
-    """The compiled frame of a firmware ``fw`` whose answers go out on the link ``mav`` (its
-    sequence numbers and ids).  ``answer(data)``: (the answer, a memoryview valid until the next
-    call; the truth's offset in data) after the tick, or None: the datagram is the shell's to
-    parse and the firmware's to tick.  After an answer, :meth:`finish` does the firmware's
-    bookkeeping of the tick (``Firmware.fast_done``): the shell sends the answer first, so that
-    the bookkeeping is not on the way of the next frame in strict lockstep.  ``t``: the time
-    (µs) of the tick answered."""
+    """The compiled frame of a firmware ``fw`` whose answers go out on the link of ``writer``
+    (the shell's :class:`fc_firmware.shell.output_writer.OutputWriter`: its sequence numbers and
+    ids).  ``answer(data)``: (the answer, a memoryview valid until the next call; the truth's
+    offset in data) after the tick, or None: the datagram is the shell's to parse and the
+    firmware's to tick.  On a tick where a Python task is due the compiled frame does the
+    estimator and the firmware the rest (``Firmware.fast_tick_rest``); on the others it does
+    the whole tick and, after the answer, :meth:`finish` does the firmware's bookkeeping
+    (``Firmware.fast_done``): the shell sends the answer first, so that the bookkeeping is not
+    on the way of the next frame in strict lockstep.  ``t``: the time (µs) of the tick answered."""
 
-    __slots__ = ("fw", "mav", "hits", "t", "_done")
+    __slots__ = ("fw", "writer", "hits", "partial", "t", "_done")
 
-    def __init__(self, fw, mav) -> None:
+    def __init__(self, fw, writer) -> None:
         self.fw = fw  # the Firmware (its records are looked up per call: a reboot makes new ones)
-        self.mav = mav
-        self.hits = 0  # ticks done by the compiled frame (statistics)
+        self.writer = writer
+        self.hits = 0  # ticks the compiled frame did wholly (statistics)
+        self.partial = 0  # ticks it did the estimator of
         self.t = -1
         self._done = None  # (t µs, dt s, xy valid) of the tick answered and not yet finished
 
     def answer(self, data):
         fw = self.fw
         n = len(data)
-        mav = self.mav
+        mav = self.writer.mav
         if n > RX_BYTES or mav.signing.sign_outgoing:
             return None
         a = fw.fast_inputs()
@@ -113,19 +130,28 @@ class FastFrame:
             return None
         ch = fw.chain
         ch.rx_view[:n] = data
+        if not a[0]:  # a Python task is due: the estimator here, the rest by the firmware
+            xy = _ESTIMATOR(ch.rec, n, a[1], a[2], a[3], a[13], a[14])
+            if xy < 0:
+                return None
+            self.partial += 1
+            self.t = a[1]
+            out = fw.fast_tick_rest(a[1], a[2], xy == 1)
+            return self.writer.frame(out), int(ch.io[1])
         seq = mav.seq
-        xy = _FAST(ch.rec, n, *a, seq, mav.srcSystem, mav.srcComponent)
+        xy = _FAST(ch.rec, n, *a[1:], seq, mav.srcSystem, mav.srcComponent)
         if xy < 0:
             return None
         mav.seq = (seq + 1) & 0xFF
         self.hits += 1
-        self.t = a[0]
-        self._done = (a[0], a[1], xy == 1)
+        self.t = a[1]
+        self._done = (a[1], a[2], xy == 1)
         io = ch.io
         return ch.tx_view[:int(io[0])], int(io[1])
 
     def finish(self) -> None:
-        """The firmware's bookkeeping of the tick answered last (once)."""
+        """The firmware's bookkeeping of the whole tick answered last (once; nothing after a
+        tick the firmware finished itself)."""
         d, self._done = self._done, None
         if d is not None:
             self.fw.fast_done(*d)

@@ -71,7 +71,7 @@ class FcShell:
         self._lean_sim = sim_lean_parsers()
         self.writer = OutputWriter(fw, self.sim_mav)
         # the usual frame's ordinary tick in one compiled call (lockstep; QUAD_SITL_FAST_FRAME=0: off)
-        self.compiled_frame = FastFrame(fw, self.sim_mav) if fast_frame_enabled() and not realtime else None
+        self.compiled_frame = FastFrame(fw, self.writer) if fast_frame_enabled() and not realtime else None
         self.sim_stats = LinkStats()
         self.gcs = Link("GCS", udp_socket(gcs_bind), sysid, gcs_peers)
         self.api = Link("API", udp_socket(api_bind), sysid, api_peers)
@@ -186,6 +186,7 @@ class FcShell:
         cf = self.compiled_frame
         if cf is not None and self.got_frames:
             split = self.split
+            prev = (fw.last_tick_us, fw.last_output)  # pipelined: the tick before this one, for re-sent frames
             t1 = time.perf_counter() if split is not None else 0.0
             got = cf.answer(data)
             if got is not None:  # the tick is done: the answer out, then the firmware's bookkeeping
@@ -202,7 +203,7 @@ class FcShell:
                     sums[2] += t3 - t2
                     split.n += 1
                 if self.pipelined:
-                    self._prev_out = (fw.last_tick_us, fw.last_output)  # the tick before this one
+                    self._prev_out = prev
                     self._note_rate(cf.t)
                 cf.finish()
                 usual_frame(self.svc, truth_raw(self.sim_rx_mav, data, got[1]))
@@ -467,7 +468,8 @@ class FcShell:
             d = {"mode": "realtime" if self.realtime else "lockstep", "frames": self.frames,
                  "resent": self.resent, "sim_s": fw.time_us * 1e-6, "spin_backoffs": self.spin.backoffs,
                  "spin_waits": self.spin.waits, "spin_hits": self.spin.hits,
-                 "compiled_frames": self.compiled_frame.hits if self.compiled_frame is not None else 0}
+                 "compiled_frames": self.compiled_frame.hits if self.compiled_frame is not None else 0,
+                 "compiled_estimator_only": self.compiled_frame.partial if self.compiled_frame is not None else 0}
             if self.split is not None:
                 d["frame_split_us"] = self.split.summary()
             if self.realtime:
