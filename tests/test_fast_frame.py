@@ -2,6 +2,11 @@
 as the shell's parsing and the firmware's tick; most ticks taken by it; a datagram it does not
 take leaves the firmware as it was; its reader agrees with the codec's."""
 import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -141,3 +146,44 @@ def test_a_frame_it_does_not_take_leaves_the_firmware_as_it_was():
         assert ff.answer(data) is None and state() == before
     finally:
         v.shutdown()
+
+
+def short_flight() -> dict:
+    """A 3.5-s in-process flight (a takeoff to 2 m) with the compiled frame: a hash of every
+    answer the FC sent and how many ticks the compiled frame took."""
+    h = hashlib.sha256()
+    parse = inproc_link.parse_actuators
+
+    def hashed(data):
+        h.update(data)
+        return parse(data)
+    inproc_link.parse_actuators = hashed
+    try:
+        v = launch_inproc(seed=1)
+        v.run_until(1.5)
+        v.arm_when_ready(sim_timeout_s=10.0, step_s=0.25)
+        v.takeoff(2.0)
+        v.run_for(1.0)
+        ff = v.conn._fast
+        out = {"answers": h.hexdigest(), "hits": ff.hits, "partial": ff.partial, "alt": v.conn.plant.altitude_m}
+        v.shutdown()
+        return out
+    finally:
+        inproc_link.parse_actuators = parse
+
+
+def test_the_compiled_frame_interpreted_flies_the_same_flight(monkeypatch):
+    """NUMBA_DISABLE_JIT=1 runs the compiled frame's source interpreted (the debugging path): the
+    same answers, bit for bit, as compiled."""
+    monkeypatch.setenv(fast_frame.ENV, "1")
+    compiled = short_flight()
+    root = Path(__file__).resolve().parents[1]
+    code = ("import json, sys; sys.path.insert(0, sys.argv[1]); from test_fast_frame import short_flight; "
+            "from fc_firmware.shell import fast_frame; print(type(fast_frame.fast_frame).__name__); "
+            "print(json.dumps(short_flight()))")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(root))
+    env.pop(fast_frame.ENV, None)
+    out = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent)], env=env, capture_output=True,
+                         text=True, timeout=300, check=True).stdout.splitlines()
+    assert out[0] == "function"  # interpreted, not a numba dispatcher
+    assert json.loads(out[1]) == compiled and compiled["hits"] > 800 and compiled["alt"] > 1.0
