@@ -72,7 +72,7 @@ class Failsafe:
     """The failsafes' state and reactions; see the module docstring.  Called by the tick and the
     tasks at the points named in each method."""
 
-    __slots__ = ("fw", "sensor_stale", "blind_descent", "blind_t", "checks", "_checks",
+    __slots__ = ("fw", "sensor_stale", "blind_descent", "blind_t", "checks", "_checks", "baro_failed",
                  "gps_alt", "gps_alt_new", "xy_valid",
                  "offboard_hold_t", "bat_level", "gcs_down", "gcs_acted", "rc_down", "rc_acted")
 
@@ -84,6 +84,9 @@ class Failsafe:
         # the gyro and baro checks' state (fc_firmware.imu_checks): the record, and its fields by name
         self._checks = imu_checks.new_checks()
         self.checks = struct(self._checks)
+        # the baro counts as failed (frozen FS_BARO_STUCK_T s in flight, until it changes): the
+        # record's flag, which changes only in baro_ok (the compiled frame takes no frozen baro)
+        self.baro_failed = False
         self.gps_alt = 0.0  # m AMSL, the last 3-D fix's altitude (stands in for a failed baro)
         self.gps_alt_new = False
         self.xy_valid = False  # the estimator's horizontal position, as last seen
@@ -98,7 +101,7 @@ class Failsafe:
     def gyro_ok(self, g: tuple[float, float, float], dt: float) -> bool:
         """Every tick in flight with IMU data: False once the gyro output ``g`` (rad/s FRD) has
         not changed for FS_GYRO_STUCK_T s."""
-        res = imu_checks._gyro_check(self._checks, g[0], g[1], g[2], dt, self.fw.params["FS_GYRO_STUCK_T"])
+        res = imu_checks._gyro_check(self._checks, g[0], g[1], g[2], dt)
         if res == imu_checks.GYRO_FAILED_NOW:
             self.fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Gyro output stuck: IMU failed")
         return res == imu_checks.GYRO_OK
@@ -107,11 +110,6 @@ class Failsafe:
     def gyro_failed(self) -> bool:
         """The gyro output has been stuck for FS_GYRO_STUCK_T s (until it changes)."""
         return self.checks.gyro_failed
-
-    @property
-    def baro_failed(self) -> bool:
-        """The baro output has been frozen for FS_BARO_STUCK_T s in flight (until it changes)."""
-        return self.checks.baro_failed
 
     def imu_lost(self, why: str) -> None:
         """The IMU failsafe: disarm on the ground, blind descent in the air."""
@@ -158,11 +156,12 @@ class Failsafe:
         """Each new baro sample (altitude m): False (sample not used) once the output has not
         changed for FS_BARO_STUCK_T s in flight (``fc_firmware.imu_checks.baro_check``)."""
         fw = self.fw
-        res = imu_checks._baro_check(self._checks, alt, fw.time_us * 1e-6, fw.armed and not fw.land.status.landed,
-                                     fw.params["FS_BARO_STUCK_T"])
+        res = imu_checks._baro_check(self._checks, alt, fw.time_us * 1e-6, fw.armed and not fw.land.status.landed)
         if res == imu_checks.BARO_BACK:
+            self.baro_failed = False
             fw.say(mavlink.MAV_SEVERITY_NOTICE, "Baro output changing again")
         elif res == imu_checks.BARO_FROZEN_NOW:
+            self.baro_failed = True
             fw.say(mavlink.MAV_SEVERITY_CRITICAL, "Baro output frozen: GPS altitude instead, landing")
             if fw.mode != Mode.AUTO_LAND:
                 fw.commander.enter_mode(Mode.AUTO_LAND, "baro failure")

@@ -284,16 +284,15 @@ class Firmware(FirmwareApi):
         active, no GPS sample or truth to take in.  (whole: no Python task (battery, commander,
         altitude) is due, so the compiled frame does the whole tick, else the estimator only
         (:meth:`fast_tick_rest`); t µs, dt s, in flight, armed, landed, the attitude controller
-        due, the attitude setpoint w, x, y, z, collective, thrust scale, FS_GYRO_STUCK_T s,
-        FS_BARO_STUCK_T s, HIL_ACTUATOR_CONTROLS mode and flags), or None: :meth:`tick` it."""
+        due, the attitude setpoint w, x, y, z, collective, thrust scale, HIL_ACTUATOR_CONTROLS
+        mode and flags), or None: :meth:`tick` it."""
         last = self.last_tick_us
         out = self.last_output
         if last < 0 or out is None or self.sched.timer is not None:
             return None
-        frame_us, gyro_stuck_t, baro_stuck_t = self._fast_params
-        t = last + frame_us
+        t = last + self._frame_us
         fs = self.failsafe
-        if fs.sensor_stale or fs.blind_descent or fs.checks.baro_failed or self.gps is not None \
+        if fs.sensor_stale or fs.blind_descent or fs.baro_failed or self.gps is not None \
                 or self.est.params.use_truth:
             return None
         bat, cmd, alt = self._python_tasks
@@ -304,13 +303,14 @@ class Firmware(FirmwareApi):
         q = sp.q
         return (whole, t, (t - last) * 1e-6, armed and not landed, armed, landed,
                 t >= self._t_att.next_us and sp.h_kind != H_RATES, q[0], q[1], q[2], q[3], self.collective,
-                self.batt.status.thrust_scale, gyro_stuck_t, baro_stuck_t,
-                _MODE_ARMED if armed else _MODE_DISARMED, out.flags)
+                self.batt.status.thrust_scale, _MODE_ARMED if armed else _MODE_DISARMED, out.flags)
 
     def _set_fast_params(self, r: ParamRegistry) -> None:
-        """fast_inputs' parameters: the loop period (µs), FS_GYRO_STUCK_T and FS_BARO_STUCK_T (s)."""
-        self._fast_params = (int(round(1e6 / r["SYS_LOOP_HZ"])), float(r["FS_GYRO_STUCK_T"]),
-                             float(r["FS_BARO_STUCK_T"]))
+        """The loop period (µs, fast_inputs'), and FS_GYRO_STUCK_T and FS_BARO_STUCK_T (s) in the
+        sensor checks' record (``fc_firmware.imu_checks``)."""
+        self._frame_us = int(round(1e6 / r["SYS_LOOP_HZ"]))
+        c = self.failsafe.checks
+        c.gyro_stuck_t, c.baro_stuck_t = float(r["FS_GYRO_STUCK_T"]), float(r["FS_BARO_STUCK_T"])
 
     def fast_done(self, t: int, dt: float, xy_valid: bool):
         """The compiled frame did the whole tick at t (µs; dt s) that :meth:`fast_inputs` gave:

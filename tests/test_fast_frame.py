@@ -140,7 +140,7 @@ def test_a_frame_it_does_not_take_leaves_the_firmware_as_it_was():
         fw.last_tick_us = before[0]
         assert state() == before
         c = fw.failsafe.checks  # the gyro output unchanged since the last tick: the gyro check's timer runs
-        fw.last_tick_us = t.time_usec - fw._fast_params[0]
+        fw.last_tick_us = t.time_usec - fw._frame_us
         c.last_gx, c.last_gy, c.last_gz = t.xgyro, t.ygyro, t.zgyro
         before = state()
         assert ff.answer(data) is None and state() == before

@@ -31,13 +31,12 @@ ENV = "QUAD_SITL_FAST_FRAME"
 
 
 @jit
-def frame_estimator(B, n: int, t_exp: int, dt: float, in_flight: bool, gyro_stuck_t: float,
-                    baro_stuck_t: float) -> int:
+def frame_estimator(B, n: int, t_exp: int, dt: float, in_flight: bool) -> int:
     """The ordinary tick's first part at t_exp (µs) on the datagram B.rx[:n] (B: the firmware's
     :class:`fc_firmware.control.chain.ChainRecords`): the datagram read, the IMU data checked and
     the estimator's tick; 1 if its horizontal position is valid after it, else 0 (the truth's
     offset in the datagram in B.io[1]), or -1 with nothing changed when the datagram or its
-    samples are not the ordinary case.  dt s; the failsafes' times s."""
+    samples are not the ordinary case.  dt s."""
     sv = B.sv
     t = read_sensor_frame(B.rx, n, sv)
     if t != t_exp:
@@ -58,9 +57,9 @@ def frame_estimator(B, n: int, t_exp: int, dt: float, in_flight: bool, gyro_stuc
         return -1  # the baro check's timer runs: the firmware's tick
     # the tick: from here on nothing gives up
     if in_flight:
-        gyro_check(B.checks, gx, gy, gz, dt, gyro_stuck_t)  # GYRO_OK: it changed
+        gyro_check(B.checks, gx, gy, gz, dt)  # GYRO_OK: it changed
     if baro_new:
-        baro_check(B.checks, alt, t * 1e-6, in_flight, baro_stuck_t)  # BARO_OK: it changed
+        baro_check(B.checks, alt, t * 1e-6, in_flight)  # BARO_OK: it changed
     estimator_tick(B.est_s, B.est_p, B.est, B.est_k, dt, gx, gy, gz, ax, ay, az, sv[6], sv[7], sv[8], alt,
                    (fu & HIL_SENSOR_MAG) != 0, baro_new)
     B.io[1] = int(sv[15])
@@ -70,13 +69,12 @@ def frame_estimator(B, n: int, t_exp: int, dt: float, in_flight: bool, gyro_stuc
 @jit
 def fast_frame(B, n: int, t_exp: int, dt: float, in_flight: bool, armed: bool, landed: bool, att_due: bool,
                qw: float, qx: float, qy: float, qz: float, collective: float, thrust_scale: float,
-               gyro_stuck_t: float, baro_stuck_t: float, mode: int, flags: int, seq: int, sysid: int,
-               compid: int) -> int:
+               mode: int, flags: int, seq: int, sysid: int, compid: int) -> int:
     """The whole ordinary tick: :func:`frame_estimator`, then the control chain and the answer
     written into B.tx[:B.io[0]]; its result (-1: nothing done).  The other arguments are
     :meth:`Firmware.fast_inputs`'s (the attitude setpoint body to NED; collective 0..1) and the
     answer's MAVLink header (sequence, system and component)."""
-    xy = frame_estimator(B, n, t_exp, dt, in_flight, gyro_stuck_t, baro_stuck_t)
+    xy = frame_estimator(B, n, t_exp, dt, in_flight)
     if xy < 0:
         return -1
     chain_step(B, att_due, qw, qx, qy, qz, armed, landed, -1.0, collective, thrust_scale, dt)
@@ -87,9 +85,8 @@ def fast_frame(B, n: int, t_exp: int, dt: float, in_flight: bool, armed: bool, l
 
 
 _B = example_records()
-_FAST = entry(fast_frame, _B, 0, 0, 0.002, True, True, False, True, 1.0, 0.0, 0.0, 0.0, 0.5, 1.0, 0.2, 1.0, 0, 0, 0,
-              0, 0)
-_ESTIMATOR = entry(frame_estimator, _B, 0, 0, 0.002, True, 0.2, 1.0)
+_FAST = entry(fast_frame, _B, 0, 0, 0.002, True, True, False, True, 1.0, 0.0, 0.0, 0.0, 0.5, 1.0, 0, 0, 0, 0, 0)
+_ESTIMATOR = entry(frame_estimator, _B, 0, 0, 0.002, True)
 del _B
 
 
@@ -131,7 +128,7 @@ class FastFrame:
         ch = fw.chain
         ch.rx_view[:n] = data
         if not a[0]:  # a Python task is due: the estimator here, the rest by the firmware
-            xy = _ESTIMATOR(ch.rec, n, a[1], a[2], a[3], a[13], a[14])
+            xy = _ESTIMATOR(ch.rec, n, a[1], a[2], a[3])
             if xy < 0:
                 return None
             self.partial += 1
