@@ -50,6 +50,14 @@ class FrameSplit:
     def wanted() -> bool:
         return bool(os.environ.get(STATS_DIR_ENV))
 
+    def frame(self, *stamps: float) -> None:
+        """One frame more, its first parts timed by the wall-clock ``stamps`` (s) between them:
+        ``frame(t0, t1, t2)`` adds t1 - t0 to the first part and t2 - t1 to the second."""
+        sums = self.sums
+        for k in range(len(stamps) - 1):
+            sums[k] += stamps[k + 1] - stamps[k]
+        self.n += 1
+
     def summary(self) -> dict:
         """{part: mean µs per frame} and ``n``."""
         n = self.n or 1

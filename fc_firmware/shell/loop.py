@@ -197,11 +197,7 @@ class FcShell:
                     t2 = time.perf_counter()
                     self._send(got[0])
                     t3 = time.perf_counter()
-                    sums = split.sums
-                    sums[0] += t1 - self._t_rx
-                    sums[1] += t2 - t1
-                    sums[2] += t3 - t2
-                    split.n += 1
+                    split.frame(self._t_rx, t1, t2, t3)
                 if self.pipelined:
                     self._prev_out = prev
                     self._note_rate(cf.t)
@@ -273,11 +269,7 @@ class FcShell:
                 t2 = time.perf_counter()
                 self._send_output(out)
                 t3 = time.perf_counter()
-                sums = split.sums
-                sums[0] += t1 - self._t_rx
-                sums[1] += t2 - t1
-                sums[2] += t3 - t2
-                split.n += 1
+                split.frame(self._t_rx, t1, t2, t3)
             self._ticked(split, t3 if split is not None else 0.0)
             return
         for m in msgs:

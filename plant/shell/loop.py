@@ -316,11 +316,8 @@ class PlantShell(SimLinkIO, Frames, ClockRules):
                 t1 = time.perf_counter() if self.split is not None else 0.0
                 self._send(self._frame, lossy=True)
                 t_sent = t_wait0 = time.perf_counter()
-                if self.split is not None and t_prev:  # the answer read → this frame packed, then sent
-                    sums = self.split.sums
-                    sums[0] += t1 - t_prev  # t_prev: the last answer read (at --speed max)
-                    sums[1] += t_sent - t1
-                    self.split.n += 1
+                if self.split is not None and t_prev:  # the answer read (t_prev) → this frame packed, then sent
+                    self.split.frame(t_prev, t1, t_sent)
             # the answer needed now: to this frame, or (pipelined) to the one before it
             need = self._prev_t if self.pipeline else self._frame_t
             st = self._stash
