@@ -136,8 +136,9 @@ _chain_step = entry(chain_step, example_records(), True, 1.0, 0.0, 0.0, 0.0, Tru
 
 
 class ControlChain:
-    """The chain bound to a firmware's blocks (their record arrays, gathered once in ``rec``,
-    with the estimator's and the sensor checks' ``checks``) and its ``X``.
+    """The chain bound to a firmware's blocks: their record arrays, the estimator's and the
+    sensor checks' (``checks``) and the compiled frame's buffers, gathered once in ``rec``, and
+    its ``X``.
     ``step(att_due, q_sp, armed, landed, blind_u, collective, thrust_scale, dt)`` runs one tick."""
 
     __slots__ = ("x", "rec", "rx_view", "tx_view", "io")
