@@ -358,7 +358,12 @@ class Firmware(FirmwareApi):
         if self.truth is not None and e.params.use_truth:
             self._truth_to_estimator()
         if self.gps is not None:
-            self.take_gps()
+            g = self.gps
+            self.gps = None
+            e.update_gps(g.lat * 1e-7, g.lon * 1e-7, g.alt / 1000.0, g.vn / 100.0, g.ve / 100.0,
+                         g.vd / 100.0, g.fix_type)
+            if g.fix_type >= 3:
+                fs.gps_alt, fs.gps_alt_new = g.alt / 1000.0, True
         if s is None or fs.sensor_stale:
             return
         fu = int(s.fields_updated)
@@ -375,19 +380,6 @@ class Firmware(FirmwareApi):
         xy = e.status.xy_valid
         if xy != fs.xy_valid:
             fs.xy_changed(xy)
-
-    def take_gps(self) -> None:
-        """The HIL_GPS given (``handle_sim_message``), if any, to the estimator, and a 3-D fix's
-        altitude to the failsafes (the baro's stand-in): the estimator task's first step, or the
-        compiled frame's before its tick (the IMU checks before it do not depend on it)."""
-        g = self.gps
-        if g is None:
-            return
-        self.gps = None
-        self.est.update_gps(g.lat * 1e-7, g.lon * 1e-7, g.alt / 1000.0, g.vn / 100.0, g.ve / 100.0,
-                            g.vd / 100.0, g.fix_type)
-        if g.fix_type >= 3:
-            self.failsafe.gps_alt, self.failsafe.gps_alt_new = g.alt / 1000.0, True
 
     def _truth_to_estimator(self) -> None:
         """EKF_USE_TRUTH: the plant's truth as the estimate, NED from a datum: the estimator's GPS

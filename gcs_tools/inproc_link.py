@@ -126,10 +126,9 @@ class InProcessLink(ClockRules):
         self._frames = _PlantFrames(self.plant)
         self._sim_mav = mavlink.MAVLink(None, self.sysid, 1)  # the FC's end of the simulator link
         self._writer = OutputWriter(self.fw, self._sim_mav)  # the FC shell's own
+        self._fast = FastFrame(self.fw, self._writer) if fast_frame_enabled() else None  # as the FC shell's
         self._sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self._lean = sim_lean_parsers()  # the FC shell's own
-        self._fast = FastFrame(self.fw, self.svc, self._writer, self._sim_rx_mav, self._lean) \
-            if fast_frame_enabled() else None  # as the FC shell's
         self.mav = mavlink.MAVLink(self, source_system, source_component)  # the client's encoder
         self.message_hooks: list = []
         self.address = "in-process"
@@ -226,8 +225,7 @@ class InProcessLink(ClockRules):
         if got is not None:  # the FC shell's compiled frame did the tick
             act = parse_actuators(bytes(got[0]))
             self._fast.finish()
-            if got[1] >= 0:  # (else taken with the datagram's other messages)
-                usual_frame(svc, truth_raw(self._sim_rx_mav, data, got[1]))
+            usual_frame(svc, truth_raw(self._sim_rx_mav, data, got[1]))
         else:
             msgs = split_sim_datagram(self._sim_rx_mav, data, not fw.est.params.use_truth, self._lean)
             frame_messages(fw, svc, msgs)

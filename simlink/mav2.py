@@ -173,19 +173,20 @@ SENSOR_VALUES = 16  # read_sensor_frame's out: 13 floats, fields_updated, id, th
 
 @njit(cache=True)
 def read_sensor_frame(buf, n, out):
-    """If buf[:n] starts with an unsigned MAVLink 2 HIL_SENSOR with a good CRC (the plant's
-    sensor frame): its time_usec (µs, < 2^63), with out[0:13] = xacc, yacc, zacc, xgyro, ygyro,
-    zgyro, xmag, ymag, zmag, abs_pressure, diff_pressure, pressure_alt, temperature (float32 as
-    float64), out[13] = fields_updated, out[14] = id and out[15] = the truth frame's offset when
-    the datagram is the usual frame (one MAVLink 2 HIL_STATE_QUATERNION after HIL_SENSOR, ending
-    it; its CRC is not checked here: the truth is taken apart later, if at all), else -1 (other
-    frames follow: the caller takes them apart); else -1 and out untouched.  Payload (wire
-    order): time_usec u64, the 13 floats, fields_updated u32, id u8 (65 bytes)."""
-    if n <= 12 or buf[0] != MAGIC_V2 or buf[2] & 1 or buf[7] != SENSOR_ID or buf[8] or buf[9]:
+    """If buf[:n] is the plant's usual sensor frame, an unsigned MAVLink 2 HIL_SENSOR with a good
+    CRC and then one MAVLink 2 HIL_STATE_QUATERNION ending the datagram (its CRC is not checked
+    here: the truth is taken apart later, if at all): the HIL_SENSOR's time_usec (µs, < 2^63),
+    with out[0:13] = xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag, abs_pressure,
+    diff_pressure, pressure_alt, temperature (float32 as float64), out[13] = fields_updated,
+    out[14] = id and out[15] = the truth frame's offset; else -1 and out untouched.  Payload
+    (wire order): time_usec u64, the 13 floats, fields_updated u32, id u8 (65 bytes)."""
+    if n <= 24 or buf[0] != MAGIC_V2 or buf[2] & 1 or buf[7] != SENSOR_ID or buf[8] or buf[9]:
         return -1
     ln = int(buf[1])
-    i = OVERHEAD + ln  # the next frame
-    if i > n:
+    i = OVERHEAD + ln  # the truth's frame
+    if i + HEADER > n or buf[i] != MAGIC_V2 or buf[i + 7] != TRUTH_ID or buf[i + 8] or buf[i + 9]:
+        return -1
+    if i + OVERHEAD + int(buf[i + 1]) + (13 if buf[i + 2] & 1 else 0) != n:
         return -1
     end = HEADER + ln
     if crc16_x25(buf, 1, end, SENSOR_CRC) != (int(buf[end]) | (int(buf[end + 1]) << 8)):
@@ -200,7 +201,5 @@ def read_sensor_frame(buf, n, out):
     out[13] = (_payload_byte(buf, ln, 60) | (_payload_byte(buf, ln, 61) << 8) | (_payload_byte(buf, ln, 62) << 16)
                | (_payload_byte(buf, ln, 63) << 24))
     out[14] = _payload_byte(buf, ln, 64)
-    usual = (i + HEADER <= n and buf[i] == MAGIC_V2 and buf[i + 7] == TRUTH_ID and not buf[i + 8] and not buf[i + 9]
-             and i + OVERHEAD + int(buf[i + 1]) + (13 if buf[i + 2] & 1 else 0) == n)
-    out[15] = i if usual else -1
+    out[15] = i
     return t

@@ -64,8 +64,8 @@ def test_the_compiled_frame_flies_the_same_flight_bit_for_bit(monkeypatch, extra
         said = " | ".join(text for _, text in on["events"])
         assert "Gyro output stuck" in said and "Baro output frozen" in said and "GPS lost" in said, said
         assert 0.3 * n < hits < 0.7 * n and 0.1 * n < hits + partial < 0.9 * n
-    else:  # most ticks whole; those with a Python task due the estimator only; the first tick general
-        assert 0.75 * n < hits < 0.85 * n and 0.15 * n < partial < 0.25 * n and 0.99 * n < hits + partial < n
+    else:  # most ticks whole; those with a Python task due the estimator only (unless GPS, battery or RPM came)
+        assert 0.75 * n < hits < 0.85 * n and 0.05 * n < partial < 0.2 * n and hits + partial < n
 
 
 def _usual_datagram(link) -> bytes:
@@ -108,12 +108,9 @@ def test_the_reader_agrees_with_the_codec_and_refuses_what_is_not_the_usual_fram
     assert read(late + data[i:]) == -1  # time_usec past int64 (a good frame otherwise)
     late = encode(mavlink.MAVLink_hil_sensor_message((1 << 63) - 1, *[0.5] * 13, 7, 0), mavlink.MAVLink(None, 1, 1))
     assert read(late + data[i:]) == (1 << 63) - 1 and out[13] == 7.0
-    for d in (bytes(bad_crc), bytes(signed), data[:i - 1], gps + data):
+    for d in (bytes(bad_crc), bytes(signed), data[:i] + gps + data[i:], data + b"\0", data[:-1], data[:i]):
         out[:] = -7.0
         assert read(d) == -1 and (out == -7.0).all()
-    for d in (data[:i] + gps + data[i:], data + b"\0", data[:-1], data[:i]):  # not the usual frame: other frames
-        assert read(d) == sensor.time_usec and out[15] == -1 and out[:15].tolist() == [float(getattr(sensor, n))
-                                                                                      for n in names]
 
 
 def test_a_frame_it_does_not_take_leaves_the_firmware_as_it_was():

@@ -23,33 +23,24 @@ from fc_firmware.compiled import jit
 from fc_firmware.control.chain import RX_BYTES, X_MOTOR, chain_step, example_records
 from fc_firmware.estimator.core import tick as estimator_tick
 from fc_firmware.imu_checks import baro_check, gyro_check
-from fc_firmware.shell.frames import frame_messages
-from simlink import mavlink
-from simlink.codec import SensorFrame, split_datagram
 from simlink.jit import entry
 from simlink.mav2 import read_sensor_frame, write_actuators
 from simlink.protocol import HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG
 
 ENV = "QUAD_SITL_FAST_FRAME"
-_OTHERS = object()  # FastFrame._tick: the datagram has other messages to take first
-_TRUTH_LAZY = frozenset((mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,))
-_OTHER_TYPES = frozenset(("RAW", "HIL_GPS", "BATTERY_STATUS", "RAW_RPM", "SYS_STATUS"))  # what may follow HIL_SENSOR
 
 
 @jit
-def frame_estimator(B, n: int, others: bool, t_exp: int, dt: float, in_flight: bool) -> int:
+def frame_estimator(B, n: int, t_exp: int, dt: float, in_flight: bool) -> int:
     """The ordinary tick's first part at t_exp (µs) on the datagram B.rx[:n] (B: the firmware's
     :class:`fc_firmware.control.chain.ChainRecords`): the datagram read, the IMU data checked and
     the estimator's tick; 1 if its horizontal position is valid after it, else 0 (the truth's
-    offset in the datagram in B.io[1], -1 if other frames follow HIL_SENSOR), or with nothing
-    changed -2 when other frames follow and ``others`` is False (the caller has not taken them
-    yet), -1 when the datagram or its samples are not the ordinary case.  dt s."""
+    offset in the datagram in B.io[1]), or -1 with nothing changed when the datagram or its
+    samples are not the ordinary case.  dt s."""
     sv = B.sv
     t = read_sensor_frame(B.rx, n, sv)
     if t != t_exp:
         return -1
-    if sv[15] < 0 and not others:
-        return -2
     fu = int(sv[13])
     if not fu & HIL_SENSOR_IMU:
         return -1
@@ -76,17 +67,16 @@ def frame_estimator(B, n: int, others: bool, t_exp: int, dt: float, in_flight: b
 
 
 @jit
-def fast_frame(B, n: int, others: bool, t_exp: int, dt: float, in_flight: bool, armed: bool, landed: bool,
-               att_due: bool,
+def fast_frame(B, n: int, t_exp: int, dt: float, in_flight: bool, armed: bool, landed: bool, att_due: bool,
                qw: float, qx: float, qy: float, qz: float, collective: float, thrust_scale: float,
                mode: int, flags: int, seq: int, sysid: int, compid: int) -> int:
     """The whole ordinary tick: :func:`frame_estimator`, then the control chain and the answer
-    written into B.tx[:B.io[0]]; its result (< 0: nothing done).  The other arguments are
+    written into B.tx[:B.io[0]]; its result (-1: nothing done).  The other arguments are
     :meth:`Firmware.fast_inputs`'s (the attitude setpoint body to NED; collective 0..1) and the
     answer's MAVLink header (sequence, system and component)."""
-    xy = frame_estimator(B, n, others, t_exp, dt, in_flight)
+    xy = frame_estimator(B, n, t_exp, dt, in_flight)
     if xy < 0:
-        return xy
+        return -1
     chain_step(B, att_due, qw, qx, qy, qz, armed, landed, -1.0, collective, thrust_scale, dt)
     X = B.x
     B.io[0] = write_actuators(B.tx, t_exp, X[X_MOTOR], X[X_MOTOR + 1], X[X_MOTOR + 2], X[X_MOTOR + 3], mode,
@@ -95,9 +85,8 @@ def fast_frame(B, n: int, others: bool, t_exp: int, dt: float, in_flight: bool, 
 
 
 _B = example_records()
-_FAST = entry(fast_frame, _B, 0, False, 0, 0.002, True, True, False, True, 1.0, 0.0, 0.0, 0.0, 0.5, 1.0, 0, 0, 0, 0,
-              0)
-_ESTIMATOR = entry(frame_estimator, _B, 0, False, 0, 0.002, True)
+_FAST = entry(fast_frame, _B, 0, 0, 0.002, True, True, False, True, 1.0, 0.0, 0.0, 0.0, 0.5, 1.0, 0, 0, 0, 0, 0)
+_ESTIMATOR = entry(frame_estimator, _B, 0, 0, 0.002, True)
 del _B
 
 
@@ -107,79 +96,49 @@ def enabled(env=None) -> bool:
 
 
 class FastFrame:
-    """The compiled frame of a firmware ``fw`` and its services ``svc`` whose answers go out on the
-    link of ``writer`` (the shell's :class:`fc_firmware.shell.output_writer.OutputWriter`: its
-    sequence numbers and ids); ``rx_mav`` and ``lean`` are the shell's parser and lean parsers of
-    the simulator link (``frames.sim_lean_parsers``).  ``answer(data)``: (the answer, a memoryview
-    valid until the next call or bytes; the truth's offset in data, -1 if it was taken with the
-    datagram's other messages) after the tick, or None: the datagram is the shell's to parse and
-    the firmware's to tick.  On a tick where a Python task is due the compiled frame does the
-    estimator and the firmware the rest (``Firmware.fast_tick_rest``); on the others it does the
-    whole tick and, after the answer, :meth:`finish` does the firmware's bookkeeping
-    (``Firmware.fast_done``): the shell sends the answer first, so that the bookkeeping is not on
-    the way of the next frame in strict lockstep.  A datagram with other messages after HIL_SENSOR
-    (HIL_GPS, BATTERY_STATUS, RAW_RPM, SYS_STATUS) has them taken apart here and given to the
-    firmware and the services as the shell does (``frames.frame_messages``; the GPS sample to the
-    estimator at once, ``Firmware.take_gps``) before the tick; a sample the compiled frame gives
-    up on then is ticked by the firmware's general path on the values read.  ``t``: the time
-    (µs) of the tick answered."""
+    """The compiled frame of a firmware ``fw`` whose answers go out on the link of ``writer``
+    (the shell's :class:`fc_firmware.shell.output_writer.OutputWriter`: its sequence numbers and
+    ids).  ``answer(data)``: (the answer, a memoryview valid until the next call; the truth's
+    offset in data) after the tick, or None: the datagram is the shell's to parse and the
+    firmware's to tick.  On a tick where a Python task is due the compiled frame does the
+    estimator and the firmware the rest (``Firmware.fast_tick_rest``); on the others it does
+    the whole tick and, after the answer, :meth:`finish` does the firmware's bookkeeping
+    (``Firmware.fast_done``): the shell sends the answer first, so that the bookkeeping is not
+    on the way of the next frame in strict lockstep.  ``t``: the time (µs) of the tick answered."""
 
-    __slots__ = ("fw", "svc", "writer", "rx_mav", "lean", "hits", "partial", "t", "_done", "_sensor")
+    __slots__ = ("fw", "writer", "hits", "partial", "t", "_done")
 
-    def __init__(self, fw, svc, writer, rx_mav, lean) -> None:
+    def __init__(self, fw, writer) -> None:
         self.fw = fw  # the Firmware (its records are looked up per call: a reboot makes new ones)
-        self.svc = svc
         self.writer = writer
-        self.rx_mav = rx_mav
-        self.lean = lean
         self.hits = 0  # ticks the compiled frame did wholly (statistics)
         self.partial = 0  # ticks it did the estimator of
         self.t = -1
         self._done = None  # (t µs, dt s, xy valid) of the tick answered and not yet finished
-        self._sensor = SensorFrame()  # the values read, for a general tick after the other messages were taken
 
     def answer(self, data):
         fw = self.fw
         n = len(data)
-        if n > RX_BYTES or self.writer.mav.signing.sign_outgoing:
+        mav = self.writer.mav
+        if n > RX_BYTES or mav.signing.sign_outgoing:
             return None
         a = fw.fast_inputs()
         if a is None:
             return None
         ch = fw.chain
         ch.rx_view[:n] = data
-        got = self._tick(ch, n, a, False)
-        if got is not _OTHERS:
-            return got
-        msgs = split_datagram(self.rx_mav, data[12 + data[1]:], _TRUTH_LAZY, self.lean)
-        if msgs is None or any(m.get_type() not in _OTHER_TYPES for m in msgs):
-            return None  # the shell's to refuse or to take apart
-        frame_messages(fw, self.svc, msgs)
-        fw.take_gps()
-        got = self._tick(ch, n, a, True)
-        if got is None:  # a sample not the ordinary case: the firmware's general tick on the values read
-            sv = ch.sv
-            self._sensor.fill((a[1], *sv[:13].tolist(), int(sv[13]), int(sv[14])))
-            return self.writer.frame(fw.tick(self._sensor)), -1
-        return got
-
-    def _tick(self, ch, n: int, a: tuple, others: bool):
-        """The compiled part of the tick (``a``: ``Firmware.fast_inputs``); the answer and the
-        truth's offset, None (given up, nothing changed) or _OTHERS (other messages to take first)."""
-        fw = self.fw
         if not a[0]:  # a Python task is due: the estimator here, the rest by the firmware
-            xy = _ESTIMATOR(ch.rec, n, others, a[1], a[2], a[3])
+            xy = _ESTIMATOR(ch.rec, n, a[1], a[2], a[3])
             if xy < 0:
-                return _OTHERS if xy == -2 else None
+                return None
             self.partial += 1
             self.t = a[1]
             out = fw.fast_tick_rest(a[1], a[2], xy == 1)
             return self.writer.frame(out), int(ch.io[1])
-        mav = self.writer.mav
         seq = mav.seq
-        xy = _FAST(ch.rec, n, others, *a[1:], seq, mav.srcSystem, mav.srcComponent)
+        xy = _FAST(ch.rec, n, *a[1:], seq, mav.srcSystem, mav.srcComponent)
         if xy < 0:
-            return _OTHERS if xy == -2 else None
+            return None
         mav.seq = (seq + 1) & 0xFF
         self.hits += 1
         self.t = a[1]

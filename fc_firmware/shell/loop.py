@@ -70,6 +70,8 @@ class FcShell:
         self.sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self._lean_sim = sim_lean_parsers()
         self.writer = OutputWriter(fw, self.sim_mav)
+        # the usual frame's ordinary tick in one compiled call (lockstep; QUAD_SITL_FAST_FRAME=0: off)
+        self.compiled_frame = FastFrame(fw, self.writer) if fast_frame_enabled() and not realtime else None
         self.sim_stats = LinkStats()
         self.gcs = Link("GCS", udp_socket(gcs_bind), sysid, gcs_peers)
         self.api = Link("API", udp_socket(api_bind), sysid, api_peers)
@@ -79,9 +81,6 @@ class FcShell:
                             plans=plans, persist_plans=self._persist_plans)
         if not realtime:  # lockstep: the telemetry of ticks less than COALESCE_S of wall time apart travels together
             self.svc.coalesce_s = COALESCE_S
-        # the sensor frame's ordinary tick in one compiled call (lockstep; QUAD_SITL_FAST_FRAME=0: off)
-        self.compiled_frame = FastFrame(fw, self.svc, self.writer, self.sim_rx_mav, self._lean_sim) \
-            if fast_frame_enabled() and not realtime else None
         self.stop = False
         self.frames = 0
         self.resent = 0
@@ -203,8 +202,7 @@ class FcShell:
                     self._prev_out = prev
                     self._note_rate(cf.t)
                 cf.finish()
-                if got[1] >= 0:  # (else taken with the datagram's other messages)
-                    usual_frame(self.svc, truth_raw(self.sim_rx_mav, data, got[1]))
+                usual_frame(self.svc, truth_raw(self.sim_rx_mav, data, got[1]))
                 self._ticked(split, t3)
                 return
         msgs = self.split_sim(data)
