@@ -1,5 +1,7 @@
 """The FC shell's compiled frame: the plant's usual sensor datagram in, the tick's answer out, in
-one compiled call, for the ordinary tick (about four in five at 500 Hz).
+one compiled call, for the ordinary tick (four in five at 500 Hz); on a tick where a Python task
+is due (the battery monitor, the commander, the altitude task) its first part only, the datagram
+read and the estimator, and the firmware the rest (one in ten).
 
 :func:`fast_frame` reads the datagram (HIL_SENSOR with its CRC, then the truth left undecoded:
 ``simlink.mav2.read_sensor_frame``), checks the IMU data (present, finite; the gyro and baro
@@ -7,7 +9,7 @@ checks of ``fc_firmware.imu_checks``), runs the estimator's tick, the control ch
 (``fc_firmware.control.chain.chain_step``) and writes HIL_ACTUATOR_CONTROLS
 (``simlink.mav2.write_actuators``): the same compiled functions the firmware's :meth:`tick`
 calls, on the same records, so the flight is the same bit for bit (tests/test_fast_frame.py).
-Which ticks are ordinary the firmware says (:meth:`Firmware.fast_inputs`: no Python task due,
+Which ticks are ordinary the firmware says (:meth:`Firmware.fast_inputs`: the next loop period,
 no failsafe active, nothing but the IMU, mag and baro to take in); the frame gives up, before it
 has changed anything, on any datagram or sample that is not the ordinary case (another time, a
 re-sent frame, a missing or non-finite IMU sample, a gyro or baro output the same as the last):
