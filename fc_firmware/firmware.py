@@ -184,7 +184,7 @@ class Firmware(FirmwareApi):
         t_ctl = s.add("control", self._task_control)
         self._python_tasks = (t_bat, t_cmd, t_alt)  # what the compiled frame cannot do (fast_inputs)
         self._compiled_tasks = (t_est, t_att, t_ctl)  # what it does: the rest of the table, in order
-        reg.subscribe(self._set_fast_params, ["SYS_LOOP_HZ", "FS_GYRO_STUCK_T", "FS_BARO_STUCK_T"])
+        reg.subscribe(self._set_fast_params, ["SYS_LOOP_HZ", "FS_GYRO_STUCK_T", "FS_BARO_STUCK_T", "EKF_USE_TRUTH"])
         reg.subscribe(lambda r: (t_alt.set_rate(r["ALT_RATE_HZ"]), t_att.set_rate(r["ATT_RATE_HZ"])),
                       _names(TASK_PARAMS))
 
@@ -288,12 +288,11 @@ class Firmware(FirmwareApi):
         mode and flags), or None: :meth:`tick` it."""
         last = self.last_tick_us
         out = self.last_output
-        if last < 0 or out is None or self.sched.timer is not None:
+        if last < 0 or out is None or self._no_fast:
             return None
         t = last + self._frame_us
         fs = self.failsafe
-        if fs.sensor_stale or fs.blind_descent or fs.baro_failed or self.gps is not None \
-                or self.est.params.use_truth:
+        if fs.sensor_stale or fs.blind_descent or fs.baro_failed or self.gps is not None:
             return None
         bat, cmd, alt = self._python_tasks
         whole = t < bat.next_us and t < cmd.next_us and t < alt.next_us
@@ -306,9 +305,11 @@ class Firmware(FirmwareApi):
                 self.batt.status.thrust_scale, _MODE_ARMED if armed else _MODE_DISARMED, out.flags)
 
     def _set_fast_params(self, r: ParamRegistry) -> None:
-        """The loop period (µs, fast_inputs'), and FS_GYRO_STUCK_T and FS_BARO_STUCK_T (s) in the
-        sensor checks' record (``fc_firmware.imu_checks``)."""
+        """fast_inputs' loop period (µs) and whether it is off (the estimator takes the truth:
+        EKF_USE_TRUTH, or the task table is timed), and FS_GYRO_STUCK_T and FS_BARO_STUCK_T (s)
+        in the sensor checks' record (``fc_firmware.imu_checks``)."""
         self._frame_us = int(round(1e6 / r["SYS_LOOP_HZ"]))
+        self._no_fast = self.sched.timer is not None or bool(r["EKF_USE_TRUTH"])
         c = self.failsafe.checks
         c.gyro_stuck_t, c.baro_stuck_t = float(r["FS_GYRO_STUCK_T"]), float(r["FS_BARO_STUCK_T"])
 

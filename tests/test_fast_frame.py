@@ -187,3 +187,18 @@ def test_the_compiled_frame_interpreted_flies_the_same_flight(monkeypatch):
                          text=True, timeout=300, check=True).stdout.splitlines()
     assert out[0] == "function"  # interpreted, not a numba dispatcher
     assert json.loads(out[1]) == compiled and compiled["hits"] > 800 and compiled["alt"] > 1.0
+
+
+def test_the_compiled_frame_stays_out_while_the_estimator_takes_the_truth():
+    """EKF_USE_TRUTH = 1: every tick the general path's (the truth decoded and used); set back to
+    0 in flight, the compiled frame takes the ticks again."""
+    v = launch_inproc(seed=1, params={"EKF_USE_TRUTH": 1})
+    try:
+        v.run_until(1.0)
+        ff = v.conn._fast
+        assert v.conn.frames >= 500 and ff.hits == ff.partial == 0
+        v.set_param("EKF_USE_TRUTH", 0)
+        v.run_until(2.0)
+        assert ff.hits > 350 and ff.partial > 40
+    finally:
+        v.shutdown()

@@ -186,7 +186,7 @@ class FcShell:
         cf = self.compiled_frame
         if cf is not None and self.got_frames:
             split = self.split
-            prev = (fw.last_tick_us, fw.last_output)  # pipelined: the tick before this one, for re-sent frames
+            prev = (fw.last_tick_us, fw.last_output) if self.pipelined else None  # the tick before, for re-sent frames
             t1 = time.perf_counter() if split is not None else 0.0
             got = cf.answer(data)
             if got is not None:  # the tick is done: the answer out, then the firmware's bookkeeping
