@@ -34,8 +34,7 @@ from fc_firmware.mavlink.link import Link
 from fc_firmware.mavlink.services import Services
 from fc_firmware.shell.fast_frame import FastFrame
 from fc_firmware.shell.fast_frame import enabled as fast_frame_enabled
-from fc_firmware.shell.frames import (frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram, truth_raw,
-                                      usual_frame)
+from fc_firmware.shell.frames import frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram
 from fc_firmware.shell.output_writer import OutputWriter
 from plant.shell.frames import Frames
 from simlink import mavlink
@@ -126,8 +125,9 @@ class InProcessLink(ClockRules):
         self._frames = _PlantFrames(self.plant)
         self._sim_mav = mavlink.MAVLink(None, self.sysid, 1)  # the FC's end of the simulator link
         self._writer = OutputWriter(self.fw, self._sim_mav)  # the FC shell's own
-        self._fast = FastFrame(self.fw, self._writer) if fast_frame_enabled() else None  # as the FC shell's
         self._sim_rx_mav = mavlink.MAVLink(None, 0, 0)
+        self._fast = FastFrame(self.fw, self.svc, self._writer, self._sim_rx_mav) \
+            if fast_frame_enabled() else None  # as the FC shell's
         self._lean = sim_lean_parsers()  # the FC shell's own
         self.mav = mavlink.MAVLink(self, source_system, source_component)  # the client's encoder
         self.message_hooks: list = []
@@ -221,11 +221,10 @@ class InProcessLink(ClockRules):
         frame_us = int(round(1e6 / fw.params["SYS_LOOP_HZ"]))  # the plant follows the FC's loop rate
         t = pl.time_us
         data = self._frames.frame()
-        got = self._fast.answer(data) if self._fast is not None else None
-        if got is not None:  # the FC shell's compiled frame did the tick
-            act = parse_actuators(bytes(got[0]))
+        answer = self._fast.answer(data) if self._fast is not None else None
+        if answer is not None:  # the FC shell's compiled frame did the tick
+            act = parse_actuators(bytes(answer))
             self._fast.finish()
-            usual_frame(svc, truth_raw(self._sim_rx_mav, data, got[1]))
         else:
             msgs = split_sim_datagram(self._sim_rx_mav, data, not fw.est.params.use_truth, self._lean)
             frame_messages(fw, svc, msgs)

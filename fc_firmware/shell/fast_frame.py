@@ -25,6 +25,7 @@ from fc_firmware.compiled import jit
 from fc_firmware.control.chain import RX_BYTES, X_MOTOR, chain_step, example_records
 from fc_firmware.estimator.core import tick as estimator_tick
 from fc_firmware.imu_checks import baro_check, gyro_check
+from fc_firmware.shell.frames import truth_raw, usual_frame
 from simlink.jit import entry
 from simlink.mav2 import read_sensor_frame, write_actuators
 from simlink.protocol import HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG
@@ -92,31 +93,34 @@ _ESTIMATOR = entry(frame_estimator, _B, 0, 0, 0.002, True)
 del _B
 
 
-def enabled(env=None) -> bool:
+def enabled() -> bool:
     """Whether the compiled frame is on ($QUAD_SITL_FAST_FRAME, default 1)."""
-    return (os.environ if env is None else env).get(ENV, "1").strip() != "0"
+    return os.environ.get(ENV, "1").strip() != "0"
 
 
 class FastFrame:
-    """The compiled frame of a firmware ``fw`` whose answers go out on the link of ``writer``
-    (the shell's :class:`fc_firmware.shell.output_writer.OutputWriter`: its sequence numbers and
-    ids).  ``answer(data)``: (the answer, a memoryview valid until the next call; the truth's
-    offset in data) after the tick, or None: the datagram is the shell's to parse and the
-    firmware's to tick.  On a tick where a Python task is due the compiled frame does the
-    estimator and the firmware the rest (``Firmware.fast_tick_rest``); on the others it does
-    the whole tick and, after the answer, :meth:`finish` does the firmware's bookkeeping
-    (``Firmware.fast_done``): the shell sends the answer first, so that the bookkeeping is not
-    on the way of the next frame in strict lockstep.  ``t``: the time (µs) of the tick answered."""
+    """The compiled frame of a firmware ``fw`` and its services ``svc``, whose answers go out on
+    the link of ``writer`` (the shell's :class:`fc_firmware.shell.output_writer.OutputWriter`:
+    its sequence numbers and ids) and whose truth frames are kept undecoded with the parser
+    ``rx_mav`` (the shell's, of the simulator link).  ``answer(data)``: the answer (a memoryview
+    valid until the next call) after the tick, or None: the datagram is the shell's to parse and
+    the firmware's to tick.  On a tick where a Python task is due the compiled frame does the
+    estimator and the firmware the rest (``Firmware.fast_tick_rest``); on the others it does the
+    whole tick.  After an answer the caller sends it and then calls :meth:`finish`: the
+    firmware's bookkeeping of a whole tick (``Firmware.fast_done``) and the truth to the services,
+    which are then not on the way of the next frame in strict lockstep."""
 
-    __slots__ = ("fw", "writer", "hits", "partial", "t", "_done")
+    __slots__ = ("fw", "svc", "writer", "rx_mav", "hits", "partial", "_done", "_truth")
 
-    def __init__(self, fw, writer) -> None:
+    def __init__(self, fw, svc, writer, rx_mav) -> None:
         self.fw = fw  # the Firmware (its records are looked up per call: a reboot makes new ones)
+        self.svc = svc
         self.writer = writer
+        self.rx_mav = rx_mav
         self.hits = 0  # ticks the compiled frame did wholly (statistics)
         self.partial = 0  # ticks it did the estimator of
-        self.t = -1
-        self._done = None  # (t µs, dt s, xy valid) of the tick answered and not yet finished
+        self._done = None  # (t µs, dt s, xy valid) of the whole tick answered and not yet finished
+        self._truth = None  # (datagram, offset) of the truth of the tick answered, not yet kept
 
     def answer(self, data):
         fw = self.fw
@@ -134,23 +138,26 @@ class FastFrame:
             if xy < 0:
                 return None
             self.partial += 1
-            self.t = a[1]
-            out = fw.fast_tick_rest(a[1], a[2], xy == 1)
-            return self.writer.frame(out), int(ch.io[1])
+            self._truth = (data, int(ch.io[1]))
+            return self.writer.frame(fw.fast_tick_rest(a[1], a[2], xy == 1))
         seq = mav.seq
         xy = _FAST(ch.rec, n, *a[1:], seq, mav.srcSystem, mav.srcComponent)
         if xy < 0:
             return None
         mav.seq = (seq + 1) & 0xFF
         self.hits += 1
-        self.t = a[1]
         self._done = (a[1], a[2], xy == 1)
         io = ch.io
-        return ch.tx_view[:int(io[0])], int(io[1])
+        self._truth = (data, int(io[1]))
+        return ch.tx_view[:int(io[0])]
 
     def finish(self) -> None:
-        """The firmware's bookkeeping of the whole tick answered last (once; nothing after a
-        tick the firmware finished itself)."""
+        """After the answer of :meth:`answer`: the firmware's bookkeeping of a whole tick (a
+        tick the firmware finished itself has none) and the datagram's truth, undecoded, to the
+        services (``frames.usual_frame``); once."""
         d, self._done = self._done, None
         if d is not None:
             self.fw.fast_done(*d)
+        data, i = self._truth
+        self._truth = None
+        usual_frame(self.svc, truth_raw(self.rx_mav, data, i))

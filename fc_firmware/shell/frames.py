@@ -38,7 +38,7 @@ def split_sim_datagram(mav, data: bytes, truth_lazy: bool, lean: dict | None = N
                     m = lean[_SENSOR_ID](data, 0, i)
                 except Exception:  # as split_datagram: never crash on input
                     return None
-                return None if m is None else [m, RawFrame(_TRUTH_ID, data[i:], mav)]
+                return None if m is None else [m, truth_raw(mav, data, i)]
     return split_datagram(mav, data, _LAZY if truth_lazy else frozenset(), lean)
 
 
@@ -84,7 +84,7 @@ def usual_frame(svc: Services, truth: RawFrame) -> None:
 
 
 def truth_raw(mav, data: bytes, i: int) -> RawFrame:
-    """The truth frame at data[i:] of the usual sensor frame (the compiled frame's), undecoded."""
+    """The truth frame at data[i:] of the usual sensor frame, undecoded (a RawFrame of mav)."""
     return RawFrame(_TRUTH_ID, data[i:], mav)
 
 

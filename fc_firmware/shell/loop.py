@@ -30,8 +30,7 @@ from fc_firmware.firmware import Firmware
 from fc_firmware.mavlink.link import COALESCE_S, Link
 from fc_firmware.mavlink.services import Services
 from fc_firmware.navigator.plan import PlanSet
-from fc_firmware.shell.frames import (frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram, truth_raw,
-                                      usual_frame)
+from fc_firmware.shell.frames import frame_messages, ground_datagram, sim_lean_parsers, split_sim_datagram
 from fc_firmware.shell.fast_frame import FastFrame
 from fc_firmware.shell.fast_frame import enabled as fast_frame_enabled
 from fc_firmware.shell.output_writer import OutputWriter
@@ -70,8 +69,6 @@ class FcShell:
         self.sim_rx_mav = mavlink.MAVLink(None, 0, 0)
         self._lean_sim = sim_lean_parsers()
         self.writer = OutputWriter(fw, self.sim_mav)
-        # the usual frame's ordinary tick in one compiled call (lockstep; QUAD_SITL_FAST_FRAME=0: off)
-        self.compiled_frame = FastFrame(fw, self.writer) if fast_frame_enabled() and not realtime else None
         self.sim_stats = LinkStats()
         self.gcs = Link("GCS", udp_socket(gcs_bind), sysid, gcs_peers)
         self.api = Link("API", udp_socket(api_bind), sysid, api_peers)
@@ -81,6 +78,9 @@ class FcShell:
                             plans=plans, persist_plans=self._persist_plans)
         if not realtime:  # lockstep: the telemetry of ticks less than COALESCE_S of wall time apart travels together
             self.svc.coalesce_s = COALESCE_S
+        # the usual frame's ordinary tick in one compiled call (lockstep; QUAD_SITL_FAST_FRAME=0: off)
+        self.compiled_frame = FastFrame(fw, self.svc, self.writer, self.sim_rx_mav) \
+            if fast_frame_enabled() and not realtime else None
         self.stop = False
         self.frames = 0
         self.resent = 0
@@ -188,21 +188,20 @@ class FcShell:
             split = self.split
             prev = (fw.last_tick_us, fw.last_output) if self.pipelined else None  # the tick before, for re-sent frames
             t1 = time.perf_counter() if split is not None else 0.0
-            got = cf.answer(data)
-            if got is not None:  # the tick is done: the answer out, then the firmware's bookkeeping
+            answer = cf.answer(data)
+            if answer is not None:  # the tick is done: the answer out, then the firmware's bookkeeping
                 t3 = 0.0
                 if split is None:
-                    self._send(got[0])
+                    self._send(answer)
                 else:
                     t2 = time.perf_counter()
-                    self._send(got[0])
+                    self._send(answer)
                     t3 = time.perf_counter()
                     split.frame(self._t_rx, t1, t2, t3)
+                cf.finish()
                 if self.pipelined:
                     self._prev_out = prev
-                    self._note_rate(cf.t)
-                cf.finish()
-                usual_frame(self.svc, truth_raw(self.sim_rx_mav, data, got[1]))
+                    self._note_rate(fw.last_tick_us)
                 self._ticked(split, t3)
                 return
         msgs = self.split_sim(data)
