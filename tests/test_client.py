@@ -334,3 +334,38 @@ def test_setpoints_of_two_kinds_are_resent_in_one_datagram():
     finally:
         v.close()
         rx.close()
+
+
+def test_go_silent_sends_a_last_gcs_heartbeat_and_then_none():
+    """A flight out faster than the keep-alive's 1 Hz may leave the vehicle no GCS HEARTBEAT to
+    have heard, and a vehicle that never heard a ground station has no link to lose (as PX4):
+    going silent says the ground station was there, now, and the keep-alive then sends none."""
+    import socket
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(0.2)
+    v = Vehicle.connect(f"udpout:127.0.0.1:{rx.getsockname()[1]}", wait=False, keepalive=False)
+    parser = mav.MAVLink(None)
+
+    def heartbeats() -> list:
+        out = []
+        try:
+            while True:
+                out += [m for m in parser.parse_buffer(rx.recv(65535)) or [] if m.get_type() == "HEARTBEAT"]
+        except socket.timeout:
+            return out
+    try:
+        v.keepalive_step(0.0)
+        assert [m.type for m in heartbeats()] == [mav.MAV_TYPE_GCS]
+        since = v.go_silent()  # well before the next keep-alive heartbeat is due
+        assert [m.type for m in heartbeats()] == [mav.MAV_TYPE_GCS]
+        assert 0.0 <= since() < 0.5
+        v.keepalive_step(time.monotonic() + 5.0)
+        assert heartbeats() == []
+        v.resume_heartbeats()
+        v.keepalive_step(time.monotonic() + 5.0)
+        assert [m.type for m in heartbeats()] == [mav.MAV_TYPE_GCS]
+    finally:
+        v.close()
+        rx.close()

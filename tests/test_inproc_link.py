@@ -93,9 +93,8 @@ def test_gcs_link_loss_is_timed_on_simulated_time(vehicle):
             rtl_at.append(v.conn.time_s)
 
     v.conn.add_frame_hook(watch)
-    v.send_heartbeat()  # the last one, now: the clock is held, so it is heard at this instant
     t0 = v.conn.time_s
-    v.go_silent()
+    v.go_silent()  # its last heartbeat, now: the clock is held, so it is heard at this instant
     v.wait_until(lambda vv: vv.mode_name == "AUTO.RTL", sim_timeout_s=10.0)
     assert 2.0 - 1e-9 <= rtl_at[0] - t0 <= 2.0 + 0.002 + 1e-9  # COM_DL_LOSS_T of silence, to the frame (2 ms)
 

@@ -2,8 +2,8 @@
 the two processes, and COM_LOW_BAT_ACT at the CRITICAL battery level in process.
 
 Link losses are timed in wall seconds while the simulated clock runs (fc_firmware.mavlink.link_loss):
-the client's keep-alive thread sends a GCS HEARTBEAT at 1 Hz wall; ``go_silent()`` stops those
-while the test goes on reading telemetry."""
+the client's keep-alive thread sends a GCS HEARTBEAT at 1 Hz wall; ``go_silent()`` sends a last one
+and then none while the test goes on reading telemetry."""
 from __future__ import annotations
 
 import time
@@ -32,8 +32,7 @@ def _hover(v, alt: float = 5.0) -> None:
 def test_gcs_silent_for_com_dl_loss_t_wall_seconds_returns_home_and_regained_keeps_the_mode(vehicle_factory):
     v = vehicle_factory(params={"NAV_DLL_ACT": 2, "COM_DL_LOSS_T": LOSS_T, **SHORT})
     _hover(v)
-    v.go_silent()
-    v.send_heartbeat()  # the last one
+    v.go_silent()  # its last heartbeat, now
     t0_wall, t0_sim = time.monotonic(), v.clock_time_s
     seen: dict[str, tuple[float, float]] = {}
 
@@ -82,7 +81,6 @@ def test_no_false_alarm_with_1hz_heartbeats_at_max_speed_nor_with_the_clock_held
     assert LOST not in v.texts(since), v.texts(since)
     # the clock held for longer than COM_DL_LOSS_T without a heartbeat: no alarm
     v.go_silent()
-    v.send_heartbeat()
     v.pump(1.5 * LOSS_T)
     v.resume_heartbeats()
     v.send_heartbeat()

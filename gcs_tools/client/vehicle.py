@@ -357,10 +357,15 @@ class Vehicle(TelemetryMixin, CommandsMixin, MissionMixin, ParamsMixin, ClockMix
         self._send(self._gcs_heartbeat())
 
     def go_silent(self) -> Callable[[], float]:
-        """Stop the keep-alive GCS HEARTBEATs (a ground station gone silent; telemetry is still
-        read).  Returns a function giving the wall seconds since the last heartbeat sent."""
-        self._hb_silent = True
-        last, clock = self._last_hb_wall, self._keepalive_clock
+        """Send a last GCS HEARTBEAT now and then no more (a ground station gone silent;
+        telemetry is still read): the vehicle has heard a ground station, so it has a link to
+        lose, however few keep-alive heartbeats a fast flight left time for.  Returns a function
+        giving the seconds (the keep-alive's clock: wall, or simulated in process) since it."""
+        with self._send_lock:  # no keep-alive heartbeat after this one
+            self._hb_silent = True
+            self._last_hb_wall = last = self._keepalive_clock()
+            self.send_heartbeat()
+        clock = self._keepalive_clock
         return lambda: clock() - last
 
     def resume_heartbeats(self) -> None:
@@ -371,9 +376,11 @@ class Vehicle(TelemetryMixin, CommandsMixin, MissionMixin, ParamsMixin, ClockMix
         active offboard setpoints again at 5 Hz.  The keep-alive thread calls it every 50 ms of
         wall time; an in-process link after every frame, on simulated time."""
         if now >= self._next_hb and not self._hb_silent:
-            self._last_hb_wall = now
-            self._next_hb = now + 1.0
-            self.send_heartbeat()
+            with self._send_lock:  # go_silent() between the test and the send: none
+                if not self._hb_silent:
+                    self._last_hb_wall = now
+                    self._next_hb = now + 1.0
+                    self.send_heartbeat()
         if self._setpoints and now - self._last_sp_send >= 0.2 and self.target_system is not None:
             self.resend_setpoints()
 
