@@ -389,8 +389,14 @@ class FcShell:
                 if not self.realtime and self.got_frames and not self.held:
                     # lockstep fast path: the next frame straight off the socket (busy-polled for
                     # self.spin: a blocking wake-up costs ~35 µs), the ground links and the
-                    # housekeeping below on every FAST_EVERY-th frame only
-                    data = self.spin.poll(self._try_sim)
+                    # housekeeping below on every FAST_EVERY-th frame only.  Pipelined, this side
+                    # is the slower one and the frame is mostly there already: one recv first
+                    # (1.3 µs, against 2.4 for a poll and then the recv)
+                    data = self._read_sim() if self.pipelined else None
+                    if data is None:
+                        data = self.spin.poll(self._try_sim)
+                    else:
+                        self.spin.done(True)
                     if data is not None:
                         self._t_rx = time.perf_counter()
                         self._sim_datagram(data)
