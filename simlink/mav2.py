@@ -13,15 +13,16 @@ The FC's every-frame answer, HIL_ACTUATOR_CONTROLS, is written whole by :func:`w
 
 Reading: :func:`read_actuators` takes the FC's every-frame answer (one HIL_ACTUATOR_CONTROLS)
 straight out of the receive buffer, the compiled counterpart of ``simlink.codec.parse_actuators``;
-:func:`read_sensor_frame` the plant's usual sensor frame (HIL_SENSOR, then the truth), the
-counterpart of ``simlink.codec``'s lean HIL_SENSOR parser for that datagram.
+:func:`read_sensor_frame` the plant's usual sensor frame (HIL_SENSOR, the ESC telemetry's RAW_RPM
+when due, then the truth), the counterpart of ``simlink.codec``'s lean HIL_SENSOR and RAW_RPM
+parsers for that datagram.
 """
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-from simlink.codec import HIL_ACTUATOR_CONTROLS, HIL_SENSOR, HIL_STATE_QUATERNION
+from simlink.codec import HIL_ACTUATOR_CONTROLS, HIL_SENSOR, HIL_STATE_QUATERNION, RAW_RPM
 
 HEADER = 10  # magic, len, incompat flags, compat flags, seq, sysid, compid, msgid (3 bytes)
 OVERHEAD = HEADER + 2  # header + CRC
@@ -99,17 +100,17 @@ def finish(buf, at, msg_id, crc_extra, payload_len, seq, sysid, compid):
 
 
 @njit(cache=True, inline="always")
-def _payload_byte(buf, ln, k):
-    """Byte k of the payload at buf[HEADER:HEADER + ln], zero past its end (MAVLink 2 cuts the
-    payload's trailing zeros)."""
-    return int(buf[HEADER + k]) if k < ln else 0
+def _payload_byte(buf, ln, k, at=0):
+    """Byte k of the payload of the frame at buf[at:] (its payload buf[at + HEADER:][:ln]), zero
+    past its end (MAVLink 2 cuts the payload's trailing zeros)."""
+    return int(buf[at + HEADER + k]) if k < ln else 0
 
 
 @njit(cache=True, inline="always")
-def _payload_f32(buf, ln, k):
-    """The float32 at payload byte k (little endian), as a float64."""
-    u = np.uint32(_payload_byte(buf, ln, k) | (_payload_byte(buf, ln, k + 1) << 8)
-                  | (_payload_byte(buf, ln, k + 2) << 16) | (_payload_byte(buf, ln, k + 3) << 24))
+def _payload_f32(buf, ln, k, at=0):
+    """The float32 at payload byte k (little endian) of the frame at buf[at:], as a float64."""
+    u = np.uint32(_payload_byte(buf, ln, k, at) | (_payload_byte(buf, ln, k + 1, at) << 8)
+                  | (_payload_byte(buf, ln, k + 2, at) << 16) | (_payload_byte(buf, ln, k + 3, at) << 24))
     return np.float64(u.view(np.float32))
 
 
@@ -166,24 +167,41 @@ def write_actuators(buf, t, m1, m2, m3, m4, mode, flags, seq, sysid, compid):
     return finish(buf, 0, ACT_ID, ACT_CRC, 81, seq, sysid, compid)
 
 
-# HIL_SENSOR's id and crc_extra, and the truth's id (HIL_STATE_QUATERNION): the usual sensor frame
+# HIL_SENSOR's id and crc_extra, the truth's id (HIL_STATE_QUATERNION), RAW_RPM's id and crc_extra
 SENSOR_ID, SENSOR_CRC, TRUTH_ID = HIL_SENSOR.id, HIL_SENSOR.crc_extra[0], HIL_STATE_QUATERNION.id
-SENSOR_VALUES = 16  # read_sensor_frame's out: 13 floats, fields_updated, id, the truth's offset
+RPM_ID, RPM_CRC = RAW_RPM.id, RAW_RPM.crc_extra[0]
+RPM_MAX = 4  # RAW_RPM frames the sensor frame may hold (one per motor)
+SENSOR_RPM = 16  # read_sensor_frame's out: the RAW_RPM count there, then (index, frequency) pairs
+SENSOR_VALUES = SENSOR_RPM + 1 + 2 * RPM_MAX  # 13 floats, fields_updated, id, the truth's offset, the RPMs
 
 
 @njit(cache=True)
 def read_sensor_frame(buf, n, out):
-    """If buf[:n] is the plant's usual sensor frame, an unsigned MAVLink 2 HIL_SENSOR with a good
-    CRC and then one MAVLink 2 HIL_STATE_QUATERNION ending the datagram (its CRC is not checked
-    here: the truth is taken apart later, if at all): the HIL_SENSOR's time_usec (µs, < 2^63),
-    with out[0:13] = xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag, abs_pressure,
-    diff_pressure, pressure_alt, temperature (float32 as float64), out[13] = fields_updated,
-    out[14] = id and out[15] = the truth frame's offset; else -1 and out untouched.  Payload
-    (wire order): time_usec u64, the 13 floats, fields_updated u32, id u8 (65 bytes)."""
+    """If buf[:n] is the plant's sensor frame, an unsigned MAVLink 2 HIL_SENSOR with a good CRC,
+    then up to RPM_MAX unsigned MAVLink 2 RAW_RPM with good CRCs and index 0..3 (ESC telemetry,
+    one frame in ten), then one MAVLink 2 HIL_STATE_QUATERNION ending the datagram (its CRC is not
+    checked here: the truth is taken apart later, if at all): the HIL_SENSOR's time_usec (µs,
+    < 2^63), with out[0:13] = xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag,
+    abs_pressure, diff_pressure, pressure_alt, temperature (float32 as float64), out[13] =
+    fields_updated, out[14] = id, out[15] = the truth frame's offset, out[SENSOR_RPM] = the count
+    of RAW_RPM and out[SENSOR_RPM + 1 + 2k], [.. + 2] = the k-th one's index and frequency (RPM);
+    else -1 and out untouched.  Payloads (wire order): HIL_SENSOR time_usec u64, the 13 floats,
+    fields_updated u32, id u8 (65 bytes); RAW_RPM frequency float, index u8 (5 bytes)."""
     if n <= 24 or buf[0] != MAGIC_V2 or buf[2] & 1 or buf[7] != SENSOR_ID or buf[8] or buf[9]:
         return -1
     ln = int(buf[1])
-    i = OVERHEAD + ln  # the truth's frame
+    i = OVERHEAD + ln  # the next frame: RAW_RPM or the truth
+    rpm = 0
+    while (i + HEADER <= n and buf[i] == MAGIC_V2
+           and (int(buf[i + 7]) | (int(buf[i + 8]) << 8) | (int(buf[i + 9]) << 16)) == RPM_ID):
+        lr = int(buf[i + 1])
+        end = i + HEADER + lr
+        if rpm == RPM_MAX or buf[i + 2] & 1 or end + 2 > n or _payload_byte(buf, lr, 4, i) >= RPM_MAX:
+            return -1
+        if crc16_x25(buf, i + 1, end, RPM_CRC) != (int(buf[end]) | (int(buf[end + 1]) << 8)):
+            return -1
+        rpm += 1
+        i = end + 2
     if i + HEADER > n or buf[i] != MAGIC_V2 or buf[i + 7] != TRUTH_ID or buf[i + 8] or buf[i + 9]:
         return -1
     if i + OVERHEAD + int(buf[i + 1]) + (13 if buf[i + 2] & 1 else 0) != n:
@@ -202,4 +220,11 @@ def read_sensor_frame(buf, n, out):
                | (_payload_byte(buf, ln, 63) << 24))
     out[14] = _payload_byte(buf, ln, 64)
     out[15] = i
+    out[SENSOR_RPM] = rpm
+    j = OVERHEAD + ln
+    for k in range(rpm):
+        lr = int(buf[j + 1])
+        out[SENSOR_RPM + 1 + 2 * k] = _payload_byte(buf, lr, 4, j)
+        out[SENSOR_RPM + 2 + 2 * k] = _payload_f32(buf, lr, 0, j)
+        j += OVERHEAD + lr
     return t

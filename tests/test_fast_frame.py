@@ -16,8 +16,8 @@ from fc_firmware.shell import fast_frame
 from gcs_tools.bench import scripted_flight
 from gcs_tools.inproc_link import launch_inproc
 from simlink import mavlink
-from simlink.codec import SensorFrame, encode, split_datagram
-from simlink.mav2 import SENSOR_VALUES, read_sensor_frame
+from simlink.codec import SensorFrame, encode, lean_raw_rpm, split_datagram
+from simlink.mav2 import SENSOR_RPM, SENSOR_VALUES, read_sensor_frame
 
 
 def _flight(monkeypatch, fast: bool, extra_args=(), seconds: float = 24.0) -> dict:
@@ -32,11 +32,13 @@ def _flight(monkeypatch, fast: bool, extra_args=(), seconds: float = 24.0) -> di
         return parse(data)
     monkeypatch.setattr(inproc_link, "parse_actuators", hashed)
     v = launch_inproc(seed=4, extra_args=extra_args)
+    rpm = hashlib.sha256()  # the ESC telemetry the services hold after every frame
+    v.conn.add_frame_hook(lambda _t: rpm.update(repr([(r.index, r.frequency) for r in v.conn.svc.rpm if r]).encode()))
     try:
         scripted_flight(v, seconds)
         link = v.conn
         fw = link.fw
-        return {"answers": h.hexdigest(), "frames": link.frames, "plant": link.plant._a.tobytes(),
+        return {"answers": h.hexdigest(), "rpm": rpm.hexdigest(), "frames": link.frames, "plant": link.plant._a.tobytes(),
                 "events": list(fw.events), "ticks": fw.ticks, "bad": fw.bad_inputs,
                 "tasks": {k: (s["runs"], s["overruns"]) for k, s in fw.sched.stats().items()},
                 "checks": fw.failsafe._checks.tobytes(), "est": fw.est._S.tobytes(),
@@ -64,8 +66,9 @@ def test_the_compiled_frame_flies_the_same_flight_bit_for_bit(monkeypatch, extra
         said = " | ".join(text for _, text in on["events"])
         assert "Gyro output stuck" in said and "Baro output frozen" in said and "GPS lost" in said, said
         assert 0.3 * n < hits < 0.7 * n and 0.1 * n < hits + partial < 0.9 * n
-    else:  # most ticks whole; those with a Python task due the estimator only (unless GPS, battery or RPM came)
-        assert 0.75 * n < hits < 0.85 * n and 0.05 * n < partial < 0.2 * n and hits + partial < n
+    else:  # most ticks whole; those with a Python task due the estimator only (ESC telemetry too),
+        # unless a GPS fix or a battery reading came (10 Hz each, on the same frames)
+        assert 0.75 * n < hits < 0.85 * n and 0.15 * n < partial < 0.2 * n and 0.97 * n < hits + partial < n
 
 
 def _usual_datagram(link) -> bytes:
@@ -108,7 +111,27 @@ def test_the_reader_agrees_with_the_codec_and_refuses_what_is_not_the_usual_fram
     assert read(late + data[i:]) == -1  # time_usec past int64 (a good frame otherwise)
     late = encode(mavlink.MAVLink_hil_sensor_message((1 << 63) - 1, *[0.5] * 13, 7, 0), mavlink.MAVLink(None, 1, 1))
     assert read(late + data[i:]) == (1 << 63) - 1 and out[13] == 7.0
+    assert out[SENSOR_RPM] == 0
     for d in (bytes(bad_crc), bytes(signed), data[:i] + gps + data[i:], data + b"\0", data[:-1], data[:i]):
+        out[:] = -7.0
+        assert read(d) == -1 and (out == -7.0).all()
+    # ESC telemetry between HIL_SENSOR and the truth: up to four RAW_RPM, as the lean parser reads them
+    tx = mavlink.MAVLink(None, 1, 1)
+    rpms = [encode(mavlink.MAVLink_raw_rpm_message(k, f), tx) for k, f in ((0, 9123.5), (1, 0.0), (3, 8000.25), (2, 1e4))]
+    esc = data[:i] + b"".join(rpms) + data[i:]
+    assert read(esc) == sensor.time_usec and out[:15].tolist() == [float(getattr(sensor, n)) for n in names]
+    parsed = split_datagram(mavlink.MAVLink(None, 0, 0), esc, lean={mavlink.MAVLINK_MSG_ID_RAW_RPM: lean_raw_rpm})
+    assert int(out[15]) == i + sum(map(len, rpms)) and int(out[SENSOR_RPM]) == 4
+    assert out[SENSOR_RPM + 1:SENSOR_RPM + 9].tolist() == [x for m in parsed[1:5] for x in (m.index, m.frequency)]
+    assert read(data[:i] + rpms[2] + data[i:]) == sensor.time_usec and out[SENSOR_RPM:SENSOR_RPM + 3].tolist() == [1, 3, 8000.25]
+    rpm_bad = bytearray(rpms[0])
+    rpm_bad[11] ^= 1
+    rpm_signed = bytearray(rpms[0])
+    rpm_signed[2] |= 1
+    fifth = encode(mavlink.MAVLink_raw_rpm_message(4, 1.0), tx)  # index 4: no motor (the general path ignores it)
+    for d in (data[:i] + b"".join(rpms) + rpms[0] + data[i:], data[:i] + bytes(rpm_bad) + data[i:],
+              data[:i] + bytes(rpm_signed) + data[i:], data[:i] + fifth + data[i:], data[:i] + rpms[0] + gps + data[i:],
+              data[:i] + rpms[0][:-1] + data[i:], data[:i] + rpms[0]):
         out[:] = -7.0
         assert read(d) == -1 and (out == -7.0).all()
 

@@ -141,11 +141,11 @@ class ControlChain:
     its ``X``.
     ``step(att_due, q_sp, armed, landed, blind_u, collective, thrust_scale, dt)`` runs one tick."""
 
-    __slots__ = ("x", "rec", "rx_view", "tx_view", "io")
+    __slots__ = ("x", "rec", "rx_view", "tx_view", "sv", "io")
 
     def __init__(self, est, att, rate, mixer, checks) -> None:
         self.x = np.zeros(X_LEN)
-        rx, sv, tx, self.io = buffers = frame_buffers()
+        rx, self.sv, tx, self.io = buffers = frame_buffers()
         self.rx_view, self.tx_view = memoryview(rx), memoryview(tx)  # the compiled frame's datagram, answer
         self.rec = chain_records(est._ST, att._ST, att._G, rate._S, rate._ST, rate._P, rate._G, rate._O,
                                  mixer.status_array, mixer._G, self.x, est._S, est._P, est._K, checks, *buffers)

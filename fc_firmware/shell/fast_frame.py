@@ -1,16 +1,18 @@
 """The FC shell's compiled frame: the plant's usual sensor datagram in, the tick's answer out, in
 one compiled call, for the ordinary tick (four in five at 500 Hz); on a tick where a Python task
 is due (the battery monitor, the commander, the altitude task) its first part only, the datagram
-read and the estimator, and the firmware the rest (one in ten).
+read and the estimator, and the firmware the rest (nearly one in five; those with a GPS fix or a
+battery reading, one in fifty, are the shell's and the firmware's).
 
-:func:`fast_frame` reads the datagram (HIL_SENSOR with its CRC, then the truth left undecoded:
-``simlink.mav2.read_sensor_frame``), checks the IMU data (present, finite; the gyro and baro
+:func:`fast_frame` reads the datagram (HIL_SENSOR with its CRC, the ESC telemetry's RAW_RPM when
+due, then the truth left undecoded: ``simlink.mav2.read_sensor_frame``), checks the IMU data (present, finite; the gyro and baro
 checks of ``fc_firmware.imu_checks``), runs the estimator's tick, the control chain
 (``fc_firmware.control.chain.chain_step``) and writes HIL_ACTUATOR_CONTROLS
 (``simlink.mav2.write_actuators``): the same compiled functions the firmware's :meth:`tick`
 calls, on the same records, so the flight is the same bit for bit (tests/test_fast_frame.py).
 Which ticks are ordinary the firmware says (:meth:`Firmware.fast_inputs`: the next loop period,
-no failsafe active, nothing but the IMU, mag and baro to take in); the frame gives up, before it
+no failsafe active, nothing but the IMU, mag and baro to take in: the RPMs are the services',
+handed to them after the answer); the frame gives up, before it
 has changed anything, on any datagram or sample that is not the ordinary case (another time, a
 re-sent frame, a missing or non-finite IMU sample, a gyro or baro output the same as the last):
 then the shell parses it and the firmware ticks as before.  ``QUAD_SITL_FAST_FRAME=0`` turns it
@@ -27,7 +29,8 @@ from fc_firmware.estimator.core import tick as estimator_tick
 from fc_firmware.imu_checks import baro_check, gyro_check
 from fc_firmware.shell.frames import truth_raw, usual_frame
 from simlink.jit import entry
-from simlink.mav2 import read_sensor_frame, write_actuators
+from simlink.codec import RpmSample
+from simlink.mav2 import SENSOR_RPM, read_sensor_frame, write_actuators
 from simlink.protocol import HIL_SENSOR_BARO, HIL_SENSOR_IMU, HIL_SENSOR_MAG
 
 ENV = "QUAD_SITL_FAST_FRAME"
@@ -153,11 +156,17 @@ class FastFrame:
 
     def finish(self) -> None:
         """After the answer of :meth:`answer`: the firmware's bookkeeping of a whole tick (a
-        tick the firmware finished itself has none) and the datagram's truth, undecoded, to the
-        services (``frames.usual_frame``); once."""
+        tick the firmware finished itself has none) and the datagram's truth, undecoded, and
+        its ESC telemetry (RAW_RPM) to the services (as ``frames.frame_messages``); once."""
         d, self._done = self._done, None
         if d is not None:
             self.fw.fast_done(*d)
         data, i = self._truth
         self._truth = None
-        usual_frame(self.svc, truth_raw(self.rx_mav, data, i))
+        svc = self.svc
+        usual_frame(svc, truth_raw(self.rx_mav, data, i))
+        sv = self.fw.chain.sv
+        for k in range(SENSOR_RPM + 1, SENSOR_RPM + 1 + 2 * int(sv[SENSOR_RPM]), 2):  # ESC telemetry, as frame_messages
+            r = RpmSample()
+            r.index, r.frequency = int(sv[k]), float(sv[k + 1])
+            svc.rpm[r.index] = r
