@@ -42,7 +42,7 @@ import numpy as np
 
 from simlink import mavlink
 from simlink import protocol as P
-from simlink.geo import latlon_to_ned
+from simlink.geo import latlon_to_ned_columns
 from simlink.protocol import FLIGHT_ARRAY_NAME, PID_VECT_NAMES
 
 from gcs_tools.client import TextJoiner, VehicleError
@@ -253,7 +253,7 @@ class MavlinkRecorder:
             self._origin = (float(lat[0]), float(lon[0]), float(alt[0]) + 0.0)
             self.plan.set_origin(*self._origin)
         lat0, lon0, alt0 = self._origin
-        x, y = np.array([latlon_to_ned(la, lo, lat0, lon0) for la, lo in zip(lat.tolist(), lon.tolist())]).T
+        x, y = latlon_to_ned_columns(lat, lon, lat0, lon0)
         z = -(alt - alt0)
         q = a["attitude_quaternion"].astype(np.float64)
         log = self.log

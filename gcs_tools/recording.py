@@ -37,7 +37,10 @@ class FlightLog:
     """Column buffers; ``scalar(path, t, v)``, ``pose(path, t, xyz, q_wxyz)``, ``event(t, text)``,
     and whole columns at once (``scalar_columns``, ``pose_columns``).  A writer that keeps rows
     back (the recorder's 50 Hz streams) adds its ``sync`` with :meth:`add_source`: every read of
-    the log (``scalars``, ``poses``, ``count``, ``pending``, the senders) calls it first."""
+    the log (``scalars``, ``poses``, ``count``, ``pending``, the senders) calls it first.  Whole
+    columns are kept as the arrays they came in until such a read (or a row of the same path)
+    puts them in its lists: numpy → list costs about as much as taking the rows apart did, and
+    a recorder in flight then leaves it to the writing at the end."""
 
     def __init__(self) -> None:
         self._scalars: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
@@ -51,6 +54,7 @@ class FlightLog:
         self.statics: dict[str, tuple[int, str, dict]] = {}  # path -> (version, kind, args): plan geometry
         self._statics_sent: set[tuple[int, str, int]] = set()  # (id(rec), path, version)
         self._live_sent: dict[str, int] = {}  # path -> rows already sent by send_new()
+        self._cols: dict[str, list] = {}  # path -> columns logged and not in its lists yet: (t, v) or (t, xyz, q_xyzw)
 
     def add_source(self, sync) -> None:
         """``sync()`` puts a writer's kept-back rows into the log; called before every read."""
@@ -59,6 +63,21 @@ class FlightLog:
     def _pull(self) -> None:
         for sync in self._sources:
             sync()
+        for path in list(self._cols):
+            self._settle(path)
+
+    def _settle(self, path: str) -> None:
+        """The columns of ``path`` logged by :meth:`scalar_columns` / :meth:`pose_columns` into its lists."""
+        for c in self._cols.pop(path):
+            if len(c) == 2:
+                ts, vs = self._scalars[path]
+                ts.extend(c[0].tolist())
+                vs.extend(c[1].tolist())
+            else:
+                ts, ps, qs = self._poses[path]
+                ts.extend(c[0].tolist())
+                ps.extend(map(tuple, c[1].tolist()))
+                qs.extend(map(tuple, c[2].tolist()))
 
     @property
     def scalars(self) -> dict[str, tuple[list, list]]:
@@ -76,6 +95,8 @@ class FlightLog:
         if not math.isfinite(v):
             self.dropped += 1
             return
+        if path in self._cols:  # after the columns logged before it
+            self._settle(path)
         ts, vs = self._scalars[path]
         ts.append(t)
         vs.append(v)
@@ -87,11 +108,12 @@ class FlightLog:
         if not ok.all():
             self.dropped += int(len(v) - np.count_nonzero(ok))
             t, v = t[ok], v[ok]
-        ts, vs = self._scalars[path]
-        ts.extend(t.tolist())
-        vs.extend(v.tolist())
+        self._scalars[path]  # (the path is in the log from now on)
+        self._cols.setdefault(path, []).append((t, v))
 
     def pose(self, path: str, t: float, xyz, q_wxyz) -> None:
+        if path in self._cols:
+            self._settle(path)
         ts, ps, qs = self._poses[path]
         ts.append(t)
         ps.append(tuple(xyz))
@@ -100,10 +122,8 @@ class FlightLog:
 
     def pose_columns(self, path: str, t: np.ndarray, xyz: np.ndarray, q_wxyz: np.ndarray) -> None:
         """Rows of ``path`` at once: times (s), (N, 3) positions (m) and (N, 4) quaternions (w, x, y, z)."""
-        ts, ps, qs = self._poses[path]
-        ts.extend(t.tolist())
-        ps.extend(map(tuple, xyz.tolist()))
-        qs.extend(map(tuple, q_wxyz[:, [1, 2, 3, 0]].tolist()))  # rerun wants xyzw
+        self._poses[path]
+        self._cols.setdefault(path, []).append((t, xyz, q_wxyz[:, [1, 2, 3, 0]]))  # rerun wants xyzw
 
     def static(self, path: str, kind: str, **args) -> None:
         """Static geometry (kind "strips": strips, colors; "points": positions, labels, colors), sent

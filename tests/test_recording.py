@@ -30,6 +30,40 @@ def test_flightlog_round_trip(tmp_path):
     assert rows["/world/trail"] == 500  # every pose while there are at most ~2000 of them
 
 
+def test_columns_are_kept_as_arrays_until_read_and_rows_stay_in_order():
+    """Columns logged at once wait as their arrays (the recorder's sync in flight converts
+    nothing) and are in the lists by any read; a row of the same path logged after them comes
+    after them."""
+    import numpy as np
+
+    log = FlightLog()
+    t = np.arange(4) * 0.02
+    log.scalar_columns("/altitude/true", t, np.array([1.0, np.nan, 3.0, 4.0]))
+    log.pose_columns("/world/vehicle", t, np.zeros((4, 3)), np.tile([1.0, 0.0, 0.0, 0.0], (4, 1)))
+    assert log.dropped == 1 and log._cols and not log._scalars["/altitude/true"][0]  # nothing converted yet
+    log.scalar("/altitude/true", 0.5, 5.0)  # after the columns of its path
+    log.pose("/world/vehicle", 0.5, (1.0, 2.0, 3.0), (0.0, 1.0, 0.0, 0.0))
+    assert log.scalars["/altitude/true"] == ([0.0, 0.04, 0.06, 0.5], [1.0, 3.0, 4.0, 5.0])
+    ts, ps, qs = log.poses["/world/vehicle"]
+    assert ts == [0.0, 0.02, 0.04, 0.06, 0.5] and ps[-1] == (1.0, 2.0, 3.0) and qs[0] == (0.0, 0.0, 0.0, 1.0)
+    assert qs[-1] == (1.0, 0.0, 0.0, 0.0)  # xyzw
+    log.scalar_columns("/mixer/saturated", t, np.ones(4))
+    assert log.count("/mixer/saturated") == 4 and log.pending == 4 + 5 + 4 and not log._cols
+
+
+def test_latlon_columns_are_the_scalar_projection_to_the_bit():
+    import numpy as np
+
+    from simlink.geo import latlon_to_ned, latlon_to_ned_columns
+    rng = np.random.default_rng(1)
+    for lat0, lon0 in ((47.397742, 8.545594), (-33.9, 179.99)):
+        lat, lon = lat0 + rng.normal(0.0, 0.01, 2000), lon0 + rng.normal(0.0, 0.01, 2000)
+        lon[:6] = (179.9, -179.95, 180.0, -180.0, 539.0, -541.0)  # wrapped or not
+        x, y = latlon_to_ned_columns(lat, lon, lat0, lon0)
+        assert [(a, b) for a, b in zip(x.tolist(), y.tolist())] == \
+            [latlon_to_ned(a, b, lat0, lon0) for a, b in zip(lat.tolist(), lon.tolist())]
+
+
 def test_trail_thins_long_flights_and_flushes_every_tenth_pose(tmp_path):
     import rerun as rr
     log = FlightLog()

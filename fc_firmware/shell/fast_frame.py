@@ -5,18 +5,18 @@ read and the estimator, and the firmware the rest (nearly one in five; those wit
 battery reading, one in fifty, are the shell's and the firmware's).
 
 :func:`fast_frame` reads the datagram (HIL_SENSOR with its CRC, the ESC telemetry's RAW_RPM when
-due, then the truth left undecoded: ``simlink.mav2.read_sensor_frame``), checks the IMU data (present, finite; the gyro and baro
-checks of ``fc_firmware.imu_checks``), runs the estimator's tick, the control chain
-(``fc_firmware.control.chain.chain_step``) and writes HIL_ACTUATOR_CONTROLS
-(``simlink.mav2.write_actuators``): the same compiled functions the firmware's :meth:`tick`
-calls, on the same records, so the flight is the same bit for bit (tests/test_fast_frame.py).
-Which ticks are ordinary the firmware says (:meth:`Firmware.fast_inputs`: the next loop period,
-no failsafe active, nothing but the IMU, mag and baro to take in: the RPMs are the services',
-handed to them after the answer); the frame gives up, before it
-has changed anything, on any datagram or sample that is not the ordinary case (another time, a
-re-sent frame, a missing or non-finite IMU sample, a gyro or baro output the same as the last):
-then the shell parses it and the firmware ticks as before.  ``QUAD_SITL_FAST_FRAME=0`` turns it
-off (the same flights, slower).
+due, then the truth left undecoded: ``simlink.mav2.read_sensor_frame``), checks the IMU data
+(present, finite; the gyro and baro checks of ``fc_firmware.imu_checks``), runs the
+estimator's tick, the control chain (``fc_firmware.control.chain.chain_step``) and writes
+HIL_ACTUATOR_CONTROLS (``simlink.mav2.write_actuators``): the same compiled functions the
+firmware's :meth:`tick` calls, on the same records, so the flight is the same bit for bit
+(tests/test_fast_frame.py).  Which ticks are ordinary the firmware says
+(:meth:`Firmware.fast_inputs`: the next loop period, no failsafe active, nothing but the IMU,
+mag and baro to take in: the RPMs are the services', handed to them after the answer); the
+frame gives up, before it has changed anything, on any datagram or sample that is not the
+ordinary case (another time, a re-sent frame, a missing or non-finite IMU sample, a gyro or
+baro output the same as the last): then the shell parses it and the firmware ticks as before.
+``QUAD_SITL_FAST_FRAME=0`` turns it off (the same flights, slower).
 """
 from __future__ import annotations
 
