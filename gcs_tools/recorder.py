@@ -42,13 +42,12 @@ import numpy as np
 
 from simlink import mavlink
 from simlink import protocol as P
-from simlink.geo import latlon_to_ned_columns
 from simlink.protocol import FLIGHT_ARRAY_NAME, PID_VECT_NAMES
 
 from gcs_tools.client import TextJoiner, VehicleError
 from gcs_tools.lean_rx import LeanParser
 from gcs_tools.nav_view import PlanView
-from gcs_tools.recorder_rows import Rows, euler_to_quat_columns, quat_to_euler_columns
+from gcs_tools.recorder_rows import Rows, euler_to_quat_columns, latlon_to_ned_columns, quat_to_euler_columns
 from gcs_tools.recording import FlightLog
 
 AXES = ("roll", "pitch", "yaw")

@@ -9,10 +9,13 @@ truncated trailing zero bytes are put back, MAVLink 1 frames are read as well.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from simlink import mavlink
 from simlink.codec import message_class, wire_layout
+from simlink.geo import EARTH_RADIUS_M
 
 _NP = {"float": "<f4", "double": "<f8", "int8_t": "i1", "uint8_t": "u1", "int16_t": "<i2", "uint16_t": "<u2",
        "int32_t": "<i4", "uint32_t": "<u4", "int64_t": "<i8", "uint64_t": "<u8"}
@@ -86,3 +89,15 @@ def euler_to_quat_columns(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) 
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
     return np.column_stack((cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
                             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy))
+
+
+def latlon_to_ned_columns(lat_deg: np.ndarray, lon_deg: np.ndarray, lat0_deg: float,
+                          lon0_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """x north, y east (m) from the datum (lat0, lon0 in degrees) of arrays of latitudes and
+    longitudes (degrees): the column form of :func:`simlink.geo.latlon_to_ned`, the same
+    operations in the same order, so the same values to the bit (its wrap of the longitude
+    difference to [-180, 180] included)."""
+    d = np.asarray(lon_deg, dtype=np.float64) - lon0_deg
+    d = np.where((d >= -180.0) & (d <= 180.0), d, (d + 180.0) % 360.0 - 180.0)
+    x = np.radians(np.asarray(lat_deg, dtype=np.float64) - lat0_deg) * EARTH_RADIUS_M
+    return x, np.radians(d) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))

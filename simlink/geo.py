@@ -32,17 +32,6 @@ def latlon_to_ned(lat_deg: float, lon_deg: float, lat0_deg: float, lon0_deg: flo
     return x, y
 
 
-def latlon_to_ned_columns(lat_deg, lon_deg, lat0_deg: float, lon0_deg: float):
-    """:func:`latlon_to_ned` of numpy arrays of latitudes and longitudes (degrees) → arrays x
-    north, y east (m); the same operations in the same order, so the same values to the bit."""
-    import numpy as np
-
-    d = np.asarray(lon_deg, dtype=np.float64) - lon0_deg
-    d = np.where((d >= -180.0) & (d <= 180.0), d, (d + 180.0) % 360.0 - 180.0)  # wrap_deg
-    x = np.radians(np.asarray(lat_deg, dtype=np.float64) - lat0_deg) * EARTH_RADIUS_M
-    return x, np.radians(d) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
-
-
 def wrap_deg(a: float) -> float:
     """An angle in degrees wrapped to [-180, 180] (unchanged when already there)."""
     if -180.0 <= a <= 180.0:

@@ -54,7 +54,8 @@ def test_columns_are_kept_as_arrays_until_read_and_rows_stay_in_order():
 def test_latlon_columns_are_the_scalar_projection_to_the_bit():
     import numpy as np
 
-    from simlink.geo import latlon_to_ned, latlon_to_ned_columns
+    from gcs_tools.recorder_rows import latlon_to_ned_columns
+    from simlink.geo import latlon_to_ned
     rng = np.random.default_rng(1)
     for lat0, lon0 in ((47.397742, 8.545594), (-33.9, 179.99)):
         lat, lon = lat0 + rng.normal(0.0, 0.01, 2000), lon0 + rng.normal(0.0, 0.01, 2000)
