@@ -358,16 +358,19 @@ class Setpoints:
         use_thrust = not type_mask & 64
         ok = True
         qv = None
+        # (tuples of their size, not tuple(generator): that one is made for ten and cut to size,
+        # which fills CPython's free list of small tuples with one more per setpoint, 2000 of them)
         if use_q:
-            qv = tuple(float(v) for v in q)
+            qv = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
             n = math.sqrt(sum(v * v for v in qv)) if all(math.isfinite(v) for v in qv) else float("nan")
             if not (abs(n - 1.0) < 0.05):
                 ok = False
             else:
-                qv = tuple(v / n for v in qv)
+                qv = (qv[0] / n, qv[1] / n, qv[2] / n, qv[3] / n)
         rates = None
         if use_rates:
-            rates = tuple(0.0 if type_mask & (1 << i) else float(body_rates[i]) for i in range(3))
+            rates = (0.0 if type_mask & 1 else float(body_rates[0]), 0.0 if type_mask & 2 else float(body_rates[1]),
+                     0.0 if type_mask & 4 else float(body_rates[2]))
             lim = 4.0 * math.pi
             if not all(math.isfinite(v) and abs(v) <= lim for v in rates):
                 ok = False
