@@ -212,11 +212,11 @@ def vehicle(one_vehicle):
     ack = v.pump(5.0, until=_is("MISSION_ACK", M.MAV_MISSION_TYPE_ALL))
     assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED, ack
     v.pump(0.3, until=_is("MISSION_CURRENT"))  # said at once when a plan was cleared: not the test's
-    listeners = list(v._listeners)
+    listeners = v._listeners
     try:
         yield v
     finally:
-        v._listeners[:] = listeners
+        v._listeners = listeners
 
 
 @pytest.fixture

@@ -72,7 +72,8 @@ class Vehicle(TelemetryMixin, CommandsMixin, MissionMixin, ParamsMixin, ClockMix
         self.process: "SitlProcess | None" = None  # set by launch()
         self._send_lock = threading.RLock()
         self._closed = False
-        self._listeners: list[Callable[[object], None]] = []
+        self._listeners: tuple[Callable[[object], None], ...] = ()  # replaced, never changed: safe to walk
+        self._kinds: dict[str, tuple] = {}  # message type → (its _on_ handler or None, has time_boot_ms)
         self._parse_datagram: Callable[[bytes], list] | None = None  # None: pymavlink's parse_buffer
         self._setpoints: dict[str, Callable[[], None]] = {}  # kind → sender (insertion order)
         self._hb_silent = False  # go_silent(): no keep-alive heartbeats
@@ -202,12 +203,14 @@ class Vehicle(TelemetryMixin, CommandsMixin, MissionMixin, ParamsMixin, ClockMix
 
     def add_listener(self, fn: Callable[[object], None]) -> Callable[[object], None]:
         """Call ``fn(msg)`` for every message from the vehicle (after the state is updated)."""
-        self._listeners.append(fn)
+        self._listeners = self._listeners + (fn,)
         return fn
 
     def remove_listener(self, fn) -> None:
         if fn in self._listeners:
-            self._listeners.remove(fn)
+            ls = list(self._listeners)
+            ls.remove(fn)
+            self._listeners = tuple(ls)
 
     def set_datagram_parser(self, fn: Callable[[bytes], list] | None) -> None:
         """Parse each received UDP datagram with ``fn(datagram)`` → its messages instead of
@@ -301,14 +304,18 @@ class Vehicle(TelemetryMixin, CommandsMixin, MissionMixin, ParamsMixin, ClockMix
         if self.target_system is None or src != self.target_system:
             return False
         self.messages[t] = m
-        h = getattr(self, "_on_" + t, None)
+        kind = self._kinds.get(t)
+        if kind is None:  # the first of its type: what is done with this type, found once
+            kind = self._kinds[t] = (getattr(self, "_on_" + t, None), hasattr(m, "time_boot_ms") and t not in (
+                "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"))
+        h, boot = kind
         if h is not None:
             h(m)
-        tb = getattr(m, "time_boot_ms", None)
-        if tb is not None and t not in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"):
+        if boot:
+            tb = m.time_boot_ms
             if tb >= self.time_boot_ms or tb + 5000 < self.time_boot_ms:
                 self.time_boot_ms = int(tb)
-        for fn in list(self._listeners):
+        for fn in self._listeners:
             fn(m)
         return True
 
