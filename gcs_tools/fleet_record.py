@@ -7,7 +7,7 @@ per vehicle (each FC is given it as an extra ``--api i:127.0.0.1:PORT``; the por
 each vehicle's entities under ``/vehicles/{sysid}`` (``/vehicles/2/altitude/true``,
 ``/vehicles/2/world/vehicle``, ``/vehicles/2/events``, ...).  The 3-D view shows every vehicle
 in the first one's frame: each ``/vehicles/{sysid}/world`` is translated by its home's offset
-(north, east) from the first home, taken from its first truth sample.  With ``--release-clock``
+(north, east) from the first home (each recorder's ``origin``: the FC's home in its flight array).  With ``--release-clock``
 (``up`` without ``--hold``) the world, started held, runs once every vehicle's streams are set.
 One vehicle (``up`` without ``--count``) is recorded by ``quad-sitl record``, entity paths as
 they always were.
@@ -124,20 +124,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"{_PREFIX}: {e}", file=sys.stderr)
             return 2
         streams = [PrefixedStream(rec, f"/vehicles/{s}") if rec is not None else None for s in sysids]
-        origins: list = [None] * n
         placed = [False] * n
-
-        def tap(i):
-            r = recorders[i]
-
-            def listener(m) -> None:
-                if origins[i] is None and m.get_type() == "HIL_STATE_QUATERNION":
-                    origins[i] = (m.lat * 1e-7, m.lon * 1e-7)
-                r(m)
-            return listener
-
-        for i, v in enumerate(vs):
-            v.add_listener(tap(i))
+        for v, r in zip(vs, recorders):
+            v.add_listener(r)
         try:
             for v, r in zip(vs, recorders):
                 r.request_streams(v)
@@ -152,13 +141,15 @@ def run(args: argparse.Namespace) -> int:
         def flush() -> None:
             if rec is None:
                 return
-            for i, (r, s) in enumerate(zip(recorders, streams)):
-                if not placed[i] and origins[i] is not None and origins[0] is not None:
+            for r, s in zip(recorders, streams):
+                r.log.flush(s)  # (what it kept logged first: a recorder knows its origin from the rows)
+            first = recorders[0].origin  # each vehicle's truth is from its own origin (its home)
+            for i, r in enumerate(recorders):
+                if not placed[i] and r.origin is not None and first is not None:
                     placed[i] = True
-                    north, east = latlon_to_ned(*origins[i], *origins[0])
+                    north, east = latlon_to_ned(r.origin[0], r.origin[1], first[0], first[1])
                     rec.log(f"/vehicles/{sysids[i]}/world", rr.Transform3D(translation=[north, east, 0.0]),
                             static=True)
-                r.log.flush(s)
 
         next_flush = time.monotonic() + args.flush
         while code == 0 and not stop["why"]:

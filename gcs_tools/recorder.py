@@ -1,5 +1,5 @@
 """A MAVLink recorder: turns the flight controller's telemetry (and the plant's ground truth,
-which the FC forwards as HIL_STATE_QUATERNION) into a :class:`FlightLog` on the timeline
+which the FC forwards as HIL_STATE_QUATERNION, or in its flight array) into a :class:`FlightLog` on the timeline
 ``sim``, for Rerun.  It is a listener on a :class:`gcs_tools.client.Vehicle` connection:
 ``vehicle.add_listener(recorder)``; :meth:`MavlinkRecorder.request_streams` also has the vehicle
 parse the recorded messages with :mod:`gcs_tools.lean_rx` (no pymavlink objects for them).
@@ -15,7 +15,7 @@ Message → entity (time from each message's own time_boot_ms / time_usec):
   SERVO_OUTPUT_RAW     → /motors/N/command;  RAW_RPM (index 0..3) → /motors/N/rpm
   NAMED_VALUE_FLOAT MIXSAT → /mixer/saturated
   DEBUG_VECT PIDR/PIDP/PIDY/PIDZ (x = P, y = I, z = D) → /pid/{roll,pitch,yaw,climb}/{p,i,d}
-  DEBUG_FLOAT_ARRAY FLIGHT (``simlink.protocol``) → all of the eight above, but the truth
+  DEBUG_FLOAT_ARRAY FLIGHT (``simlink.protocol``) → all of the eight above and the truth
   BATTERY_STATUS       → /battery/{voltage,current,soc}
   HEARTBEAT changes, STATUSTEXT → /events
 The 50 Hz streams (``BATCHED``) are not handled message by message: each message's frame is kept
@@ -24,9 +24,11 @@ the kept rows as numpy columns and logs them, every ``SYNC_ROWS`` rows and befor
 the log.  A position's estimated pose takes the estimated attitude of its time stamp (or the last
 one before it; at one time stamp ATTITUDE_QUATERNION's quaternion before ATTITUDE's angles).
 From a quad-sitl FC (its AUTOPILOT_VERSION says so) :meth:`MavlinkRecorder.request_streams` asks
-for the flight array, the truth and the battery only (``FLIGHT_STREAMS_HZ``): two messages per
-20 ms where the standard streams (``STREAMS_HZ``, what it asks any other FC for) are up to
-fifteen, for both the FC and this side.  Once the recorder takes the flight array (asked for, or
+for the flight array and the battery only (``FLIGHT_STREAMS_HZ``): one message per 20 ms where
+the standard streams (``STREAMS_HZ``, what it asks any other FC for) are up to fifteen, for both
+the FC and this side.  The truth's positions are from the first truth sample's place, or, in the
+flight array, from the FC's home, which the array carries; the mission is drawn from the same
+place (``origin``).  Once the recorder takes the flight array (asked for, or
 the first one seen) the standard messages it replaces are not recorded (they still come at their
 default rates).
 Lost messages are counted from gaps in each sender's MAVLink sequence numbers (``lost``).  The
@@ -42,6 +44,7 @@ import numpy as np
 
 from simlink import mavlink
 from simlink import protocol as P
+from simlink.geo import latlon_to_ned
 from simlink.protocol import FLIGHT_ARRAY_NAME, PID_VECT_NAMES
 
 from gcs_tools.client import TextJoiner, VehicleError
@@ -62,11 +65,11 @@ STREAMS_HZ = {
     "NAMED_VALUE_FLOAT": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50,
 }
 # A quad-sitl FC's flight array instead of the first eight (simlink.protocol.FLIGHT_ARRAY_FIELDS)
-FLIGHT_STREAMS_HZ = {"DEBUG_FLOAT_ARRAY": 50, "BATTERY_STATUS": 10, "HIL_STATE_QUATERNION": 50}
+FLIGHT_STREAMS_HZ = {"DEBUG_FLOAT_ARRAY": 50, "BATTERY_STATUS": 10}
 # what the flight array replaces: not recorded once the recorder takes it
 FLIGHT_COVERS = frozenset(("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ATTITUDE_TARGET",
                            "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW", "NAMED_VALUE_FLOAT", "DEBUG_VECT",
-                           "RAW_RPM"))
+                           "RAW_RPM", "HIL_STATE_QUATERNION"))
 # Time-stamped messages: (time field, scale to s, whether it is the recorder's "now" (the time of
 # the events and of BATTERY_STATUS), the requested period in s of a stream with one message per
 # time stamp, whose gaps are counted as ``missing``, else 0)
@@ -124,7 +127,7 @@ class MavlinkRecorder:
         self._stream_t: dict[str, float] | None = None  # last time stamp per timed stream, once requested
         self._seq: dict[tuple[int, int], int] = {}
         self._t = 0.0
-        self._origin = None  # (lat_deg, lon_deg, alt_m) of the first truth sample
+        self._origin = None  # (lat_deg, lon_deg, alt_m) the truth's positions are from (see origin)
         # the estimated attitude (times s, (N, 4) quaternions w, x, y, z) the positions' poses take
         self._q_est = (np.zeros(0), np.zeros((0, 4)))
         self._hb = None
@@ -135,6 +138,16 @@ class MavlinkRecorder:
         self._kept = 0
         self._covered: frozenset = frozenset()  # FLIGHT_COVERS once the flight array is taken
         self.log.add_source(self.sync)
+
+    @property
+    def origin(self) -> tuple | None:
+        """(lat deg, lon deg, alt m AMSL) the logged truth's positions are from: the first truth
+        sample's place, or the FC's home that its flight array carries; None before either."""
+        return self._origin
+
+    def _set_origin(self, lat: float, lon: float, alt: float) -> None:
+        self._origin = (lat, lon, alt)
+        self.plan.set_origin(lat, lon, alt)
 
     def set_plan(self, mission=(), fence=()) -> None:
         """Draw the mission's path and the fence (items as MISSION_ITEM_INT carries them) and log
@@ -255,12 +268,13 @@ class MavlinkRecorder:
         t = a["time_usec"] * 1e-6
         lat, lon, alt = a["lat"] * 1e-7, a["lon"] * 1e-7, a["alt"] / 1000.0
         if self._origin is None:
-            self._origin = (float(lat[0]), float(lon[0]), float(alt[0]) + 0.0)
-            self.plan.set_origin(*self._origin)
+            self._set_origin(float(lat[0]), float(lon[0]), float(alt[0]) + 0.0)
         lat0, lon0, alt0 = self._origin
         x, y = latlon_to_ned_columns(lat, lon, lat0, lon0)
-        z = -(alt - alt0)
-        q = a["attitude_quaternion"].astype(np.float64)
+        self._truth(t, x, y, -(alt - alt0), a["attitude_quaternion"].astype(np.float64))
+
+    def _truth(self, t, x, y, z, q) -> None:
+        """The truth's columns logged: times s, position m NED from the origin, attitude w, x, y, z."""
         log = self.log
         log.pose_columns("/world/vehicle", t, np.column_stack((x, y, z)), q)
         for path, ang in zip(_P_TRUE, quat_to_euler_columns(q)):
@@ -345,12 +359,24 @@ class MavlinkRecorder:
     def _cols_DEBUG_FLOAT_ARRAY(self, a) -> None:
         """The FC's flight array (``simlink.protocol.FLIGHT_ARRAY_FIELDS``): what ATTITUDE,
         LOCAL_POSITION_NED, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, MIXSAT,
-        the DEBUG_VECTs and the RAW_RPMs give, logged the same (the estimate's pose takes the
-        attitude of its own row)."""
+        the DEBUG_VECTs, the RAW_RPMs and HIL_STATE_QUATERNION give, logged the same (the
+        estimate's pose takes the attitude of its own row; the truth's position is from the FC's
+        home, the origin)."""
         a = a[a["name"] == FLIGHT_ARRAY_NAME]
         if not len(a):
             return
         t, d = a["time_usec"] * 1e-6, a["data"].astype(np.float64)
+        h = d[0, P.FA_HOME:]
+        home = (float(h[0] + h[1]), float(h[2] + h[3]), float(h[4]))
+        if self._origin is None:
+            self._set_origin(*home)
+        true = d[:, P.FA_TRUE_POS:P.FA_TRUE_POS + 3]
+        k = ~np.isnan(true[:, 0])
+        if k.any():
+            lat0, lon0, alt0 = self._origin  # the home, unless truth samples came before (then from the first)
+            dx, dy = latlon_to_ned(home[0], home[1], lat0, lon0)
+            self._truth(t[k], true[k, 0] + dx, true[k, 1] + dy, true[k, 2] - (home[2] - alt0),
+                        d[k, P.FA_TRUE_Q:P.FA_TRUE_Q + 4])
         log = self.log
         col = log.scalar_columns
         for k, paths in enumerate(_P_PID_ARRAY):

@@ -90,9 +90,11 @@ PID_VECT_NAMES = (b"PIDR", b"PIDP", b"PIDY", b"PIDZ")  # roll, pitch, yaw rate l
 # flight recording takes at 50 Hz from the estimator, the controllers and the mixer, where the
 # standard messages need eight (ATTITUDE, LOCAL_POSITION_NED, ATTITUDE_TARGET,
 # POSITION_TARGET_LOCAL_NED, SERVO_OUTPUT_RAW, NAMED_VALUE_FLOAT MIXSAT, and the PID terms and
-# RPMs above); time_usec = the tick's; data (float32) in FLIGHT_ARRAY_FIELDS order, indices FA
-# (FA_*: the first of a group the recorder reads); a value not known yet (a motor's RPM before
-# its first RAW_RPM) is NaN.
+# RPMs above), and the plant's truth the FC forwards (HIL_STATE_QUATERNION's position as NED from
+# the FC's home, which the array carries too, and its attitude); time_usec = the tick's; data
+# (float32) in FLIGHT_ARRAY_FIELDS order, indices FA (FA_*: the first of a group the recorder
+# reads); a value not known yet (a motor's RPM before its first RAW_RPM, the truth before the
+# plant's first) is NaN.
 FLIGHT_ARRAY_NAME, FLIGHT_ARRAY_ID = b"FLIGHT", 3
 FLIGHT_ARRAY_FIELDS = (
     *(f"pid_{loop}_{k}" for loop in ("roll", "pitch", "yaw", "climb") for k in "pid"),  # PID terms
@@ -109,10 +111,16 @@ FLIGHT_ARRAY_FIELDS = (
     "x_sp", "y_sp", "z_sp",                     # position setpoint, m NED (z = −altitude setpoint)
     "vz_sp",                                    # climb-rate setpoint, m/s NED (down positive)
     "yaw_sp",                                   # heading setpoint, rad
+    "x_true", "y_true", "z_true",               # the plant's truth: position, m NED from the FC's home
+    "qw_true", "qx_true", "qy_true", "qz_true",  # the plant's truth: attitude, body → NED
+    # the FC's home, what the truth's NED is from: latitude and longitude (deg) each as two float32
+    # (hi + lo: float32 alone holds a latitude to ~0.4 m), altitude (m AMSL)
+    "home_lat_hi", "home_lat_lo", "home_lon_hi", "home_lon_lo", "home_alt",
 )
 FA = {name: i for i, name in enumerate(FLIGHT_ARRAY_FIELDS)}
 FA_PID, FA_RPM, FA_CMD, FA_MIXSAT = FA["pid_roll_p"], FA["rpm1"], FA["cmd1"], FA["mixsat"]
 FA_ATT, FA_RATE, FA_POS = FA["roll"], FA["p"], FA["x"]
 FA_Q_SP, FA_RATE_SP, FA_POS_SP = FA["qw_sp"], FA["p_sp"], FA["x_sp"]
+FA_TRUE_POS, FA_TRUE_Q, FA_HOME = FA["x_true"], FA["qw_true"], FA["home_lat_hi"]
 # AUTOPILOT_VERSION of a quad-sitl FC: how a recorder knows it may ask for the flight array
 VENDOR_ID, PRODUCT_ID = 0x3185, 0x5153

@@ -161,7 +161,8 @@ def test_record_attaches_to_a_running_vehicle(tmp_path):
     check_recording(rows, t1 - t0)
     assert any("recorder: received" in t for t in texts), texts
     c = read_tlog(tlog)
-    assert c[("HEARTBEAT", 1)] >= 5 and c[("HIL_STATE_QUATERNION", 1)] >= 400, c.most_common(8)
+    # the flight array at 50 Hz (the truth in it: no HIL_STATE_QUATERNION asked for)
+    assert c[("HEARTBEAT", 1)] >= 5 and c[("DEBUG_FLOAT_ARRAY", 1)] >= 400, c.most_common(8)
 
 
 def test_record_duration_and_listen(tmp_path):

@@ -93,9 +93,9 @@ def test_lean_equals_pymavlink_on_captured_datagrams(captured):
                 if buf[1] < type(a).unpacker.size:
                     truncated.add(b.get_type())
     # every recorded type went the lean way (with the flight array, those it replaces come at
-    # their default rates, and these four have none; the standard streams have no flight array)
-    absent = {"POSITION_TARGET_LOCAL_NED", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "RAW_RPM"} if flight else {
-        "DEBUG_FLOAT_ARRAY"}
+    # their default rates, and these five have none; the standard streams have no flight array)
+    absent = {"POSITION_TARGET_LOCAL_NED", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "RAW_RPM",
+              "HIL_STATE_QUATERNION"} if flight else {"DEBUG_FLOAT_ARRAY"}
     assert seen == set(LEAN_TYPES) - absent
     assert truncated  # some real payloads had their trailing zeros cut
 
@@ -188,6 +188,7 @@ def test_streams_logged_by_the_column_are_the_messages_one_by_one(captured, monk
     import gcs_tools.recorder as recorder_mod
     from plant.rigid_body import euler_to_quat, quat_to_euler
     from simlink.geo import latlon_to_ned
+    from simlink import protocol as P
     from simlink.protocol import FA
 
     grams, _, flight = captured
@@ -240,6 +241,14 @@ def test_streams_logged_by_the_column_are_the_messages_one_by_one(captured, monk
                 put("/motors/3/rpm", now, m.frequency)
             elif k == "DEBUG_FLOAT_ARRAY" and m.name == "FLIGHT":
                 t, d = m.time_usec * 1e-6, m.data
+                if origin is None:  # the FC's home, which the array carries
+                    h = d[FA["home_lat_hi"]:]
+                    origin = (h[0] + h[1], h[2] + h[3], h[4])
+                assert (h[0] + h[1], h[2] + h[3], h[4]) == pytest.approx(P.DEFAULT_HOME, abs=1e-12)
+                if not math.isnan(d[FA["x_true"]]):  # the truth, NED from that home
+                    put("/attitude/roll/true", t, math.degrees(quat_to_euler(*d[FA["qw_true"]:FA["qw_true"] + 4])[0]))
+                    put("/altitude/true", t, -d[FA["z_true"]])
+                    poses.setdefault("/world/vehicle", []).append((t, (d[FA["x_true"]], d[FA["y_true"]])))
                 put("/rates/pitch/measured", t, math.degrees(d[FA["q"]]))
                 put("/attitude/pitch/setpoint", t, math.degrees(quat_to_euler(*d[FA["qw_sp"]:FA["qw_sp"] + 4])[1]))
                 put("/altitude/setpoint", t, -d[FA["z_sp"]])
@@ -282,7 +291,10 @@ def test_streams_logged_by_the_column_are_the_messages_one_by_one(captured, monk
 def test_the_cross_track_starts_with_the_plan(captured):
     """Truth kept back before ``set_plan`` is logged without a cross-track error; every truth
     sample after it has one."""
+    import math
+
     from gcs_tools.plan_files import PlanItem
+    from simlink.protocol import FA_TRUE_POS
 
     grams = captured[0]
     v = Vehicle(_Conn(), keepalive=False)
@@ -291,7 +303,9 @@ def test_the_cross_track_starts_with_the_plan(captured):
     v.set_datagram_parser(LeanParser(v.conn.mav))
     half = len(grams) // 2
     mav = _mav()  # the truth samples before the plan, counted without reading the log (which syncs)
-    before = sum(m.get_type() == "HIL_STATE_QUATERNION" for d in grams[:half] for m in mav.parse_buffer(d) or [])
+    before = sum(m.get_type() == "HIL_STATE_QUATERNION" or (  # (in the flight array: the rows with a truth)
+        m.get_type() == "DEBUG_FLOAT_ARRAY" and not math.isnan(m.data[FA_TRUE_POS]))
+        for d in grams[:half] for m in mav.parse_buffer(d) or [])
     for k, data in enumerate(grams):
         if k == half:
             lat, lon = round(47.3977 * 1e7), round(8.5456 * 1e7)

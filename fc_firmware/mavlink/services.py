@@ -63,7 +63,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
         self.log = log or (lambda s: None)
         self.truth = None  # the plant's last HIL_STATE_QUATERNION (decoded only when used)
         self.rpm = [None] * 4  # the plant's last RAW_RPM per motor (ESC telemetry; index, frequency), forwarded
-        self.flight_array = FlightArray(fw)  # DEBUG_FLOAT_ARRAY FLIGHT (fc_firmware.mavlink.flight_array)
+        self.flight_array = FlightArray(fw, home)  # DEBUG_FLOAT_ARRAY FLIGHT (fc_firmware.mavlink.flight_array)
         self._text_id = 0  # STATUSTEXT id of the last chunked text
         self.truth_raw: RawFrame | None = None
         self.t_us = 0
@@ -251,7 +251,7 @@ class Services(ParamProtocol, MissionProtocol, CommandProtocol, SetpointInput, T
                 bufs.extend(ln.pack(one) for one in (m if isinstance(m, list) else (m,)))
             return
         if mid == _FLIGHT_ID:  # (50 Hz for a recorder: one compiled gathering, its bytes framed)
-            bufs.append(self.flight_array.frame(self.t_us, self.rpm, ln.mav))
+            bufs.append(self.flight_array.frame(self.t_us, self.rpm, self.truth_ned(), ln.mav))
             return
         if mid == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION and self.truth is None and self.truth_raw is not None:
             buf = reframe(self.truth_raw, HIL_STATE_QUATERNION, ln.mav)

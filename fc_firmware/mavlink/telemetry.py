@@ -17,7 +17,8 @@ import time
 from fc_firmware.battery_monitor import BatteryLevel
 from fc_firmware.modes import Mode, px4_custom_mode
 from simlink import mavlink
-from simlink.geo import ned_to_latlon
+from simlink.codec import HIL_STATE_QUATERNION
+from simlink.geo import latlon_to_ned, ned_to_latlon
 from simlink.protocol import FLIGHT_ARRAY_ID, FLIGHT_ARRAY_NAME, PID_VECT_NAMES, PRODUCT_ID, VENDOR_ID
 
 
@@ -72,6 +73,28 @@ class Telemetry:
             status = mavlink.MAV_STATE_STANDBY
         return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
                                                  px4_custom_mode(fw.mode), status, 3)
+
+    def truth_ned(self) -> tuple | None:
+        """The plant's last truth (HIL_STATE_QUATERNION) as (x, y, z m NED from home, qw, qx, qy,
+        qz body → NED), or None: none yet, or its frame not a whole unsigned one with a good CRC."""
+        m = self.truth
+        if m is not None:
+            q, lat, lon, alt = m.attitude_quaternion, m.lat, m.lon, m.alt
+        else:
+            raw = self.truth_raw
+            if raw is None:
+                return None
+            d = raw.data
+            n = len(d)
+            if n < 12 or d[0] != 0xFD or d[2] & 1 or n < d[1] + 12:
+                return None
+            f = HIL_STATE_QUATERNION.payload(d, 0, d[1] + 12)
+            if f is None:
+                return None
+            q, lat, lon, alt = f[1:5], f[8], f[9], f[10]
+        lat0, lon0, alt0 = self.home
+        x, y = latlon_to_ned(lat * 1e-7, lon * 1e-7, lat0, lon0)
+        return x, y, -(alt / 1000.0 - alt0), q[0], q[1], q[2], q[3]
 
     def _lat_lon(self, x: float, y: float) -> tuple[int, int]:
         """NED (x, y) in m from home → (lat, lon) in degE7."""
@@ -158,7 +181,7 @@ class Telemetry:
                     for name, ps in zip(PID_VECT_NAMES, (rs.roll, rs.pitch, rs.yaw, vp))]
         if mid == M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
             return M.MAVLink_debug_float_array_message, (self.t_us, FLIGHT_ARRAY_NAME, FLIGHT_ARRAY_ID,
-                                                         self.flight_array.values(self.rpm))
+                                                         self.flight_array.values(self.rpm, self.truth_ned()))
         if mid == M.MAVLINK_MSG_ID_RAW_RPM:
             return [(M.MAVLink_raw_rpm_message, (m.index, m.frequency)) for m in self.rpm if m is not None] or None
         if mid == M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
