@@ -163,13 +163,18 @@ class MavlinkRecorder:
         All requests go out at once (one round trip, so that little telemetry passes at the
         default rates); if not every one is ACCEPTED within ``wall_timeout`` they are asked
         again one by one, which tells which stream was refused (logged as an event).  It also
-        gives the vehicle the lean receive path for the recorded messages (:func:`use_lean_rx`)."""
+        gives the vehicle the lean receive path for the recorded messages (:func:`use_lean_rx`) and
+        tells a quad-sitl FC that it reads large datagrams (``Vehicle.set_link_datagram``)."""
         use_lean_rx(vehicle)
         if flight_array is None:
             flight_array = self.is_quad_sitl(vehicle, wall_timeout)
         streams = FLIGHT_STREAMS_HZ if flight_array else STREAMS_HZ
         if flight_array:
             self._covered = FLIGHT_COVERS
+            try:  # (this client reads large datagrams: fewer of them, fewer wake-ups of this process)
+                vehicle.set_link_datagram()
+            except VehicleError as e:
+                self.log.event(self._t, f"recorder: large datagrams refused ({e})", "WARN")
         ts, tc = vehicle._tgt()
         cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
         acks = []

@@ -55,6 +55,13 @@ SIM_FAULT = 31011
 FAULT_MOTOR, FAULT_GYRO_STUCK, FAULT_BARO_FROZEN, FAULT_GPS_LOST, FAULT_CLEAR = range(5)
 FAULT_KINDS = ("motor", "gyro_stuck", "baro_frozen", "gps_lost", "clear")  # index = SIM_FAULT param1
 
+# LINK_DATAGRAM (COMMAND_LONG 31012, MAV_CMD_USER_3): param1 the largest UDP datagram (bytes) the
+# sender reads, DATAGRAM_MIN..DATAGRAM_MAX.  The FC's coalesced telemetry to that peer then goes
+# in datagrams of up to that size; to every other peer in datagrams of up to DATAGRAM_MIN (under
+# an Ethernet MTU, and MAVSDK reads 2048 bytes at most).  quad-sitl's client reads 64 KiB.
+LINK_DATAGRAM = 31012
+DATAGRAM_MIN, DATAGRAM_MAX = 1400, 65000
+
 # the plant's answer to the FC's hello is a HEARTBEAT whose custom_mode carries this bit when its
 # lockstep is pipelined (system_status STANDBY while its clock is held, ACTIVE otherwise)
 PIPELINED = 1

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from simlink import mavlink
+from simlink.protocol import DATAGRAM_MIN
 
 from gcs_tools.client.vehicle import Vehicle
 from gcs_tools.lean_rx import LEAN_TYPES, LeanMessage, LeanParser
@@ -98,6 +99,8 @@ def test_lean_equals_pymavlink_on_captured_datagrams(captured):
               "HIL_STATE_QUATERNION"} if flight else {"DEBUG_FLOAT_ARRAY"}
     assert seen == set(LEAN_TYPES) - absent
     assert truncated  # some real payloads had their trailing zeros cut
+    # the recorder said it reads large datagrams (LINK_DATAGRAM) to quad-sitl's FC: it got some
+    assert (max(map(len, grams)) > DATAGRAM_MIN) == flight
 
 
 def test_lean_pads_truncated_payloads():

@@ -1,7 +1,8 @@
 """Telemetry coalescing (``fc_firmware.mavlink.link``: lockstep faster than real time): the
 streams of successive ticks travel in one datagram until it is COALESCE_S of wall time old or
-COALESCE_BYTES long, nothing else sent on the link overtakes them, the loop's wall step sends
-what waits, and with coalescing off (real time, in process) every tick's streams go at once."""
+COALESCE_BYTES long (or, to a peer that said with LINK_DATAGRAM that it reads more, that long),
+nothing else sent on the link overtakes them, the loop's wall step sends what waits, and with
+coalescing off (real time, in process) every tick's streams go at once."""
 import socket
 
 import pytest
@@ -9,6 +10,7 @@ import pytest
 from fc_firmware.mavlink.link import COALESCE_BYTES, COALESCE_S, Link
 from fc_firmware.mavlink.services import Services
 from simlink import mavlink as M
+from simlink.protocol import DATAGRAM_MAX, LINK_DATAGRAM
 from test_telemetry_arrays import hovering
 
 
@@ -41,14 +43,16 @@ def wired():
     tx.close()
 
 
-def _datagrams(rx) -> list[list[str]]:
-    """The message types of each datagram waiting at rx."""
+def _datagrams(rx, sizes: list | None = None) -> list[list[str]]:
+    """The message types of each datagram waiting at rx (their lengths appended to ``sizes``)."""
     out = []
     mav = M.MAVLink(None, 0, 0)
     rx.settimeout(0.05)
     try:
         while True:
             data = rx.recv(65535)
+            if sizes is not None:
+                sizes.append(len(data))
             out.append([m.get_type() for m in mav.parse_buffer(data) or []])
     except (socket.timeout, BlockingIOError):
         return out
@@ -81,9 +85,54 @@ def test_a_full_datagram_goes_at_once(wired):
     ln.set_rate(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY, 50.0, 0)  # the flight array: ~270 B a tick
     for k in range(12):
         _tick(svc, 10_000_000 + 20_000 * k, clock, 0.0)  # no wall time passes
-    grams = _datagrams(rx)
+    sizes = []
+    grams = _datagrams(rx, sizes)
     assert len(grams) >= 2 and all(g == ["ATTITUDE", "DEBUG_FLOAT_ARRAY"] * (len(g) // 2) for g in grams)
     assert ln.pending_len < COALESCE_BYTES and ln.stats.tx == len(grams)
+    assert COALESCE_BYTES - 400 < min(sizes) and max(sizes) <= COALESCE_BYTES  # full (a tick is ~300 B), never over
+
+
+def _link_datagram(size: float):
+    """A ground station's COMMAND_LONG LINK_DATAGRAM ``size``, as the FC receives it."""
+    msg = M.MAVLink_command_long_message(1, 1, LINK_DATAGRAM, 0, size, 0, 0, 0, 0, 0, 0)
+    return M.MAVLink(None, 0, 0).decode(bytearray(msg.pack(M.MAVLink(None, 255, 190))))
+
+
+def test_a_peer_that_reads_large_datagrams_gets_them_and_the_others_theirs(wired):
+    """LINK_DATAGRAM from one peer: the telemetry waits until it fills that peer's size (or the
+    window); that peer gets it in one datagram, the other in datagrams of up to COALESCE_BYTES,
+    the same messages in the same order.  Out of range (or NaN) it is refused and counted, and a
+    peer forgotten takes its size with it."""
+    svc, ln, rx, clock = wired
+    big = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    big.bind(("127.0.0.1", 0))
+    try:
+        addr = big.getsockname()
+        ln.heard(addr, clock.t)
+        svc.handle(ln, addr, _link_datagram(16384), 100.0)
+        acks = [m for g in _datagrams(big) for m in g]
+        assert acks == ["COMMAND_ACK"] and ln.fill == 16384 and ln.datagram == {addr: 16384}
+        svc.coalesce_s = COALESCE_S
+        ln.set_rate(M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY, 50.0, 0)
+        for k in range(20):  # ~5.9 kB, no wall time passing: all of it waits for the large peer
+            _tick(svc, 10_000_000 + 20_000 * k, clock, 0.0)
+        assert _datagrams(rx) == [] and _datagrams(big) == [] and ln.pending_len > 4 * COALESCE_BYTES
+        clock.t += 1.5 * COALESCE_S  # the window passed: it goes
+        svc.on_wall(clock.t, 1.5 * COALESCE_S)
+        small_sizes, big_sizes = [], []
+        small, large = _datagrams(rx, small_sizes), _datagrams(big, big_sizes)
+        assert large == [["ATTITUDE", "DEBUG_FLOAT_ARRAY"] * 20] and big_sizes[0] > 4 * COALESCE_BYTES
+        assert [m for g in small for m in g] == large[0] and len(small) == 5 and max(small_sizes) <= COALESCE_BYTES
+        refused = svc.refused_values
+        for bad in (1000.0, DATAGRAM_MAX + 1.0, float("nan")):
+            svc.handle(ln, addr, _link_datagram(bad), 100.0)
+        got = [m for g in _datagrams(big) for m in g]
+        assert got.count("COMMAND_ACK") == 3 and got.count("STATUSTEXT") == 3 and svc.refused_values == refused + 3
+        assert ln.datagram == {addr: 16384}  # unchanged by the refused ones
+        ln.expire(clock.t + 1e4)  # silent for longer than PEER_TIMEOUT_S: forgotten
+        assert ln.datagram == {} and ln.fill == COALESCE_BYTES
+    finally:
+        big.close()
 
 
 def test_nothing_sent_overtakes_the_queued_telemetry(wired):

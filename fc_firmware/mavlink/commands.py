@@ -17,7 +17,8 @@ from fc_firmware.params import ParamError
 from fc_firmware.mavlink.link import DEFAULT_RATES
 from simlink import mavlink
 from simlink.geo import latlon_to_ned
-from simlink.protocol import FAULT_KINDS, FAULT_MOTOR, FORCE_MAGIC, SIM_CLOCK, SIM_FAULT
+from simlink.protocol import (DATAGRAM_MAX, DATAGRAM_MIN, FAULT_KINDS, FAULT_MOTOR, FORCE_MAGIC, LINK_DATAGRAM,
+                              SIM_CLOCK, SIM_FAULT)
 
 _NO_POSITION = 0x7FFFFFFF  # COMMAND_INT x = y = INT32_MAX: no position given
 REPOS_MAX_M = 100_000.0  # m: DO_REPOSITION targets (horizontal, and altitude above home) within this
@@ -243,6 +244,14 @@ class CommandProtocol:
             self._sim_clock(link, addr, msg, p)
         elif c == SIM_FAULT:
             self._sim_fault(link, addr, msg, p)
+        elif c == LINK_DATAGRAM:  # the largest datagram the sender reads (its coalesced telemetry's size)
+            n = p[0]
+            if not (math.isfinite(n) and DATAGRAM_MIN <= n <= DATAGRAM_MAX):
+                self._ack(link, addr, msg, c, self._bad_value(
+                    link, addr, f"Link datagram: {n:g} bytes not in {DATAGRAM_MIN}..{DATAGRAM_MAX}"))
+                return
+            link.set_datagram(addr, int(n))
+            self._ack(link, addr, msg, c, A)
         else:
             self._ack(link, addr, msg, c, mavlink.MAV_RESULT_UNSUPPORTED)
 

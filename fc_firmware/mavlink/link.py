@@ -7,16 +7,18 @@ from collections import deque
 
 from simlink import mavlink, signing
 from simlink.codec import encode
-from simlink.protocol import FC_COMPID
+from simlink.protocol import DATAGRAM_MIN, FC_COMPID
 from simlink.udp import LinkStats
 
 PEER_TIMEOUT_S = 30.0  # wall: a peer silent this long is forgotten (configured peers never are)
 # Telemetry coalescing (lockstep, Services.coalesce_s > 0): the streams of successive ticks wait
-# in one datagram until it is this old (wall s) or this long (bytes, under a UDP MTU), or until
-# anything else is sent on the link (replies never overtake telemetry): at 13x real time 5 ms of
-# wall time is three 20-ms telemetry ticks, a third of the datagrams and of the peers' wake-ups.
+# until the oldest is this old (wall s) or they fill the largest datagram a peer of the link takes,
+# or until anything else is sent on the link (replies never overtake telemetry); each peer gets
+# them in datagrams of up to its size (COALESCE_BYTES, under a UDP MTU, unless it asked for more
+# with LINK_DATAGRAM).  At 13x real time 5 ms of wall time is three 20-ms telemetry ticks, a third
+# of the datagrams and of the peers' wake-ups; a recorder's at 90x fills 1400 bytes in four ticks.
 COALESCE_S = 0.005
-COALESCE_BYTES = 1400
+COALESCE_BYTES = DATAGRAM_MIN
 
 # default stream rates (Hz of simulated time); message id → rate; 0 = off by default
 DEFAULT_RATES: dict[int, float] = {
@@ -61,9 +63,11 @@ class Link:
         self.param_next = 0.0
         self.next_any = 0  # earliest next_due of the enabled streams (0: recompute)
         self.signing = False
-        self.pending: list[bytes] = []  # telemetry frames not sent yet (coalescing)
+        self.pending: list[bytes] = []  # telemetry frames not sent yet (coalescing), a tick's per item
         self.pending_len = 0
         self.pending_t = 0.0  # wall time the oldest of them was queued
+        self.datagram: dict[tuple, int] = {}  # addr → the largest datagram it takes (LINK_DATAGRAM), if more
+        self.fill = COALESCE_BYTES  # the largest of any peer: queued telemetry goes once it is that long
 
     def set_rate(self, msg_id: int, hz: float, now_us: int) -> None:
         if hz <= 0.0:
@@ -98,33 +102,27 @@ class Link:
             return
         buf = self.pack(msg)
         for a in ((addr,) if addr is not None else tuple(self.peers)):
-            try:
-                self.sock.sendto(buf, a)
-                self.stats.tx += 1
-            except OSError:  # e.g. ICMP port unreachable reported on a later call: nobody listens
-                self.stats.tx_errors += 1
+            self._send_to(buf, a)
 
     def send_bytes(self, buf: bytes) -> None:
         """Packed frames (one datagram) to every peer of the link."""
         for a in tuple(self.peers):
-            try:
-                self.sock.sendto(buf, a)
-                self.stats.tx += 1
-            except OSError:
-                self.stats.tx_errors += 1
+            self._send_to(buf, a)
 
     def queue(self, buf: bytes, now: float, window_s: float) -> None:
-        """Telemetry frames ``buf`` to every peer: at once (``window_s`` 0), or with those queued
-        before, sent once the oldest is ``window_s`` old (wall s, ``now``) or they fill
-        COALESCE_BYTES."""
+        """Telemetry frames ``buf`` (one tick's) to every peer: at once (``window_s`` 0), or with
+        those queued before, sent once the oldest is ``window_s`` old (wall s, ``now``) or they
+        fill the largest datagram a peer takes (``fill``)."""
         if window_s <= 0.0:
             self.send_bytes(buf)
             return
+        if self.pending and self.pending_len + len(buf) > self.fill:
+            self.flush()  # what waits fills a datagram: this tick starts the next
         if not self.pending:
             self.pending_t = now
         self.pending.append(buf)
         self.pending_len += len(buf)
-        if self.pending_len >= COALESCE_BYTES:
+        if self.pending_len >= self.fill:
             self.flush()
         else:
             self.flush_aged(now, window_s)
@@ -135,12 +133,44 @@ class Link:
             self.flush()
 
     def flush(self) -> None:
-        """Send the queued telemetry (one datagram)."""
-        if self.pending:
-            buf = b"".join(self.pending)
-            self.pending = []
-            self.pending_len = 0
-            self.send_bytes(buf)
+        """Send the queued telemetry: to each peer in datagrams of up to its size (a tick's frames
+        never split; one longer than that alone), one where it all fits."""
+        if not self.pending:
+            return
+        parts, total = self.pending, self.pending_len
+        self.pending = []
+        self.pending_len = 0
+        whole = None
+        for a in tuple(self.peers):
+            size = self.datagram.get(a, COALESCE_BYTES)
+            if total <= size:
+                if whole is None:
+                    whole = b"".join(parts)
+                self._send_to(whole, a)
+                continue
+            chunk, n = [], 0
+            for p in parts:
+                if chunk and n + len(p) > size:
+                    self._send_to(b"".join(chunk), a)
+                    chunk, n = [], 0
+                chunk.append(p)
+                n += len(p)
+            self._send_to(b"".join(chunk), a)
+
+    def _send_to(self, buf: bytes, a) -> None:
+        try:
+            self.sock.sendto(buf, a)
+            self.stats.tx += 1
+        except OSError:  # e.g. ICMP port unreachable reported on a later call: nobody listens
+            self.stats.tx_errors += 1
+
+    def set_datagram(self, addr, size: int) -> None:
+        """Peer ``addr`` takes datagrams of up to ``size`` bytes (LINK_DATAGRAM; checked by the caller)."""
+        if size > COALESCE_BYTES:
+            self.datagram[addr] = size
+        else:
+            self.datagram.pop(addr, None)
+        self.fill = max(self.datagram.values(), default=COALESCE_BYTES)
 
     def heard(self, addr, now: float) -> bool:
         """Note a datagram from addr; True if it is a new peer."""
@@ -153,4 +183,6 @@ class Link:
         gone = [a for a, t in self.peers.items() if now - t > PEER_TIMEOUT_S]
         for a in gone:
             del self.peers[a]
+            if a in self.datagram:
+                self.set_datagram(a, 0)
         return gone

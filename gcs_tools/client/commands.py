@@ -10,11 +10,12 @@ from typing import Callable
 from fc_firmware.modes import MODE_NAMES, PX4_AUTO_SUB, PX4_MAIN, Mode, mode_from_name, px4_custom_mode
 from plant.rigid_body import euler_to_quat
 from simlink import mavlink
-from simlink.protocol import FAULT_KINDS, FORCE_MAGIC, SIM_FAULT
+from simlink.protocol import FAULT_KINDS, FORCE_MAGIC, LINK_DATAGRAM, SIM_FAULT
 
 from gcs_tools.client.errors import CommandDenied, CommandUnsupported, LinkTimeout, command_name
 
 NAN = float("nan")
+CLIENT_DATAGRAM = 32768  # bytes: what this client asks a quad-sitl FC to coalesce its telemetry up to (it reads 64 KiB)
 _ATT_RATES_ONLY = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 _ATT_ANGLES_ONLY = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                     | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
@@ -153,6 +154,12 @@ class CommandsMixin:
             interval = 1e6 / hz
         return self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval,
                                  what=f"SET_MESSAGE_INTERVAL {msg_id}")
+
+    def set_link_datagram(self, size_bytes: int = CLIENT_DATAGRAM):
+        """Tell a quad-sitl FC this client reads UDP datagrams of up to ``size_bytes``
+        (LINK_DATAGRAM, ``simlink.protocol``): its coalesced telemetry (lockstep faster than real
+        time) then comes in fewer datagrams, up to that size, where other peers get 1400 bytes."""
+        return self.command_long(LINK_DATAGRAM, size_bytes, what="LINK_DATAGRAM")
 
     def request_message(self, msg_id: int | str, wait: bool = True, timeout: float = 2.0, *,
                         ack_timeout: float | None = None, retries: int | None = None):
