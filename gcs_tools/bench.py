@@ -310,7 +310,12 @@ def realtime_stats(seconds: float = 60.0) -> dict:
     return out
 
 
-def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0, repeats: int = 3) -> dict:
+def _paired_costs(without: list, with_: list) -> list:
+    """Per round, 100 × (1 − the real-time factor with the recorder / without it), %."""
+    return [round(100.0 * (1.0 - b["rtf"] / a["rtf"]), 2) for a, b in zip(without, with_)]
+
+
+def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0, repeats: int = 5) -> dict:
     """Every measurement of one run; real-time factors also as fractions of the machine's own
     ceiling (``gcs_tools.ceiling``), which is what carries from one machine to another.  The
     lockstep flights (strict, pipelined, each with and without the recorder), the in-process loop
@@ -350,7 +355,11 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
     out["lockstep_frame_split_us"] = ls.get("frame_split_us", {})  # the best strict flight's frame, in parts
     out["lockstep_plant_rtf_running"] = ls.get("plant_rtf_running")
     out["lockstep_rtf_recorder"] = lr["rtf"]
-    out["recorder_cost_pct"] = 100.0 * (1.0 - lr["rtf"] / ls["rtf"])
+    # the recorder's cost: of each round's pair (the flights with and without it, one after the
+    # other), the median; the best of each kind taken apart would pair a lucky moment with a
+    # busy one (on a noisy VM the two bests' ratio swung by ±8 points from one run to the next)
+    out["recorder_cost_pct_all"] = _paired_costs(runs["strict"], runs["strict_rec"])
+    out["recorder_cost_pct"] = statistics.median(out["recorder_cost_pct_all"])
     out["recorder_write_s"] = lr.get("write_s")
     out["recorder_msgs"] = lr.get("recorded_msgs")
     out["recorder_lost_msgs"] = lr.get("lost_msgs")
@@ -366,7 +375,8 @@ def run(seconds: float = 20.0, flight_s: float = 60.0, realtime_s: float = 60.0,
     out["shutdown_s"] = min(r["shutdown_s"] for r in every)
     out["pipelined_rtf"] = lp["rtf"]
     out["pipelined_rtf_recorder"] = lpr["rtf"]
-    out["pipelined_recorder_cost_pct"] = 100.0 * (1.0 - lpr["rtf"] / lp["rtf"])
+    out["pipelined_recorder_cost_pct_all"] = _paired_costs(runs["pipe"], runs["pipe_rec"])
+    out["pipelined_recorder_cost_pct"] = statistics.median(out["pipelined_recorder_cost_pct_all"])
     if realtime_s > 0:
         for k, val in realtime_stats(realtime_s).items():
             out["realtime_" + k] = val
@@ -421,7 +431,7 @@ def main(args) -> int:
         return 0
     s = args.seconds
     d = run(s, flight_s=60.0 if s >= 20 else max(3.0, s * 3), realtime_s=60.0 if s >= 20 else s,
-            repeats=3 if s >= 20 else 1)
+            repeats=5 if s >= 20 else 1)
     if args.json:
         print(json.dumps(d))
         return 0
@@ -437,7 +447,8 @@ def main(args) -> int:
     print(f"  two processes, lockstep, scripted flight {f('lockstep_rtf')} × real time "
           f"(plant while running {f('lockstep_plant_rtf_running', '.1f')}×)")
     print(f"    with the Rerun recorder                {f('lockstep_rtf_recorder')} × real time "
-          f"(cost {f('recorder_cost_pct', '.1f')} %, write {f('recorder_write_s', '.2f')} s)")
+          f"(cost {f('recorder_cost_pct', '.1f')} %: the median of the rounds' {d.get('recorder_cost_pct_all')}; "
+          f"write {f('recorder_write_s', '.2f')} s)")
     sp = d.get("lockstep_frame_split_us") or {}
     if sp:
         print(f"    its frame, {sp['frame']:.1f} µs: plant {sp['plant_rx_to_send']:.1f} + send {sp['plant_send']:.1f}, "
@@ -446,7 +457,8 @@ def main(args) -> int:
     print(f"    the GCS peer's CPU per simulated second {f('gcs_cpu_ms_per_sim_s', '.2f')} ms, with the recorder "
           f"{f('gcs_cpu_ms_per_sim_s_recorder', '.2f')} ms (the recorder's own {f('recorder_cpu_ms_per_sim_s', '.2f')} ms)")
     print(f"  two processes, pipelined lockstep        {f('pipelined_rtf')} × real time "
-          f"(with the recorder {f('pipelined_rtf_recorder', '.1f')}×, cost {f('pipelined_recorder_cost_pct', '.1f')} %)")
+          f"(with the recorder {f('pipelined_rtf_recorder', '.1f')}×, cost {f('pipelined_recorder_cost_pct', '.1f')} %: "
+          f"the median of {d.get('pipelined_recorder_cost_pct_all')})")
     print(f"  lockstep figures: the best of {d.get('lockstep_repeats', 1)} interleaved flights each "
           f"(strict {d.get('lockstep_rtf_all')}, with the recorder {d.get('lockstep_rtf_recorder_all')}; "
           f"pipelined {d.get('pipelined_rtf_all')}, with the recorder {d.get('pipelined_rtf_recorder_all')})")

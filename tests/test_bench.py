@@ -65,10 +65,13 @@ def test_bench_json_has_every_measurement(tmp_path):
     assert all(sp[k] > 0 for k in parts + ("fc_after_send", "transit")), sp
     assert sp["frame"] == pytest.approx(2000.0 / d["lockstep_plant_rtf_running"], rel=1e-3)
     assert sp["transit"] == pytest.approx(sp["frame"] - sum(sp[k] for k in parts), abs=0.05)
-    # the costs are what the rates say
-    assert d["recorder_cost_pct"] == pytest.approx(100 * (1 - d["lockstep_rtf_recorder"] / d["lockstep_rtf"]))
-    assert d["pipelined_recorder_cost_pct"] == pytest.approx(
-        100 * (1 - d["pipelined_rtf_recorder"] / d["pipelined_rtf"]))
+    # the costs are what the rates say: the median of each round's pair
+    import statistics
+    for cost, without, with_ in (("recorder_cost_pct", "lockstep_rtf_all", "lockstep_rtf_recorder_all"),
+                                 ("pipelined_recorder_cost_pct", "pipelined_rtf_all", "pipelined_rtf_recorder_all")):
+        pairs = [100 * (1 - b / a) for a, b in zip(d[without], d[with_])]
+        assert len(pairs) == d["lockstep_repeats"] == len(d[cost + "_all"])
+        assert d[cost + "_all"] == pytest.approx(pairs, abs=0.05) and d[cost] == statistics.median(d[cost + "_all"])
     assert d["recorder_cpu_ms_per_sim_s"] == pytest.approx(d["gcs_cpu_ms_per_sim_s_recorder"]
                                                            - d["gcs_cpu_ms_per_sim_s"])
     # no speed is compared here: the suite's second worker shares the CPUs while the bench runs,
