@@ -69,9 +69,11 @@ def test_bench_json_has_every_measurement(tmp_path):
     import statistics
     for cost, without, with_ in (("recorder_cost_pct", "lockstep_rtf_all", "lockstep_rtf_recorder_all"),
                                  ("pipelined_recorder_cost_pct", "pipelined_rtf_all", "pipelined_rtf_recorder_all")):
-        pairs = [100 * (1 - b / a) for a, b in zip(d[without], d[with_])]
+        pairs = list(zip(d[without], d[with_]))  # (the factors as the JSON rounds them: to 0.01)
         assert len(pairs) == d["lockstep_repeats"] == len(d[cost + "_all"])
-        assert d[cost + "_all"] == pytest.approx(pairs, abs=0.05) and d[cost] == statistics.median(d[cost + "_all"])
+        for got, (a, b) in zip(d[cost + "_all"], pairs):
+            assert got == pytest.approx(100 * (1 - b / a), abs=0.006 + 100 * 0.005 * (1 / a + b / a ** 2)), d
+        assert d[cost] == statistics.median(d[cost + "_all"])
     assert d["recorder_cpu_ms_per_sim_s"] == pytest.approx(d["gcs_cpu_ms_per_sim_s_recorder"]
                                                            - d["gcs_cpu_ms_per_sim_s"])
     # no speed is compared here: the suite's second worker shares the CPUs while the bench runs,
