@@ -141,13 +141,20 @@ def encode_args(cls, args: tuple, mav) -> bytes:
     return _frame(cls, enc, args, mav)
 
 
+def unsigned_whole(data) -> bool:
+    """Whether ``data`` is one whole unsigned MAVLink 2 frame, as long as its header says (its
+    CRC not checked: ``Lean.payload`` does)."""
+    n = len(data)
+    return n >= 12 and data[0] == 0xFD and not data[2] & 1 and n == data[1] + 12
+
+
 def reframe(raw, lean: Lean, mav) -> bytes | None:
     """An undecoded unsigned MAVLink 2 frame (a :class:`RawFrame` of ``lean``'s message) sent on
     as this sender's (mav's seq, system and component): the payload's bytes kept, as decoding and
     packing again would make them; None if its CRC fails or it is signed."""
     data = raw.data
     n = len(data)
-    if n < 12 or data[0] != 0xFD or data[2] & 1 or n != data[1] + 12:
+    if not unsigned_whole(data):
         return None
     end = n - 2
     if crc16(data[1:end] + lean.crc_extra) != (data[end] | data[end + 1] << 8):

@@ -17,7 +17,7 @@ import time
 from fc_firmware.battery_monitor import BatteryLevel
 from fc_firmware.modes import Mode, px4_custom_mode
 from simlink import mavlink
-from simlink.codec import HIL_STATE_QUATERNION
+from simlink.codec import HIL_STATE_QUATERNION, unsigned_whole
 from simlink.geo import latlon_to_ned, ned_to_latlon
 from simlink.protocol import FLIGHT_ARRAY_ID, FLIGHT_ARRAY_NAME, PID_VECT_NAMES, PRODUCT_ID, VENDOR_ID
 
@@ -85,10 +85,7 @@ class Telemetry:
             if raw is None:
                 return None
             d = raw.data
-            n = len(d)
-            if n < 12 or d[0] != 0xFD or d[2] & 1 or n < d[1] + 12:
-                return None
-            f = HIL_STATE_QUATERNION.payload(d, 0, d[1] + 12)
+            f = HIL_STATE_QUATERNION.payload(d, 0, len(d)) if unsigned_whole(d) else None
             if f is None:
                 return None
             q, lat, lon, alt = f[1:5], f[8], f[9], f[10]
