@@ -85,9 +85,6 @@ _TIME = {t: (f, k, now, 1.0 / _HZ[t] if period else 0.0) for t, f, k, now, perio
 BATCHED = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "HIL_STATE_QUATERNION", "ATTITUDE_TARGET",
            "POSITION_TARGET_LOCAL_NED", "SERVO_OUTPUT_RAW", "NAMED_VALUE_FLOAT", "DEBUG_VECT", "DEBUG_FLOAT_ARRAY")
 SYNC_ROWS = 4096  # rows kept at most before they are logged
-# per message type: its _TIME entry (or None) and whether it is batched, in one lookup
-_KIND = {t: (_TIME.get(t), t in BATCHED) for t in set(_TIME) | set(BATCHED)}
-_NEITHER = (None, False)
 _Q_ID = np.array([1.0, 0.0, 0.0, 0.0])
 _Q_KEEP = 1024  # estimated attitudes kept for the positions still to come
 # entity paths, built once
@@ -231,7 +228,7 @@ class MavlinkRecorder:
         seqs[key] = seq
         if t in self._covered:
             return
-        stamp, rows = _KIND.get(t, _NEITHER)
+        stamp = _TIME.get(t)
         if stamp is not None:
             ts = getattr(m, stamp[0]) * stamp[1]
             if stamp[2]:
@@ -244,14 +241,11 @@ class MavlinkRecorder:
                     n = round((ts - last) / stamp[3]) - 1
                     if 0 < n < 1000:  # a restart or a rate set by someone else is not a gap we can judge
                         self.missing += n
-        if rows:
+        rows = self._rows.get(t)
+        if rows is not None:
             if t == "DEBUG_FLOAT_ARRAY" and not self._covered and m.name == _FLIGHT:
                 self._covered = FLIGHT_COVERS  # an FC that sends it: the flight array from now on
-            buf = m.get_msgbuf()
-            if buf:
-                self._rows[t].frames.append(buf)  # (Rows.add, without its call)
-            else:
-                self._rows[t].add(m)
+            rows.add(m)
             self._kept += 1
             if self._kept >= SYNC_ROWS:
                 self.sync()
